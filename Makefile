@@ -1,0 +1,32 @@
+# Quick start:  make demo   (set up, then synthesise a recording and write its contact sheet)
+#               make test   (set up, then run the tests)
+SHELL := /bin/bash
+VENV  := .venv
+BIN   := $(VENV)/bin
+OUT   ?= out/demo
+
+# The face model: $FACERECON_ICT_DIR if set, else the copy beside the project when present.
+ICT_ZIP := $(abspath ../shared/ict-facekit/ICT-FaceKit-master.zip)
+ifeq ($(origin FACERECON_ICT_DIR), undefined)
+  ifneq ($(wildcard $(ICT_ZIP)),)
+    export FACERECON_ICT_DIR := $(ICT_ZIP)
+  endif
+endif
+
+.PHONY: setup demo test lint clean
+
+setup:
+	@bash scripts/bootstrap.sh
+
+demo: setup
+	$(BIN)/facerecon synth --config demo --out $(OUT)/recording --preview $(OUT)/contact_sheet.png
+	@echo "demo: recording in $(OUT)/recording, contact sheet $(OUT)/contact_sheet.png"
+
+test: setup
+	$(BIN)/python -m pytest
+
+lint: setup
+	$(BIN)/ruff check . && $(BIN)/ruff format --check .
+
+clean:
+	rm -rf out .pytest_cache

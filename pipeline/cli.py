@@ -1,0 +1,159 @@
+"""The ``facerecon`` command.
+
+Subcommands:
+    synth    render a synthetic Kinect-class recording with ground truth
+    preview  write a contact sheet PNG of any recording (colour, depth, landmarks)
+
+Every subcommand takes ``--config PRESET`` (a YAML file or a name in ``configs/``) and any number
+of ``--set key.path=value`` overrides; command line beats preset beats defaults.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+import cv2
+
+from pipeline.config import ConfigError, load_config, save_config
+from pipeline.io import RecordingError, load_ground_truth, open_recording
+from recon.face_model import FaceModelError, load_face_model
+
+log = logging.getLogger("facerecon")
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", metavar="PRESET", help="YAML preset: a path or a name in configs/")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one config value, e.g. --set synth.noise.enabled=false",
+    )
+    p.add_argument(
+        "--ict-dir", metavar="PATH", help="ICT-FaceKit folder or zip (else $FACERECON_ICT_DIR)"
+    )
+    p.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="facerecon", description=__doc__.split("\n\n")[0])
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("synth", help="render a synthetic RGBD recording with ground truth")
+    s.add_argument("--out", required=True, type=Path, help="recording folder to write")
+    s.add_argument("--frames", type=int, help="number of frames (synth.frames)")
+    s.add_argument(
+        "--distance",
+        type=float,
+        metavar="METRES",
+        help="head distance from the camera (synth.distance_m)",
+    )
+    s.add_argument("--seed", type=int, help="random seed (synth.seed)")
+    s.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace whatever --out holds if it is not this recording",
+    )
+    s.add_argument(
+        "--preview", type=Path, metavar="PNG", help="also write a contact sheet of the result"
+    )
+    _common(s)
+
+    p = sub.add_parser("preview", help="contact sheet PNG of a recording")
+    p.add_argument("recording", type=Path, help="recording folder, TUM folder or .bag")
+    p.add_argument("--out", required=True, type=Path, help="PNG file to write")
+    p.add_argument("--frames", type=int, default=6, help="frames to show (default 6)")
+    _common(p)
+    return ap
+
+
+def _extra(args: argparse.Namespace) -> dict:
+    extra: dict = {}
+    if getattr(args, "ict_dir", None):
+        extra.setdefault("model", {})["ict_dir"] = str(args.ict_dir)
+    synth = {
+        k: v
+        for k, v in (
+            ("frames", getattr(args, "frames", None)),
+            ("distance_m", getattr(args, "distance", None)),
+            ("seed", getattr(args, "seed", None)),
+        )
+        if v is not None
+    }
+    if synth and args.command == "synth":
+        extra["synth"] = synth
+    return extra
+
+
+def _write_preview(recording: Path, out: Path, n_frames: int, cfg) -> None:
+    from pipeline.preview import contact_sheet
+
+    rec = open_recording(recording, cfg.recording)
+    sheet = contact_sheet(rec, load_ground_truth(recording), n_frames)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(out), sheet):
+        raise RecordingError(f"could not write {out}")
+    log.info("contact sheet: %s (%d frames of %d)", out, min(n_frames, len(rec)), len(rec))
+
+
+def cmd_synth(args: argparse.Namespace) -> int:
+    from pipeline.synthesize import write_synthetic_recording
+
+    cfg = load_config(args.config, args.overrides, _extra(args))
+    model = load_face_model(cfg.model, n_identity=cfg.synth.n_identity, progress=not args.quiet)
+    log.info("%s", model.describe())
+    rep = write_synthetic_recording(
+        args.out, model, cfg, overwrite=args.overwrite, progress=not args.quiet
+    )
+    log.info(
+        "wrote %s: %d frames rendered in %.1f s (%.1f frames/s)",
+        rep.path,
+        rep.rendered,
+        rep.seconds,
+        rep.fps,
+    )
+    if model.is_procedural:
+        log.warning(
+            "rendered with the PROCEDURAL stand-in model (see %s/PROCEDURAL_MODEL.txt)", rep.path
+        )
+    if args.preview:
+        _write_preview(args.out, args.preview, 6, cfg)
+    return 0
+
+
+def cmd_preview(args: argparse.Namespace) -> int:
+    cfg = load_config(args.config, args.overrides, _extra(args))
+    if args.frames < 1:
+        raise ConfigError(f"--frames must be at least 1, got {args.frames}")
+    _write_preview(args.recording, args.out, args.frames, cfg)
+    save_config(cfg, args.out.with_suffix(".config.yaml"))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.WARNING if args.quiet else logging.INFO,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
+    try:
+        return {"synth": cmd_synth, "preview": cmd_preview}[args.command](args)
+    except (ConfigError, RecordingError, FaceModelError, ValueError) as exc:
+        log.debug("details", exc_info=True)
+        print(f"facerecon {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(
+            f"facerecon {args.command}: interrupted; run the same command again to resume",
+            file=sys.stderr,
+        )
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,539 @@
+"""Recording readers and writers.
+
+Three inputs, all read lazily frame by frame into :class:`Frame`:
+
+- the project's folder format::
+
+      RECORDING/
+        intrinsics.json          Open3D PinholeCameraIntrinsic JSON of the colour camera
+        color/000000.png|jpg     8-bit colour
+        depth/000000.png         uint16 depth in millimetres, registered to colour, 0 = none
+        timestamps.txt           optional: one time in seconds per line, in frame order
+        gt/                      optional ground truth (synthetic recordings, see below)
+
+- TUM RGB-D sequences (``rgb.txt``, ``depth.txt``, depth PNGs at 5000 units per metre, colour and
+  depth associated by nearest timestamp within a tolerance);
+- RealSense ``.bag`` files through Open3D's ``t.io.RSBagReader`` (sequential reading only).
+
+Bad input raises :class:`RecordingError` with the file and the problem in the message.
+
+Ground truth of synthetic recordings (written by ``facerecon synth``)::
+
+      gt/meta.json               seed, model, identity weights, expression names, config
+      gt/frames.jsonl            one JSON object per frame: R, T, e, landmarks_2d, visible, vertex
+      gt/depth/000000.png        noiseless depth, uint16 in units of 0.1 mm
+      gt/mask/000000.png         uint8: 1 face area, 2 rest of the head, 0 background
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from recon.camera import PinholeCamera
+from recon.config import RecordingConfig
+
+log = logging.getLogger(__name__)
+
+GT_DEPTH_SCALE = 10000.0
+"""Units per metre of the ground-truth depth PNGs (0.1 mm)."""
+TUM_DEFAULT_CAMERA = PinholeCamera(525.0, 525.0, 319.5, 239.5, 640, 480)
+"""TUM's recommended intrinsics for its registered ROS-default sequences."""
+_COLOR_EXT = (".png", ".jpg", ".jpeg")
+
+
+class RecordingError(ValueError):
+    """A recording that cannot be read; the message names the file and the problem."""
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One RGBD frame.
+
+    Attributes:
+        index: frame number within the recording (0-based).
+        timestamp_s: capture time, seconds.
+        color: (H, W, 3) uint8 RGB.
+        depth_m: (H, W) float32 z-depth, metres, registered to colour; 0 = no measurement.
+        camera: intrinsics of the colour camera (depth shares them).
+    """
+
+    index: int
+    timestamp_s: float
+    color: np.ndarray
+    depth_m: np.ndarray
+    camera: PinholeCamera
+
+
+# --------------------------------------------------------------------------------------------
+# Image helpers
+
+
+def read_color(path: Path) -> np.ndarray:
+    """An 8-bit colour image as (H, W, 3) uint8 RGB."""
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise RecordingError(f"{path}: cannot be read as an image (missing, empty or corrupt)")
+    if img.dtype != np.uint8:
+        raise RecordingError(f"{path}: colour must be 8-bit, found {img.dtype}")
+    if img.ndim == 2:
+        img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+    elif img.shape[2] == 4:
+        img = cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def read_depth(path: Path, units_per_m: float) -> np.ndarray:
+    """A uint16 depth PNG as (H, W) float32 metres (0 = none)."""
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise RecordingError(f"{path}: cannot be read as an image (missing, empty or corrupt)")
+    if img.ndim != 2:
+        raise RecordingError(
+            f"{path}: depth must be a single-channel image, found shape {img.shape}"
+        )
+    if img.dtype != np.uint16:
+        raise RecordingError(
+            f"{path}: depth must be uint16 ({units_per_m:g} units per metre), "
+            f"found {img.dtype}; convert it, e.g. (depth_m * "
+            f"{units_per_m:g}).astype(np.uint16)"
+        )
+    nz = img[img > 0]
+    if nz.size > 100 and np.percentile(nz, 99) < 20:
+        raise RecordingError(
+            f"{path}: depth values only reach {int(nz.max())}: this looks like "
+            f"metres; depth PNGs hold {units_per_m:g} units per metre"
+        )
+    return img.astype(np.float32) / np.float32(units_per_m)
+
+
+def write_png_atomic(path: Path, img: np.ndarray) -> None:
+    """Write a PNG via a temporary file and a rename, so no half-written file is left."""
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
+    if not cv2.imwrite(str(tmp), img):
+        raise OSError(f"could not write {path}")
+    os.replace(tmp, path)
+
+
+def depth_to_png(depth_m: np.ndarray, units_per_m: float) -> np.ndarray:
+    """Metres to uint16 in ``units_per_m`` (0 stays 0, out of range clipped)."""
+    d = np.nan_to_num(np.asarray(depth_m, np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+    return np.clip(np.round(d * units_per_m), 0, 65535).astype(np.uint16)
+
+
+def read_intrinsics(path: Path) -> PinholeCamera:
+    """Open3D ``PinholeCameraIntrinsic`` JSON to a camera."""
+    if not path.is_file():
+        raise RecordingError(
+            f"{path} is missing: the recording needs the colour camera's intrinsics as Open3D "
+            'PinholeCameraIntrinsic JSON, e.g. {"width": 640, "height": 480, "intrinsic_matrix": '
+            "[fx, 0, 0, 0, fy, 0, cx, cy, 1]}"
+        )
+    try:
+        return PinholeCamera.from_json_dict(json.loads(path.read_text()))
+    except (json.JSONDecodeError, ValueError, TypeError) as exc:
+        raise RecordingError(f"{path}: not valid intrinsics: {exc}") from exc
+
+
+def write_intrinsics(path: Path, camera: PinholeCamera) -> None:
+    """Camera to Open3D ``PinholeCameraIntrinsic`` JSON."""
+    path.write_text(json.dumps(camera.to_json_dict(), indent=2))
+
+
+# --------------------------------------------------------------------------------------------
+# Readers
+
+
+class Recording:
+    """A lazily read RGBD recording; index it or iterate it for :class:`Frame` objects."""
+
+    path: Path
+    camera: PinholeCamera
+    kind: str
+
+    def __len__(self) -> int:
+        raise NotImplementedError
+
+    def __getitem__(self, i: int) -> Frame:
+        raise NotImplementedError
+
+    def __iter__(self) -> Iterator[Frame]:
+        for i in range(len(self)):
+            yield self[i]
+
+    def _check_index(self, i: int) -> int:
+        n = len(self)
+        if not -n <= i < n:
+            raise IndexError(f"frame {i} out of range: {self.path} has {n} frames")
+        return i % n
+
+    def _check_frame(self, color: np.ndarray, depth: np.ndarray, cpath: Path, dpath: Path) -> None:
+        if color.shape[:2] != depth.shape:
+            raise RecordingError(
+                f"colour {cpath} is {color.shape[1]}x{color.shape[0]} but depth {dpath} is "
+                f"{depth.shape[1]}x{depth.shape[0]}: depth must be registered to colour at the "
+                "same size"
+            )
+        if color.shape[:2] != self.camera.shape:
+            raise RecordingError(
+                f"{cpath} is {color.shape[1]}x{color.shape[0]} but the intrinsics say "
+                f"{self.camera.width}x{self.camera.height}"
+            )
+
+
+class FolderRecording(Recording):
+    """The project's folder format (module docstring)."""
+
+    kind = "folder"
+
+    def __init__(self, path: str | Path, cfg: RecordingConfig | None = None):
+        self.path = Path(path)
+        self.cfg = cfg or RecordingConfig()
+        cdir, ddir = self.path / "color", self.path / "depth"
+        for d in (cdir, ddir):
+            if not d.is_dir():
+                raise RecordingError(
+                    f"{d} is missing: a recording folder holds color/ and depth/ "
+                    "with one image per frame (000000.png, ...)"
+                )
+        colors = {p.stem: p for p in sorted(cdir.iterdir()) if p.suffix.lower() in _COLOR_EXT}
+        depths = {p.stem: p for p in sorted(ddir.iterdir()) if p.suffix.lower() == ".png"}
+        if not colors:
+            raise RecordingError(f"{cdir} holds no .png or .jpg images")
+        if not depths:
+            raise RecordingError(f"{ddir} holds no .png depth images")
+        only_c, only_d = sorted(set(colors) - set(depths)), sorted(set(depths) - set(colors))
+        if only_c or only_d:
+            raise RecordingError(
+                f"{self.path}: colour and depth frames do not pair up by name: colour only "
+                f"{only_c[:5]}{'...' if len(only_c) > 5 else ''}, depth only {only_d[:5]}"
+                f"{'...' if len(only_d) > 5 else ''}"
+            )
+        self.stems = sorted(colors)
+        self._color, self._depth = colors, depths
+        self.camera = read_intrinsics(self.path / "intrinsics.json")
+        self.timestamps = self._read_timestamps()
+        self[0]  # check the first frame now, so bad input fails at open
+
+    def _read_timestamps(self) -> np.ndarray:
+        p = self.path / "timestamps.txt"
+        if not p.is_file():
+            return np.arange(len(self.stems), dtype=np.float64) / 30.0
+        try:
+            vals = [
+                float(ln.split()[0])
+                for ln in p.read_text().splitlines()
+                if ln.strip() and not ln.startswith("#")
+            ]
+        except ValueError as exc:
+            raise RecordingError(
+                f"{p}: every line must start with a time in seconds ({exc})"
+            ) from exc
+        if len(vals) != len(self.stems):
+            raise RecordingError(
+                f"{p} has {len(vals)} times but the recording has {len(self.stems)} frames"
+            )
+        return np.asarray(vals, np.float64)
+
+    def __len__(self) -> int:
+        return len(self.stems)
+
+    def __getitem__(self, i: int) -> Frame:
+        i = self._check_index(i)
+        s = self.stems[i]
+        color = read_color(self._color[s])
+        depth = read_depth(self._depth[s], self.cfg.depth_scale)
+        self._check_frame(color, depth, self._color[s], self._depth[s])
+        return Frame(i, float(self.timestamps[i]), color, depth, self.camera)
+
+
+def _read_tum_list(path: Path) -> list[tuple[float, str]]:
+    if not path.is_file():
+        raise RecordingError(f"{path} is missing: a TUM RGB-D sequence has rgb.txt and depth.txt")
+    out = []
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        parts = line.split()
+        try:
+            out.append((float(parts[0]), parts[1]))
+        except (ValueError, IndexError) as exc:
+            raise RecordingError(
+                f"{path}:{n}: expected 'timestamp filename', got {line!r}"
+            ) from exc
+    if not out:
+        raise RecordingError(f"{path} lists no frames")
+    return out
+
+
+def associate(t_a: np.ndarray, t_b: np.ndarray, max_dt: float) -> list[tuple[int, int]]:
+    """One-to-one pairs (i, j) of timestamps with |t_a[i] - t_b[j]| <= max_dt, closest first
+    (as TUM's associate.py), returned in order of i."""
+    t_a, t_b = np.asarray(t_a), np.asarray(t_b)
+    j_near = np.searchsorted(t_b, t_a)
+    cands = []
+    for i, j in enumerate(j_near):
+        for jj in (j - 1, j):
+            if 0 <= jj < len(t_b):
+                dt = abs(t_a[i] - t_b[jj])
+                if dt <= max_dt:
+                    cands.append((dt, i, int(jj)))
+    cands.sort()
+    used_a, used_b, pairs = set(), set(), []
+    for _, i, j in cands:
+        if i not in used_a and j not in used_b:
+            used_a.add(i)
+            used_b.add(j)
+            pairs.append((i, j))
+    return sorted(pairs)
+
+
+class TumRecording(Recording):
+    """A TUM RGB-D sequence folder."""
+
+    kind = "tum"
+
+    def __init__(self, path: str | Path, cfg: RecordingConfig | None = None):
+        self.path = Path(path)
+        self.cfg = cfg or RecordingConfig()
+        rgb = _read_tum_list(self.path / "rgb.txt")
+        dep = _read_tum_list(self.path / "depth.txt")
+        rgb.sort()
+        dep.sort()
+        pairs = associate(
+            np.array([t for t, _ in rgb]), np.array([t for t, _ in dep]), self.cfg.tum_max_dt_s
+        )
+        if not pairs:
+            raise RecordingError(
+                f"{self.path}: no colour and depth timestamps lie within "
+                f"{self.cfg.tum_max_dt_s} s of each other (colour "
+                f"{rgb[0][0]:.3f}..{rgb[-1][0]:.3f}, depth {dep[0][0]:.3f}..{dep[-1][0]:.3f}); "
+                "raise recording.tum_max_dt_s if the clocks are offset"
+            )
+        if len(pairs) < min(len(rgb), len(dep)):
+            log.warning(
+                "%s: %d of %d colour frames associate with a depth frame",
+                self.path,
+                len(pairs),
+                len(rgb),
+            )
+        self.pairs = [(rgb[i][0], self.path / rgb[i][1], self.path / dep[j][1]) for i, j in pairs]
+        intr = self.path / "intrinsics.json"
+        if intr.is_file():
+            self.camera = read_intrinsics(intr)
+        else:
+            self.camera = TUM_DEFAULT_CAMERA
+            log.warning(
+                "%s has no intrinsics.json: using TUM's default fx=fy=525, cx=319.5, "
+                "cy=239.5 (640x480)",
+                self.path,
+            )
+        self[0]
+
+    def __len__(self) -> int:
+        return len(self.pairs)
+
+    def __getitem__(self, i: int) -> Frame:
+        i = self._check_index(i)
+        t, cp, dp = self.pairs[i]
+        color = read_color(cp)
+        depth = read_depth(dp, self.cfg.tum_depth_scale)
+        self._check_frame(color, depth, cp, dp)
+        return Frame(i, float(t), color, depth, self.camera)
+
+
+class BagRecording(Recording):
+    """A RealSense ``.bag`` read with Open3D's ``t.io.RSBagReader``, aligned depth to colour.
+
+    Bags are read sequentially: iterate the recording; ``len`` is not known up front.
+    """
+
+    kind = "realsense-bag"
+
+    def __init__(self, path: str | Path, cfg: RecordingConfig | None = None):
+        import open3d as o3d
+
+        self.path = Path(path)
+        if not hasattr(o3d.t.io, "RSBagReader"):
+            raise RecordingError(f"{path}: this Open3D build has no RealSense bag reader")
+        self._o3d = o3d
+        reader = o3d.t.io.RSBagReader()
+        if not reader.open(str(self.path)):
+            raise RecordingError(f"{path}: Open3D could not open it as a RealSense bag")
+        meta = reader.metadata
+        intr = meta.intrinsics
+        K = np.asarray(intr.intrinsic_matrix)
+        self.camera = PinholeCamera(
+            float(K[0, 0]),
+            float(K[1, 1]),
+            float(K[0, 2]),
+            float(K[1, 2]),
+            int(intr.width),
+            int(intr.height),
+        )
+        self.depth_scale = float(meta.depth_scale)
+        reader.close()
+
+    def __len__(self) -> int:
+        raise TypeError(f"{self.path}: a bag is read sequentially; iterate it instead")
+
+    def __getitem__(self, i: int) -> Frame:
+        raise TypeError(f"{self.path}: a bag is read sequentially; iterate it instead")
+
+    def __iter__(self) -> Iterator[Frame]:
+        reader = self._o3d.t.io.RSBagReader()
+        reader.open(str(self.path))
+        i = 0
+        try:
+            while not reader.is_eof():
+                rgbd = reader.next_frame()
+                color = np.asarray(rgbd.color.cpu().numpy(), np.uint8)
+                depth = np.asarray(rgbd.depth.cpu().numpy())[..., 0].astype(np.float32)
+                if color.shape[0] == 0:
+                    break
+                yield Frame(i, i / 30.0, color, depth / np.float32(self.depth_scale), self.camera)
+                i += 1
+        finally:
+            reader.close()
+
+
+def open_recording(path: str | Path, cfg: RecordingConfig | None = None) -> Recording:
+    """Open a recording, recognising its format: ``.bag`` file, TUM folder, or project folder."""
+    p = Path(path)
+    if not p.exists():
+        raise RecordingError(f"{p} does not exist")
+    if p.is_file():
+        if p.suffix.lower() == ".bag":
+            return BagRecording(p, cfg)
+        raise RecordingError(
+            f"{p} is a file; a recording is a folder (color/, depth/, "
+            "intrinsics.json), a TUM RGB-D folder, or a RealSense .bag"
+        )
+    if (p / "rgb.txt").exists() or (p / "depth.txt").exists():
+        return TumRecording(p, cfg)
+    if not any(p.iterdir()):
+        raise RecordingError(f"{p} is an empty folder")
+    return FolderRecording(p, cfg)
+
+
+# --------------------------------------------------------------------------------------------
+# Writing and ground truth
+
+
+class RecordingWriter:
+    """Writes the project's folder format, one frame at a time, each file atomically."""
+
+    def __init__(self, path: str | Path, camera: PinholeCamera, depth_scale: float = 1000.0):
+        self.path = Path(path)
+        self.depth_scale = depth_scale
+        (self.path / "color").mkdir(parents=True, exist_ok=True)
+        (self.path / "depth").mkdir(parents=True, exist_ok=True)
+        write_intrinsics(self.path / "intrinsics.json", camera)
+
+    def frame_exists(self, index: int) -> bool:
+        return (self.path / "color" / f"{index:06d}.png").is_file() and (
+            self.path / "depth" / f"{index:06d}.png"
+        ).is_file()
+
+    def write(self, index: int, color_rgb: np.ndarray, depth_m: np.ndarray) -> None:
+        write_png_atomic(
+            self.path / "depth" / f"{index:06d}.png", depth_to_png(depth_m, self.depth_scale)
+        )
+        write_png_atomic(
+            self.path / "color" / f"{index:06d}.png", cv2.cvtColor(color_rgb, cv2.COLOR_RGB2BGR)
+        )
+
+    def write_timestamps(self, times_s: np.ndarray) -> None:
+        (self.path / "timestamps.txt").write_text("".join(f"{t:.6f}\n" for t in times_s))
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """Ground truth of a synthetic recording.
+
+    Attributes:
+        folder: the recording's ``gt/`` folder.
+        meta: contents of ``meta.json`` (seed, model, config, ...).
+        expression_names: names of the weights in ``e``.
+        identity: (N_id,) float32 identity weights of the subject.
+        R: (N, 3, 3); T: (N, 3) metres; e: (N, N_e) head pose and expression per frame.
+        landmarks_2d: (N, 68, 2) pixels; landmark_visible: (N, 68) bool;
+        landmark_vertex: (N, 68) int64 model vertices of the landmarks.
+    """
+
+    folder: Path
+    meta: dict
+    expression_names: tuple[str, ...]
+    identity: np.ndarray
+    R: np.ndarray
+    T: np.ndarray
+    e: np.ndarray
+    landmarks_2d: np.ndarray
+    landmark_visible: np.ndarray
+    landmark_vertex: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.R)
+
+    def depth_true(self, i: int) -> np.ndarray:
+        """(H, W) float32 noiseless depth of frame i, metres."""
+        return read_depth(self.folder / "depth" / f"{i:06d}.png", GT_DEPTH_SCALE)
+
+    def mask(self, i: int) -> np.ndarray:
+        """(H, W) uint8 label image of frame i (1 face, 2 head, 0 background)."""
+        p = self.folder / "mask" / f"{i:06d}.png"
+        m = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        if m is None:
+            raise RecordingError(f"{p}: cannot be read")
+        return m
+
+
+def read_gt_lines(path: Path) -> dict[int, dict]:
+    """Frame records of ``frames.jsonl`` by index; a torn last line (interrupted write) is
+    ignored."""
+    out: dict[int, dict] = {}
+    if not path.is_file():
+        return out
+    for line in path.read_text().splitlines():
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        out[int(rec["index"])] = rec
+    return out
+
+
+def load_ground_truth(recording_path: str | Path) -> GroundTruth | None:
+    """The ground truth under ``RECORDING/gt``, or None when there is none."""
+    gt = Path(recording_path) / "gt"
+    if not (gt / "meta.json").is_file():
+        return None
+    meta = json.loads((gt / "meta.json").read_text())
+    recs = read_gt_lines(gt / "frames.jsonl")
+    n = int(meta["frames"])
+    missing = [i for i in range(n) if i not in recs]
+    if missing:
+        raise RecordingError(
+            f"{gt / 'frames.jsonl'} lacks frames {missing[:5]}...: the "
+            "recording was not finished; run the same synth command again"
+        )
+    rows = [recs[i] for i in range(n)]
+    return GroundTruth(
+        folder=gt,
+        meta=meta,
+        expression_names=tuple(meta["expression_names"]),
+        identity=np.asarray(meta["identity"], np.float32),
+        R=np.asarray([r["R"] for r in rows], np.float64),
+        T=np.asarray([r["T"] for r in rows], np.float64),
+        e=np.asarray([r["e"] for r in rows], np.float32),
+        landmarks_2d=np.asarray([r["landmarks_2d"] for r in rows], np.float64),
+        landmark_visible=np.asarray([r["visible"] for r in rows], bool),
+        landmark_vertex=np.asarray([r["vertex"] for r in rows], np.int64),
+    )

@@ -1,0 +1,135 @@
+"""Configuration dataclasses, one per stage.
+
+Defaults live here and only here. YAML presets in ``configs/`` and command-line overrides are
+applied on top by :mod:`pipeline.config`; unknown keys there are an error. Every field documents
+its unit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Which face model to load and how."""
+
+    ict_dir: str = ""
+    """ICT-FaceKit location: a ``git clone`` folder, GitHub's "Download ZIP" archive, or the
+    ``FaceXModel`` folder itself. Empty: use the environment variable ``FACERECON_ICT_DIR``."""
+    n_identity: int = 50
+    """Identity PCA modes kept in the tracked model (the paper keeps 50)."""
+    allow_procedural: bool = True
+    """Fall back to the small procedural face model when no ICT-FaceKit is configured (the logs
+    and outputs say so). False: a missing model is an error."""
+    cache_dir: str = ""
+    """Where the parsed model is cached as ``.npz``. Empty: ``FACERECON_CACHE_DIR``, else
+    ``$XDG_CACHE_HOME/facerecon``, else ``~/.cache/facerecon``."""
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """Pinhole camera of the synthetic recordings (the paper's Kinect-class set-up)."""
+
+    width: int = 640
+    """Image width, pixels."""
+    height: int = 480
+    """Image height, pixels."""
+    focal_px: float = 525.0
+    """Focal length fx = fy, pixels."""
+
+
+@dataclass(frozen=True)
+class DepthNoiseConfig:
+    """Kinect v1 class depth noise (DESIGN.md "Synthetic benchmark")."""
+
+    enabled: bool = True
+    """False: write the noiseless rendered depth (for tests of later stages)."""
+    baseline_m: float = 0.075
+    """Projector-camera baseline of the structured-light sensor, metres."""
+    disparity_step_px: float = 0.125
+    """Disparity quantisation step, pixels (Kinect v1: 1/8 px)."""
+    sigma_z0_m: float = 0.0012
+    """Axial noise sigma_z(z) = sigma_z0 + sigma_z2 (z - z_offset)^2: constant term, metres."""
+    sigma_z2_per_m: float = 0.0019
+    """Axial noise quadratic coefficient, metres per square metre."""
+    z_offset_m: float = 0.4
+    """Axial noise model offset, metres (Nguyen et al. 2012)."""
+    lateral_sigma_px: float = 0.5
+    """Lateral jitter: standard deviation of the per-pixel sampling offset, pixels."""
+    edge_jump_m: float = 0.03
+    """A pixel next to a depth jump larger than this is an edge pixel, metres."""
+    edge_dropout: float = 0.7
+    """Probability that an edge pixel has no depth."""
+    grazing_deg: float = 72.0
+    """Surfaces seen more obliquely than this (angle between normal and view ray) lose depth,
+    degrees; the drop-out probability ramps up over the last 10 degrees."""
+    hole_fraction: float = 0.02
+    """Fraction of the image covered by random round holes."""
+    hole_radius_px: float = 3.0
+    """Mean radius of a random hole, pixels."""
+    min_depth_m: float = 0.4
+    """Nearest measurable depth, metres."""
+    max_depth_m: float = 4.5
+    """Farthest measurable depth, metres."""
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """Synthetic RGBD recordings with ground truth (DESIGN.md "Synthetic benchmark")."""
+
+    frames: int = 100
+    """Number of frames."""
+    fps: float = 30.0
+    """Frame rate of the timestamps, frames per second."""
+    distance_m: float = 2.0
+    """Mean distance of the head centre from the camera, metres."""
+    seed: int = 0
+    """Random seed: the same seed gives the same recording."""
+    n_identity: int = 100
+    """Identity modes the subjects are drawn from (all 100 ICT modes; the tracker uses fewer)."""
+    identity_sigma: float = 1.0
+    """Standard deviation of the subject's identity weights (ICT modes are N(0, 1))."""
+    max_yaw_deg: float = 45.0
+    """Largest head yaw, degrees."""
+    max_pitch_deg: float = 25.0
+    """Largest head pitch, degrees."""
+    max_roll_deg: float = 20.0
+    """Largest head roll, degrees."""
+    lateral_motion_m: float = 0.08
+    """Largest sideways / vertical head excursion from the optical axis, metres."""
+    depth_motion_m: float = 0.10
+    """Largest excursion along the optical axis around distance_m, metres."""
+    motion_period_s: float = 4.0
+    """Typical period of the head and expression motion, seconds."""
+    expressions_active: int = 6
+    """Expression shapes that move in a recording (drawn per recording)."""
+    background_distance_m: float = 1.0
+    """Distance of the background wall behind the head centre, metres."""
+    color_noise_sigma: float = 3.0
+    """Colour sensor noise standard deviation, 8-bit levels."""
+    ambient: float = 0.35
+    """Ambient light fraction of the Lambertian shading."""
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    noise: DepthNoiseConfig = field(default_factory=DepthNoiseConfig)
+
+
+@dataclass(frozen=True)
+class RecordingConfig:
+    """How recordings are read."""
+
+    tum_max_dt_s: float = 0.02
+    """TUM RGB-D: largest colour-depth timestamp difference that still associates, seconds."""
+    tum_depth_scale: float = 5000.0
+    """TUM RGB-D depth PNG units per metre."""
+    depth_scale: float = 1000.0
+    """Project folder format: depth PNG units per metre (millimetres)."""
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole resolved configuration."""
+
+    model: ModelConfig = field(default_factory=ModelConfig)
+    synth: SynthConfig = field(default_factory=SynthConfig)
+    recording: RecordingConfig = field(default_factory=RecordingConfig)

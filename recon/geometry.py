@@ -1,0 +1,73 @@
+"""Small rigid-geometry helpers shared by the algorithms.
+
+Convention: rotations are 3x3 matrices acting on column vectors, ``x' = R x``. Head pose maps
+model coordinates to the colour camera frame, ``S = R V + T`` (paper eq. 4). The model frame is
+ICT-FaceKit's: x towards the subject's left, y up, z out of the face; the camera frame is OpenCV's:
+x right, y down, z forward. A frontal head therefore has ``R = diag(1, -1, -1)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+FRONTAL_R = np.diag([1.0, -1.0, -1.0])
+"""Rotation of a head that looks straight into the camera (model y up -> camera y down)."""
+
+
+def rot_x(a: float) -> np.ndarray:
+    """Rotation by ``a`` radians about x."""
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def rot_y(a: float) -> np.ndarray:
+    """Rotation by ``a`` radians about y."""
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def rot_z(a: float) -> np.ndarray:
+    """Rotation by ``a`` radians about z."""
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def head_rotation(yaw: float, pitch: float, roll: float) -> np.ndarray:
+    """Camera-from-model rotation of a head turned by yaw, pitch, roll (radians) from frontal.
+
+    Convention: in the model frame, roll about z first (positive: the subject's left side goes
+    up), then pitch about x (positive: the face looks down), then yaw about the vertical y axis
+    (positive: the nose turns towards the subject's left); then the frontal flip ``FRONTAL_R``.
+    """
+    return FRONTAL_R @ rot_y(yaw) @ rot_x(pitch) @ rot_z(roll)
+
+
+def so3_exp(w: np.ndarray) -> np.ndarray:
+    """Rodrigues: rotation matrix of the rotation vector ``w`` (3,), radians."""
+    w = np.asarray(w, dtype=np.float64)
+    th = float(np.linalg.norm(w))
+    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    if th < 1e-12:
+        return np.eye(3) + K
+    return np.eye(3) + np.sin(th) / th * K + (1.0 - np.cos(th)) / th**2 * (K @ K)
+
+
+def rotation_angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> float:
+    """Angle of the relative rotation ``R_a^T R_b``, degrees, in [0, 180]."""
+    c = (np.trace(np.asarray(R_a).T @ np.asarray(R_b)) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def vertex_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals (N, 3) of a triangle mesh; unused vertices get 0.
+
+    Convention: triangles are counter-clockwise seen from outside, so normals point outwards.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    t = np.asarray(triangles)
+    fn = np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])  # (F, 3), |fn| = 2 area
+    n = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(n, t[:, k], fn)
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.divide(n, length, out=np.zeros_like(n), where=length > 0)

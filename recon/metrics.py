@@ -1,0 +1,154 @@
+"""Evaluation metrics (paper sec. 6): landmark RMSE, lost frames, pose error, depth MAE and
+point-to-surface distances.
+
+Convention: landmarks in pixels (pixel-centre convention of :mod:`recon.camera`), depth in
+metres in, millimetres out where the name says ``_mm``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from recon.geometry import rotation_angle_deg
+
+LOST_RMSE_PX = 10.0
+"""A frame is lost when the tracker gives no landmarks or their RMSE exceeds this (Table 3)."""
+
+
+def landmark_rmse(
+    pred_px: np.ndarray, true_px: np.ndarray, visible: np.ndarray | None = None
+) -> float:
+    """Root-mean-square landmark distance, pixels (Table 1).
+
+    Args:
+        pred_px, true_px: (L, 2) landmark pixels.
+        visible: optional (L,) bool; only these landmarks count.
+    """
+    p = np.asarray(pred_px, np.float64)
+    t = np.asarray(true_px, np.float64)
+    if p.shape != t.shape or p.ndim != 2 or p.shape[1] != 2:
+        raise ValueError(f"landmarks must both be (L, 2), got {p.shape} and {t.shape}")
+    d2 = np.sum((p - t) ** 2, axis=1)
+    if visible is not None:
+        d2 = d2[np.asarray(visible, bool)]
+    if d2.size == 0:
+        return float("nan")
+    return float(np.sqrt(d2.mean()))
+
+
+def is_lost(
+    pred_px: np.ndarray | None,
+    true_px: np.ndarray,
+    visible: np.ndarray | None = None,
+    threshold_px: float = LOST_RMSE_PX,
+) -> bool:
+    """The lost-frame rule: no output, or landmark RMSE above ``threshold_px``."""
+    if pred_px is None:
+        return True
+    r = landmark_rmse(pred_px, true_px, visible)
+    return not np.isfinite(r) or r > threshold_px
+
+
+def lost_percent(rmse_per_frame: np.ndarray, threshold_px: float = LOST_RMSE_PX) -> float:
+    """Percentage of frames lost; a NaN RMSE stands for a frame with no output."""
+    r = np.asarray(rmse_per_frame, np.float64)
+    if r.size == 0:
+        return float("nan")
+    return float(100.0 * np.mean(~np.isfinite(r) | (r > threshold_px)))
+
+
+def rotation_error_deg(R_pred: np.ndarray, R_true: np.ndarray) -> float:
+    """Geodesic angle between two rotations, degrees."""
+    return rotation_angle_deg(R_pred, R_true)
+
+
+def translation_error_mm(T_pred: np.ndarray, T_true: np.ndarray) -> float:
+    """Euclidean distance between two translations given in metres, millimetres."""
+    return float(1000.0 * np.linalg.norm(np.asarray(T_pred) - np.asarray(T_true)))
+
+
+def depth_mae_mm(depth_m: np.ndarray, true_m: np.ndarray, mask: np.ndarray | None = None) -> float:
+    """Mean absolute depth error, millimetres, over pixels where both are valid (Table 4).
+
+    Args:
+        depth_m: (H, W) estimated depth, metres; 0 or non-finite = none.
+        true_m: (H, W) true depth, metres.
+        mask: optional (H, W) bool region (e.g. the face pixels).
+    """
+    d = np.asarray(depth_m, np.float64)
+    t = np.asarray(true_m, np.float64)
+    if d.shape != t.shape:
+        raise ValueError(f"depth maps differ in size: {d.shape} vs {t.shape}")
+    ok = np.isfinite(d) & (d > 0) & np.isfinite(t) & (t > 0)
+    if mask is not None:
+        ok &= np.asarray(mask, bool)
+    if not np.any(ok):
+        return float("nan")
+    return float(1000.0 * np.mean(np.abs(d[ok] - t[ok])))
+
+
+@dataclass(frozen=True)
+class SurfaceDistance:
+    """Distances from sample points to a reference surface, millimetres.
+
+    Attributes:
+        mean_mm, median_mm, p95_mm: statistics of the distances.
+        complete_pct: percentage of reference points within ``complete_mm`` of the other
+            surface (only when the reverse distances were computed; else NaN).
+        n: number of points measured.
+    """
+
+    mean_mm: float
+    median_mm: float
+    p95_mm: float
+    complete_pct: float
+    n: int
+
+
+def point_to_surface_m(
+    points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray
+) -> np.ndarray:
+    """Unsigned distance from each point (N, 3) to a triangle mesh, metres (Open3D ray scene)."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.core.Tensor(np.ascontiguousarray(vertices, np.float32)),
+        o3d.core.Tensor(np.ascontiguousarray(triangles, np.uint32)),
+    )
+    q = o3d.core.Tensor(np.ascontiguousarray(points, np.float32))
+    return scene.compute_distance(q).numpy().astype(np.float64)
+
+
+def surface_distance(
+    pred_vertices: np.ndarray,
+    pred_triangles: np.ndarray,
+    true_vertices: np.ndarray,
+    true_triangles: np.ndarray,
+    true_sample_idx: np.ndarray | None = None,
+    complete_mm: float = 2.0,
+) -> SurfaceDistance:
+    """Accuracy of a reconstructed mesh against a ground-truth mesh.
+
+    Accuracy: distances from the predicted vertices to the true surface. Completeness: the
+    share of true vertices (or ``true_sample_idx`` of them, e.g. the face area) that lie within
+    ``complete_mm`` of the predicted surface. Predicted vertices far outside the true region
+    count too, so crop the prediction to the region of interest first.
+    """
+    pv = np.asarray(pred_vertices)
+    if len(pv) == 0 or len(pred_triangles) == 0:
+        return SurfaceDistance(float("nan"), float("nan"), float("nan"), 0.0, 0)
+    d = point_to_surface_m(pv, true_vertices, true_triangles) * 1000.0
+    tv = np.asarray(true_vertices)
+    if true_sample_idx is not None:
+        tv = tv[np.asarray(true_sample_idx)]
+    back = point_to_surface_m(tv, pv, pred_triangles) * 1000.0
+    return SurfaceDistance(
+        mean_mm=float(d.mean()),
+        median_mm=float(np.median(d)),
+        p95_mm=float(np.percentile(d, 95)),
+        complete_pct=float(100.0 * np.mean(back <= complete_mm)),
+        n=int(d.size),
+    )

@@ -1,0 +1,495 @@
+"""Synthetic Kinect-class RGBD recordings of a face with ground truth (paper sec. 6.1.1, 6.2.1).
+
+BU-4DFE is not available, so the benchmark renders face-model subjects (DESIGN.md "Synthetic
+benchmark"):
+
+- subject: identity weights drawn for every identity mode of the model given (all 100 for
+  ICT-FaceKit), N(0, identity_sigma); per-subject albedo for skin, lips, brows, sclera, iris,
+  teeth and mouth, with low-frequency skin variation;
+- motion: smooth yaw / pitch / roll up to the configured bounds, lateral and depth motion, and
+  smooth expression trajectories over a few ARKit shapes, with blinks;
+- camera: pinhole, 640x480 at f = 525 px by default, depth registered to colour;
+- depth: the mesh ray-cast along jittered pixel rays (lateral noise), Kinect v1 axial noise
+  sigma_z(z) = 1.2 mm + 1.9 mm (z - 0.4 m)^2 / m^2 (Nguyen et al. 2012) including the disparity
+  quantisation (baseline 7.5 cm, 1/8 px): Gaussian noise of variance sigma_z^2 - q^2/12 is added
+  before quantising to the disparity step q(z), so the total residual has std sigma_z; drop-outs at
+  depth edges and grazing angles, random round holes, and the sensor's depth range;
+- colour: Lambertian shading with a random light direction and ambient term, a background wall
+  with procedural clutter, slight optical blur and sensor noise.
+
+Everything is deterministic by seed: the subject, scene and trajectory come from the seed alone,
+and frame i draws its noise from ``(seed, i)``, so frames can be made in any order.
+
+Convention: as :mod:`recon.geometry` (``S = R V + T``, OpenCV camera frame, metres).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from recon import face_model as fm
+from recon.camera import PinholeCamera
+from recon.config import DepthNoiseConfig, SynthConfig
+from recon.geometry import head_rotation, vertex_normals
+from recon.render import render_mesh
+
+# Shapes a recording animates, in order of preference; the ones a model has are used.
+EXPRESSION_POOL = (
+    "jawOpen",
+    "mouthSmile_L",
+    "mouthSmile_R",
+    "browInnerUp_L",
+    "browInnerUp_R",
+    "browOuterUp_L",
+    "browOuterUp_R",
+    "mouthPucker",
+    "mouthFunnel",
+    "cheekPuff_L",
+    "cheekPuff_R",
+    "browDown_L",
+    "browDown_R",
+    "mouthFrown_L",
+    "mouthFrown_R",
+    "eyeSquint_L",
+    "eyeSquint_R",
+    "mouthStretch_L",
+    "mouthStretch_R",
+    "jawLeft",
+    "jawRight",
+    "mouthLeft",
+    "mouthRight",
+    "noseSneer_L",
+    "noseSneer_R",
+    "eyeWide_L",
+    "eyeWide_R",
+)
+BLINKS = ("eyeBlink_L", "eyeBlink_R")
+
+# Mask values of the ground-truth label images.
+MASK_BACKGROUND, MASK_FACE, MASK_HEAD = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class Subject:
+    """A synthetic person.
+
+    Attributes:
+        w_id: (N_id,) float32 identity weights (eq. 2).
+        albedo: (N_v, 3) float32 per-vertex albedo in [0, 1], RGB.
+    """
+
+    w_id: np.ndarray
+    albedo: np.ndarray
+
+
+@dataclass(frozen=True)
+class Scene:
+    """What stays fixed over a recording.
+
+    Attributes:
+        camera: the colour (and registered depth) camera.
+        subject: the person.
+        light_dir_cam: (3,) unit vector the light travels along, camera frame.
+        light_gain: diffuse light intensity factor.
+        background_rgb: (H, W, 3) float32 background clutter image in [0, 1].
+        background_depth_m: (H, W) float32 z-depth of the background wall, metres.
+        background_cos: (H, W) float32 |cos| of the wall's incidence angle per pixel.
+        rays_unit: (H, W, 3) float32 unit view rays of the camera's pixels.
+    """
+
+    camera: PinholeCamera
+    subject: Subject
+    light_dir_cam: np.ndarray
+    light_gain: float
+    background_rgb: np.ndarray
+    background_depth_m: np.ndarray
+    background_cos: np.ndarray
+    rays_unit: np.ndarray
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Ground-truth motion of a recording.
+
+    Attributes:
+        timestamps_s: (N,) float64 seconds.
+        R: (N, 3, 3) head rotations (camera from model).
+        T: (N, 3) head translations, metres, camera frame.
+        e: (N, N_e) float32 expression weights in [0, 1].
+        ypr_deg: (N, 3) yaw, pitch, roll from frontal, degrees (see ``head_rotation``).
+    """
+
+    timestamps_s: np.ndarray
+    R: np.ndarray
+    T: np.ndarray
+    e: np.ndarray
+    ypr_deg: np.ndarray
+
+
+@dataclass(frozen=True)
+class SynthFrame:
+    """One rendered frame with its ground truth.
+
+    Attributes:
+        index: frame number.
+        timestamp_s: seconds from the start.
+        color: (H, W, 3) uint8 RGB.
+        depth_m: (H, W) float32 sensor depth with noise, metres; 0 = no measurement.
+        depth_true_m: (H, W) float32 noiseless depth (head and wall) at the pixel centres.
+        mask: (H, W) uint8: MASK_FACE on face-area pixels, MASK_HEAD on the rest of the model,
+            MASK_BACKGROUND elsewhere.
+        R, T, e: ground-truth pose and expression.
+        landmarks_2d: (68, 2) float64 true landmark pixels (jaw on the silhouette).
+        landmark_visible: (68,) bool, landmark not occluded and inside the image.
+        landmark_vertex: (68,) int64 model vertices the landmarks are.
+    """
+
+    index: int
+    timestamp_s: float
+    color: np.ndarray
+    depth_m: np.ndarray
+    depth_true_m: np.ndarray
+    mask: np.ndarray
+    R: np.ndarray
+    T: np.ndarray
+    e: np.ndarray
+    landmarks_2d: np.ndarray
+    landmark_visible: np.ndarray
+    landmark_vertex: np.ndarray
+
+
+def sigma_z(z_m: np.ndarray, cfg: DepthNoiseConfig) -> np.ndarray:
+    """Kinect v1 axial noise standard deviation at z-depth ``z_m``, metres (Nguyen et al.)."""
+    return cfg.sigma_z0_m + cfg.sigma_z2_per_m * (np.asarray(z_m) - cfg.z_offset_m) ** 2
+
+
+def disparity_step_m(z_m: np.ndarray, focal_px: float, cfg: DepthNoiseConfig) -> np.ndarray:
+    """Depth step of one disparity quantum at ``z_m``: q = z^2 step / (f b), metres."""
+    return np.asarray(z_m) ** 2 * cfg.disparity_step_px / (focal_px * cfg.baseline_m)
+
+
+def kinect_depth_noise(
+    depth_m: np.ndarray,
+    cos_incidence: np.ndarray | None,
+    focal_px: float,
+    cfg: DepthNoiseConfig,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """Apply Kinect v1 axial noise, disparity quantisation and drop-outs to a depth map.
+
+    Lateral jitter is not applied here: it is modelled by rendering along jittered rays.
+
+    Args:
+        depth_m: (H, W) noiseless z-depth, metres, 0 = nothing there.
+        cos_incidence: (H, W) |cos| of the angle between surface normal and view ray, or None
+            for no grazing-angle drop-outs.
+        focal_px: focal length of the (registered) depth camera, pixels.
+        cfg: noise settings.
+        rng: random generator.
+
+    Returns:
+        (H, W) float32 noisy depth, 0 where the sensor gives none.
+    """
+    z = np.asarray(depth_m, dtype=np.float64)
+    valid = z > 0
+    s_total = sigma_z(z, cfg)
+    q = disparity_step_m(z, focal_px, cfg)
+    s_pre = np.sqrt(np.maximum(s_total**2 - q**2 / 12.0, 0.0))
+    zn = z + rng.standard_normal(z.shape) * s_pre
+    fb = focal_px * cfg.baseline_m
+    with np.errstate(divide="ignore", invalid="ignore"):
+        disp = np.where(valid & (zn > 0), fb / zn, 0.0)
+        disp_q = np.round(disp / cfg.disparity_step_px) * cfg.disparity_step_px
+        out = np.where(disp_q > 0, fb / disp_q, 0.0)
+
+    drop = ~valid
+    # Edges: any neighbour more than edge_jump away in depth.
+    zk = np.where(valid, z, 0.0).astype(np.float32)
+    kernel = np.ones((3, 3), np.uint8)
+    far = np.where(valid, zk, 1e3).astype(np.float32)
+    jump = (cv2.dilate(zk, kernel) - cv2.erode(far, kernel)) > cfg.edge_jump_m
+    drop |= jump & (rng.random(z.shape) < cfg.edge_dropout)
+    if cos_incidence is not None:
+        ang = np.degrees(np.arccos(np.clip(cos_incidence, 0.0, 1.0)))
+        p_graze = np.clip((ang - (cfg.grazing_deg - 10.0)) / 10.0, 0.0, 1.0)
+        drop |= rng.random(z.shape) < p_graze
+    if cfg.hole_fraction > 0:
+        H, W = z.shape
+        holes = np.zeros((H, W), np.uint8)
+        r_mean = max(cfg.hole_radius_px, 0.5)
+        n = rng.poisson(cfg.hole_fraction * H * W / (np.pi * r_mean**2))
+        radii = r_mean * rng.uniform(0.5, 1.4, n)  # mean area close to pi r_mean^2
+        for cx, cy, r in zip(rng.uniform(0, W, n), rng.uniform(0, H, n), radii, strict=True):
+            cv2.circle(holes, (int(cx), int(cy)), round(r), 1, -1)
+        drop |= holes.astype(bool)
+    drop |= (out < cfg.min_depth_m) | (out > cfg.max_depth_m)
+    return np.where(drop, 0.0, out).astype(np.float32)
+
+
+# --------------------------------------------------------------------------------------------
+# Scene and motion
+
+
+def _smooth_signal(rng: np.random.Generator, t: np.ndarray, period_s: float) -> np.ndarray:
+    """A smooth signal in [-1, 1]: three sinusoids of random frequency and phase, normalised."""
+    f = rng.uniform(0.5, 1.6, 3) / period_s
+    a = rng.uniform(0.4, 1.0, 3)
+    ph = rng.uniform(0, 2 * np.pi, 3)
+    s = (a[:, None] * np.sin(2 * np.pi * f[:, None] * t[None] + ph[:, None])).sum(0)
+    return s / a.sum()
+
+
+def make_subject(model: fm.FaceModel, rng: np.random.Generator, cfg: SynthConfig) -> Subject:
+    """Draw identity weights and an albedo for a person."""
+    w_id = (rng.standard_normal(model.n_id) * cfg.identity_sigma).astype(np.float32)
+    skin_tones = np.array(
+        [
+            [0.93, 0.76, 0.64],
+            [0.85, 0.64, 0.50],
+            [0.72, 0.52, 0.38],
+            [0.55, 0.38, 0.26],
+            [0.38, 0.26, 0.18],
+        ]
+    )
+    t = rng.uniform(0, len(skin_tones) - 1)
+    k = int(t)
+    skin = skin_tones[k] * (1 - (t - k)) + skin_tones[min(k + 1, len(skin_tones) - 1)] * (t - k)
+    hair = rng.choice(
+        np.array([[0.10, 0.07, 0.05], [0.25, 0.16, 0.09], [0.45, 0.33, 0.20], [0.20, 0.20, 0.20]])
+    )
+    iris = rng.choice(np.array([[0.25, 0.15, 0.08], [0.20, 0.35, 0.55], [0.25, 0.40, 0.25]]))
+    palette = np.array(
+        [
+            skin,  # SKIN
+            skin * np.array([0.85, 0.55, 0.55]) + [0.08, 0, 0],  # LIPS
+            hair,  # BROWS
+            [0.88, 0.86, 0.84],  # SCLERA
+            iris,  # IRIS
+            [0.86, 0.84, 0.76],  # TEETH
+            [0.35, 0.12, 0.12],  # MOUTH
+        ]
+    )
+    albedo = palette[model.labels].copy()
+    # Low-frequency skin variation: a few soft blobs over the neutral head, so that pixel
+    # differences carry texture as on real skin.
+    V = model.basis.neutral
+    skin_mask = model.labels == fm.SKIN
+    var = np.zeros(len(V))
+    for c in V[rng.choice(np.flatnonzero(skin_mask), 12)]:
+        var += rng.uniform(-1, 1) * np.exp(-np.sum((V - c) ** 2, 1) / (2 * 0.02**2))
+    albedo[skin_mask] *= (1.0 + 0.08 * np.clip(var[skin_mask], -1.5, 1.5))[:, None]
+    return Subject(w_id, np.clip(albedo, 0.0, 1.0).astype(np.float32))
+
+
+def _background(rng: np.random.Generator, H: int, W: int) -> np.ndarray:
+    """Procedural clutter: smooth colour noise, rectangles, discs and stripes; (H, W, 3) float32."""
+    low = rng.uniform(0.2, 0.8, (6, 8, 3)).astype(np.float32)
+    img = cv2.resize(low, (W, H), interpolation=cv2.INTER_CUBIC)
+    for _ in range(rng.integers(8, 16)):
+        col = tuple(float(x) for x in rng.uniform(0.05, 0.95, 3))
+        x0, y0 = int(rng.uniform(0, W)), int(rng.uniform(0, H))
+        if rng.random() < 0.5:
+            cv2.rectangle(
+                img,
+                (x0, y0),
+                (x0 + int(rng.uniform(10, 160)), y0 + int(rng.uniform(10, 160))),
+                col,
+                -1,
+            )
+        else:
+            cv2.circle(img, (x0, y0), int(rng.uniform(5, 60)), col, -1)
+    for _ in range(rng.integers(2, 5)):
+        x = int(rng.uniform(0, W))
+        cv2.line(
+            img,
+            (x, 0),
+            (x + int(rng.uniform(-80, 80)), H - 1),
+            tuple(float(v) for v in rng.uniform(0, 1, 3)),
+            int(rng.integers(1, 5)),
+        )
+    return np.clip(img, 0.0, 1.0)
+
+
+def make_scene(model: fm.FaceModel, cfg: SynthConfig) -> Scene:
+    """The fixed part of a recording, from the seed."""
+    rng = np.random.default_rng([cfg.seed, 1])
+    cam = PinholeCamera.from_fov(cfg.camera.width, cfg.camera.height, cfg.camera.focal_px)
+    subject = make_subject(model, rng, cfg)
+    # Light from the camera's side of the head, up to ~60 degrees off the optical axis.
+    d = np.array([rng.uniform(-0.8, 0.8), rng.uniform(-0.8, 0.5), 1.0])
+    light = d / np.linalg.norm(d)
+    bg = _background(rng, cam.height, cam.width)
+    # A wall behind the head, slightly tilted: n . X = dist with n near the optical axis.
+    n = np.array([rng.uniform(-0.15, 0.15), rng.uniform(-0.15, 0.15), 1.0])
+    n /= np.linalg.norm(n)
+    dist = cfg.distance_m + cfg.background_distance_m
+    rays = cam.pixel_rays()
+    wall = (dist / (rays @ n)).astype(np.float32)
+    unit = rays / np.linalg.norm(rays, axis=-1, keepdims=True)
+    cos_wall = np.abs(unit @ n).astype(np.float32)
+    return Scene(cam, subject, light, float(rng.uniform(0.8, 1.15)), bg, wall, cos_wall, unit)
+
+
+def make_trajectory(model: fm.FaceModel, cfg: SynthConfig) -> Trajectory:
+    """Smooth head and expression motion over ``cfg.frames`` frames, from the seed."""
+    rng = np.random.default_rng([cfg.seed, 2])
+    n = cfg.frames
+    t = np.arange(n) / cfg.fps
+    P = cfg.motion_period_s
+    ypr = np.stack(
+        [
+            cfg.max_yaw_deg * _smooth_signal(rng, t, P),
+            cfg.max_pitch_deg * _smooth_signal(rng, t, P),
+            cfg.max_roll_deg * _smooth_signal(rng, t, P),
+        ],
+        axis=1,
+    )
+    R = np.stack([head_rotation(*np.radians(a)) for a in ypr])
+    T = np.stack(
+        [
+            cfg.lateral_motion_m * _smooth_signal(rng, t, P),
+            0.6 * cfg.lateral_motion_m * _smooth_signal(rng, t, P),
+            cfg.distance_m + cfg.depth_motion_m * _smooth_signal(rng, t, P),
+        ],
+        axis=1,
+    )
+
+    names = list(model.expression_names)
+    e = np.zeros((n, len(names)), np.float32)
+    pool = [x for x in EXPRESSION_POOL if x in names]
+    chosen = list(rng.choice(pool, size=min(cfg.expressions_active, len(pool)), replace=False))
+    for name in chosen:
+        side = name[-2:] if name[-2:] in ("_L", "_R") else ""
+        partner = name[:-2] + ("_R" if side == "_L" else "_L") if side else ""
+        base = _smooth_signal(rng, t, P)
+        e[:, names.index(name)] = np.clip(1.3 * base - 0.2, 0, 1)
+        if partner in names and partner not in chosen:  # move pairs mostly together
+            e[:, names.index(partner)] = np.clip(
+                1.3 * base - 0.2 + 0.2 * _smooth_signal(rng, t, P), 0, 1
+            )
+    blinks = [names.index(b) for b in BLINKS if b in names]
+    if blinks:
+        t_blink = rng.uniform(0, 3.0)
+        while t_blink < t[-1] + 1:
+            pulse = np.exp(-0.5 * ((t - t_blink) / 0.06) ** 2)
+            for b in blinks:
+                e[:, b] = np.maximum(e[:, b], pulse)
+            t_blink += rng.uniform(2.0, 5.0)
+    return Trajectory(t, R, T, np.clip(e, 0, 1), ypr)
+
+
+# --------------------------------------------------------------------------------------------
+# Rendering
+
+
+def render_frame(
+    model: fm.FaceModel,
+    scene: Scene,
+    traj: Trajectory,
+    index: int,
+    cfg: SynthConfig,
+    blendshapes: fm.Blendshapes | None = None,
+) -> SynthFrame:
+    """Render frame ``index`` of a recording (deterministic by ``(cfg.seed, index)``)."""
+    rng = np.random.default_rng([cfg.seed, 3, index])
+    cam = scene.camera
+    B = blendshapes if blendshapes is not None else model.blendshapes(scene.subject.w_id)
+    R, T, e = traj.R[index], traj.T[index], traj.e[index]
+    V = B.blend(e)
+    S = fm.transform(V, R, T)
+    tris = model.render_triangles
+
+    clean = render_mesh(S, tris, cam)
+    hit = clean.mask
+    # Colour: Lambertian shading of the albedo with smooth (interpolated) vertex normals.
+    n_cam = vertex_normals(S, tris).astype(np.float32)
+    albedo = clean.interpolate(scene.subject.albedo)
+    normal = clean.interpolate(n_cam)
+    normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-6)
+    lambert = np.clip(-(normal @ scene.light_dir_cam), 0.0, 1.0)
+    shade = cfg.ambient + (1.0 - cfg.ambient) * scene.light_gain * lambert
+    rgb = np.where(hit[..., None], albedo * shade[..., None], scene.background_rgb)
+    rgb = cv2.GaussianBlur(rgb.astype(np.float32), (0, 0), 0.6)
+    rgb = rgb * 255.0 + rng.standard_normal(rgb.shape) * cfg.color_noise_sigma
+    color = np.clip(np.round(rgb), 0, 255).astype(np.uint8)
+
+    depth_true = np.where(hit, clean.depth_m, scene.background_depth_m).astype(np.float32)
+    mask = np.zeros(cam.shape, np.uint8)
+    near = clean.nearest_vertex()
+    is_face = np.zeros(model.n_vertices, bool)
+    is_face[model.sets.face] = True
+    mask[hit] = np.where(is_face[near[hit]], MASK_FACE, MASK_HEAD)
+
+    if cfg.noise.enabled:
+        offsets = rng.standard_normal((cam.height, cam.width, 2)).astype(np.float32)
+        jit = render_mesh(S, tris, cam, pixel_offsets=offsets * cfg.noise.lateral_sigma_px)
+        z = np.where(jit.mask, jit.depth_m, scene.background_depth_m)
+        cos_head = np.abs(np.sum(jit.normal_cam * scene.rays_unit, axis=-1))
+        cos_inc = np.where(jit.mask, cos_head, scene.background_cos)
+        depth = kinect_depth_noise(z, cos_inc, cam.fx, cfg.noise, rng)
+    else:
+        depth = depth_true.copy()
+
+    lm_idx = fm.contour_landmark_indices(model, V, R, T, cam.project)
+    lm_cam = S[lm_idx].astype(np.float64)
+    uv = cam.project(lm_cam)
+    px = np.round(uv).astype(int)
+    inside = (px[:, 0] >= 0) & (px[:, 0] < cam.width) & (px[:, 1] >= 0) & (px[:, 1] < cam.height)
+    pc = np.clip(px, 0, [cam.width - 1, cam.height - 1])
+    d_at = clean.depth_m[pc[:, 1], pc[:, 0]]
+    # Occluded when the surface seen at the landmark's pixel is nearer than the landmark by more
+    # than a tolerance; silhouette (jaw) points graze the surface, so theirs is looser.
+    tol = np.full(len(lm_idx), 0.01)
+    tol[fm.JAW] = 0.03
+    vis = inside & ((d_at <= 0) | (d_at > lm_cam[:, 2] - tol))
+    return SynthFrame(
+        index=index,
+        timestamp_s=float(traj.timestamps_s[index]),
+        color=color,
+        depth_m=depth,
+        depth_true_m=depth_true,
+        mask=mask,
+        R=R,
+        T=T,
+        e=e,
+        landmarks_2d=uv,
+        landmark_visible=vis,
+        landmark_vertex=lm_idx,
+    )
+
+
+def check_synth_config(cfg: SynthConfig) -> None:
+    """Reject settings that cannot make a recording, saying which and why."""
+    if cfg.frames < 1:
+        raise ValueError(f"synth.frames must be at least 1, got {cfg.frames}")
+    if cfg.fps <= 0:
+        raise ValueError(f"synth.fps must be positive, got {cfg.fps}")
+    if not cfg.noise.min_depth_m < cfg.distance_m < cfg.noise.max_depth_m:
+        raise ValueError(
+            f"synth.distance_m {cfg.distance_m} m is outside the sensor's range "
+            f"{cfg.noise.min_depth_m}..{cfg.noise.max_depth_m} m"
+        )
+    if cfg.n_identity < 1:
+        raise ValueError(f"synth.n_identity must be at least 1, got {cfg.n_identity}")
+
+
+def synthesize(
+    model: fm.FaceModel, cfg: SynthConfig, indices: list[int] | None = None
+) -> tuple[Scene, Trajectory, Iterator[SynthFrame]]:
+    """A synthetic recording: its scene, its ground-truth trajectory and a lazy frame iterator.
+
+    Args:
+        model: the face model to render subjects of (for the benchmark: all identity modes).
+        cfg: synthesis settings.
+        indices: frames to render (default: all), e.g. the ones missing after an interruption.
+    """
+    check_synth_config(cfg)
+    scene = make_scene(model, cfg)
+    traj = make_trajectory(model, cfg)
+    B = model.blendshapes(scene.subject.w_id)
+    todo = list(range(cfg.frames)) if indices is None else list(indices)
+    return scene, traj, (render_frame(model, scene, traj, i, cfg, B) for i in todo)
