@@ -138,7 +138,8 @@ class PinholeCamera:
         if m.size != 9:
             raise ValueError(f"intrinsic_matrix must have 9 numbers, got {m.size}")
         K = m.reshape(3, 3).T  # column-major on disk
-        if abs(K[0, 1]) > 1e-9 or abs(K[1, 0]) > 1e-9 or abs(K[2, 2] - 1) > 1e-9:
+        off = [K[0, 1], K[1, 0], K[2, 0], K[2, 1], K[2, 2] - 1.0]
+        if max(abs(x) for x in off) > 1e-9:
             raise ValueError(
                 f"intrinsic_matrix is not a pinhole matrix (column-major): {K.tolist()}"
             )

@@ -684,13 +684,12 @@ def _ibug_template() -> np.ndarray:
     pts += [(0.0, v) for v in (0.36, 0.22, 0.08, -0.06)]  # nose bridge 27-30
     pts += [(u, -0.20 - 0.03 * (1 - abs(u) / 0.24)) for u in np.linspace(-0.24, 0.24, 5)]  # 31-35
 
-    def eye(cx: float, inner_first: bool) -> list[tuple[float, float]]:
+    def eye(cx: float) -> list[tuple[float, float]]:
+        # Both eyes start at their image-left corner and run over the upper lid.
         a = np.array([np.pi, 2 * np.pi / 3, np.pi / 3, 0.0, -np.pi / 3, -2 * np.pi / 3])
-        if inner_first:  # left eye starts at its inner corner (image left)
-            a = a + np.pi
         return [(cx + 0.17 * np.cos(x), 0.32 + 0.06 * np.sin(x)) for x in a]
 
-    pts += eye(-0.45, False) + eye(0.45, True)  # 36-41, 42-47
+    pts += eye(-0.45) + eye(0.45)  # 36-41, 42-47
     a = np.linspace(np.pi, -np.pi, 13)[:-1]  # outer lip 48-59 clockwise from the right corner
     pts += [(0.40 * np.cos(x), -0.56 + (0.11 if np.sin(x) > 0 else 0.13) * np.sin(x)) for x in a]
     a = np.array(
@@ -740,7 +739,7 @@ def procedural_face_model(n_identity: int = 5) -> FaceModel:
 
     def surface(width: float, length: float, depth: float, nose: float, jaw: float, brow: float):
         r = np.ones_like(a)
-        r += nose * (0.30 * bump(0, -4, 5, 8) + 0.10 * bump(0, 10, 4, 10))
+        r += nose * (0.22 * bump(0, -4, 5, 8) + 0.08 * bump(0, 10, 4, 10))
         r += -0.07 * (bump(-24, 14, 8, 5) + bump(24, 14, 8, 5))  # eye sockets
         r += brow * 0.05 * (bump(-24, 24, 14, 4) + bump(24, 24, 14, 4))
         r += 0.05 * bump(0, -24, 12, 5) + 0.06 * bump(0, -42, 9, 6)  # lips, chin
@@ -798,7 +797,7 @@ def procedural_face_model(n_identity: int = 5) -> FaceModel:
     ang = 0.25
     c, s = np.cos(ang), np.sin(ang)
     rel = neutral - jaw_pivot
-    rot = np.stack([rel[:, 0], c * rel[:, 1] + s * rel[:, 2], -s * rel[:, 1] + c * rel[:, 2]], 1)
+    rot = np.stack([rel[:, 0], c * rel[:, 1] - s * rel[:, 2], s * rel[:, 1] + c * rel[:, 2]], 1)
     jaw_open = (rot - rel) * below * front
     ex = {
         "jawOpen": jaw_open,

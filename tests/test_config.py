@@ -1,0 +1,55 @@
+import pytest
+import yaml
+
+from pipeline.config import ConfigError, load_config, parse_override, save_config, to_dict
+from recon.config import Config
+
+
+def test_defaults():
+    cfg = load_config()
+    assert cfg == Config()
+    assert cfg.model.n_identity == 50 and cfg.synth.camera.focal_px == 525.0
+
+
+def test_preset_then_extra_then_override(tmp_path):
+    p = tmp_path / "p.yaml"
+    p.write_text("synth:\n  frames: 7\n  distance_m: 2.5\n  noise:\n    enabled: false\n")
+    cfg = load_config(str(p), ["synth.frames=9"], extra={"synth": {"distance_m": 1.75}})
+    assert cfg.synth.frames == 9  # override beats preset
+    assert cfg.synth.distance_m == 1.75  # CLI flag beats preset
+    assert cfg.synth.noise.enabled is False  # preset beats default
+    assert cfg.synth.seed == 0
+
+
+def test_named_presets_load():
+    assert load_config("demo").synth.frames == 30
+    assert load_config("noiseless").synth.noise.enabled is False
+    assert load_config("default") == Config()
+
+
+def test_unknown_keys_and_bad_types_are_errors(tmp_path):
+    with pytest.raises(ConfigError, match=r"unknown config key\(s\) \['frame'\] at synth"):
+        load_config(overrides=["synth.frame=3"])
+    with pytest.raises(ConfigError, match="synth.frames: expected an integer"):
+        load_config(overrides=["synth.frames=many"])
+    with pytest.raises(ConfigError, match="expected true or false"):
+        load_config(overrides=["synth.noise.enabled=3"])
+    with pytest.raises(ConfigError, match="key.path=value"):
+        parse_override("synth.frames")
+    with pytest.raises(ConfigError, match="not found"):
+        load_config("no-such-preset")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("- a list\n")
+    with pytest.raises(ConfigError, match="mapping"):
+        load_config(str(bad))
+
+
+def test_integers_are_accepted_for_floats():
+    assert load_config(overrides=["synth.distance_m=2"]).synth.distance_m == 2.0
+
+
+def test_saved_config_reloads_identically(tmp_path):
+    cfg = load_config(overrides=["synth.seed=42", "model.n_identity=30"])
+    save_config(cfg, tmp_path / "c.yaml")
+    assert yaml.safe_load((tmp_path / "c.yaml").read_text()) == to_dict(cfg)
+    assert load_config(str(tmp_path / "c.yaml")) == cfg

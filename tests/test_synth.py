@@ -1,0 +1,154 @@
+import dataclasses
+
+import numpy as np
+import pytest
+
+from recon import face_model as fm
+from recon import synth
+from recon.camera import PinholeCamera
+from recon.config import DepthNoiseConfig, SynthConfig
+
+NO_HOLES = DepthNoiseConfig(hole_fraction=0.0)
+
+
+def _sigma_15():
+    return 0.0012 + 0.0019 * (1.5 - 0.4) ** 2  # 3.499 mm, by hand from the formula
+
+
+def test_sigma_z_formula():
+    assert synth.sigma_z(1.5, DepthNoiseConfig()) == pytest.approx(_sigma_15())
+    # Disparity step at 1.5 m with f = 525 px, b = 7.5 cm, 1/8 px: z^2 / (f b) / 8.
+    assert synth.disparity_step_m(1.5, 525.0, DepthNoiseConfig()) == pytest.approx(
+        2.25 / (525 * 0.075) / 8
+    )
+
+
+def test_depth_noise_on_frontal_plane_at_1_5m():
+    rng = np.random.default_rng(0)
+    d = np.full((480, 640), 1.5, np.float32)
+    out = synth.kinect_depth_noise(d, np.ones_like(d), 525.0, NO_HOLES, rng)
+    r = out[out > 0] - 1.5
+    assert r.std() == pytest.approx(_sigma_15(), rel=0.10)
+    assert abs(r.mean()) < 0.1 * _sigma_15()
+    # Values sit on the disparity grid: f b / z is a multiple of 1/8 px.
+    disp = 525.0 * 0.075 / out[out > 0].astype(np.float64)
+    np.testing.assert_allclose(disp * 8, np.round(disp * 8), atol=1e-3)
+
+
+def test_depth_noise_on_tilted_plane_at_1_5m():
+    """Across a tilted plane the quantisation phase varies, as on a face: the residual std
+    equals sigma_z closely."""
+    cam = PinholeCamera.from_fov(640, 480, 525.0)
+    n = np.array([np.sin(np.radians(20)), 0.0, np.cos(np.radians(20))])
+    d = (1.5 * n[2] / (cam.pixel_rays() @ n)).astype(np.float32)
+    out = synth.kinect_depth_noise(d, np.ones_like(d), 525.0, NO_HOLES, np.random.default_rng(1))
+    band = (out > 0) & (np.abs(d - 1.5) < 0.05)
+    r = out[band] - d[band]
+    assert r.std() == pytest.approx(_sigma_15(), rel=0.03)
+
+
+def test_dropouts_edges_grazing_holes_and_range():
+    rng = np.random.default_rng(2)
+    d = np.full((200, 300), 2.0, np.float32)
+    d[:, 150:] = 1.0  # a 1 m depth step at column 150
+    cos = np.ones_like(d)
+    cos[:50] = np.cos(np.radians(85))  # grazing band
+    cfg = DepthNoiseConfig(hole_fraction=0.03, edge_dropout=1.0)
+    out = synth.kinect_depth_noise(d, cos, 525.0, cfg, rng)
+    assert (out[60:, 149:151] == 0).all()  # both sides of the edge
+    assert (out[:50] == 0).mean() > 0.99
+    holes = (out[60:, :140] == 0).mean()
+    assert 0.015 < holes < 0.06
+    far = synth.kinect_depth_noise(np.full((20, 20), 6.0, np.float32), None, 525.0, cfg, rng)
+    assert (far == 0).all()  # beyond the sensor's range
+
+
+@pytest.fixture(scope="module")
+def small_cfg():
+    return SynthConfig(frames=12, distance_m=1.5, seed=5)
+
+
+@pytest.fixture(scope="module")
+def proc_frames(small_cfg):
+    m = fm.procedural_face_model()
+    scene, traj, it = synth.synthesize(m, small_cfg)
+    return m, scene, traj, list(it)
+
+
+def test_trajectory_respects_bounds(proc_frames, small_cfg):
+    m, _, _, _ = proc_frames
+    traj = synth.make_trajectory(m, dataclasses.replace(small_cfg, frames=600))
+    assert np.all(np.abs(traj.ypr_deg).max(axis=0) <= np.array([45, 25, 20]) + 1e-9)
+    assert np.abs(traj.ypr_deg[:, 0]).max() > 15  # it does turn
+    assert traj.e.min() >= 0 and traj.e.max() <= 1 and traj.e.max() > 0.5
+    assert np.all(np.abs(traj.T[:, 2] - 1.5) <= 0.1 + 1e-9)
+    # Smooth: no jump between frames larger than a few degrees.
+    assert np.abs(np.diff(traj.ypr_deg, axis=0)).max() < 5
+
+
+def test_frames_are_deterministic_by_seed(proc_frames, small_cfg):
+    m, _, _, frames = proc_frames
+    _, _, again = synth.synthesize(m, small_cfg, indices=[3])
+    f3 = next(again)
+    np.testing.assert_array_equal(f3.color, frames[3].color)
+    np.testing.assert_array_equal(f3.depth_m, frames[3].depth_m)
+    _, _, other = synth.synthesize(m, dataclasses.replace(small_cfg, seed=6), indices=[3])
+    assert not np.array_equal(next(other).color, frames[3].color)
+
+
+def test_ground_truth_is_consistent(proc_frames):
+    m, scene, traj, frames = proc_frames
+    cam = scene.camera
+    B = m.blendshapes(scene.subject.w_id)
+    for f in frames[::4]:
+        S = fm.transform(B.blend(f.e), f.R, f.T)
+        np.testing.assert_allclose(cam.project(S[f.landmark_vertex]), f.landmarks_2d, atol=1e-3)
+        assert f.landmark_visible.sum() >= 50
+        if np.abs(traj.ypr_deg[f.index, :2]).max() < 20:  # nearly frontal: nothing is hidden
+            assert f.landmark_visible[17:].all()
+        face = f.mask == synth.MASK_FACE
+        assert face.sum() > 500
+        # True depth on the face is the model surface, a few cm in front of the head centre.
+        assert np.all(np.abs(f.depth_true_m[face] - f.T[2]) < 0.15)
+        ok = face & (f.depth_m > 0)
+        assert ok.mean() > 0.5 * face.mean()
+        err = f.depth_m[ok] - f.depth_true_m[ok]
+        assert np.median(np.abs(err)) < 3 * synth.sigma_z(1.5, DepthNoiseConfig())
+        assert f.color.dtype == np.uint8 and f.color.shape == (480, 640, 3)
+        assert f.depth_m.dtype == np.float32
+
+
+def test_ict_frame_at_2m(ict_path):
+    m = fm.load_ict_facekit(ict_path, n_identity=100, progress=False)
+    cfg = SynthConfig(frames=2, distance_m=2.0, seed=11)
+    scene, _, it = synth.synthesize(m, cfg)
+    f = next(it)
+    lm = f.landmarks_2d
+    width = lm[:17, 0].max() - lm[:17, 0].min()
+    assert 30 < width < 70  # faces are 40-60 px wide at 2 m
+    face = f.mask == synth.MASK_FACE
+    # The albedo regions show: lips are redder than the surrounding skin.
+    lips = f.color[np.round(lm[[51, 57], 1]).astype(int), np.round(lm[[51, 57], 0]).astype(int)]
+    assert face.sum() > 300 and lips.shape == (2, 3)
+    assert scene.subject.w_id.shape == (100,)
+
+
+def test_bad_settings_are_rejected(proc_model):
+    with pytest.raises(ValueError, match="frames"):
+        synth.synthesize(proc_model, SynthConfig(frames=0))
+    with pytest.raises(ValueError, match="range"):
+        synth.synthesize(proc_model, SynthConfig(distance_m=0.2))
+
+
+def test_frontal_face_shows_every_inner_landmark(proc_model):
+    cfg = SynthConfig(
+        frames=1, distance_m=1.5, seed=2, max_yaw_deg=0.0, max_pitch_deg=0.0, max_roll_deg=0.0
+    )
+    _, _, it = synth.synthesize(proc_model, cfg)
+    f = next(it)
+    assert f.landmark_visible.all()
+    # Frontal: the face is symmetric about the image column of the head centre.
+    lm = f.landmarks_2d
+    mid = cfg.camera.focal_px * f.T[0] / f.T[2] + (cfg.camera.width - 1) / 2
+    assert (lm[0, 0] + lm[16, 0]) / 2 == pytest.approx(mid, abs=1.0)
+    assert lm[8, 1] > lm[57, 1] > lm[33, 1] > lm[27, 1]  # image y grows downwards
