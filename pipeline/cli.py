@@ -3,6 +3,7 @@
 Subcommands:
     synth    render a synthetic Kinect-class recording with ground truth
     preview  write a contact sheet PNG of any recording (colour, depth, landmarks)
+    bench    run a benchmark suite into DIR/bench.json and DIR/bench.md
 
 Every subcommand takes ``--config PRESET`` (a YAML file or a name in ``configs/``) and any number
 of ``--set key.path=value`` overrides; command line beats preset beats defaults.
@@ -69,6 +70,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, type=Path, help="PNG file to write")
     p.add_argument("--frames", type=int, default=6, help="frames to show (default 6)")
     _common(p)
+
+    b = sub.add_parser("bench", help="run a benchmark suite (bench.json + bench.md)")
+    b.add_argument("suite", choices=["foundation"], help="which measurements")
+    b.add_argument("--out", required=True, type=Path, help="folder for bench.json and bench.md")
+    b.add_argument("--quick", action="store_true", help="fewer repeats, for a smoke run")
+    _common(b)
     return ap
 
 
@@ -135,6 +142,16 @@ def cmd_preview(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench(args: argparse.Namespace) -> int:
+    from pipeline.bench import run_bench
+
+    cfg = load_config(args.config, args.overrides, _extra(args))
+    run_bench(args.suite, args.out, cfg, quick=args.quick, progress=not args.quiet)
+    save_config(cfg, args.out / f"config_{args.suite}.yaml")
+    log.info("benchmark written: %s and %s", args.out / "bench.json", args.out / "bench.md")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(
@@ -142,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
         format="%(levelname)s %(name)s: %(message)s",
     )
     try:
-        return {"synth": cmd_synth, "preview": cmd_preview}[args.command](args)
+        return {"synth": cmd_synth, "preview": cmd_preview, "bench": cmd_bench}[args.command](args)
     except (ConfigError, RecordingError, FaceModelError, ValueError) as exc:
         log.debug("details", exc_info=True)
         print(f"facerecon {args.command}: error: {exc}", file=sys.stderr)

@@ -8,7 +8,9 @@ Convention: vertices in the OpenCV camera frame, metres; one ray per pixel centr
 ``((u - cx) / fx, (v - cy) / fy, 1)``, so the ray parameter at the hit is the z-depth. Rays are cast
 only inside the bounding box of the projected mesh (plus a margin); everything outside is a miss.
 Barycentric weights ``(w0, w1, w2)`` give the hit point ``w0 p0 + w1 p1 + w2 p2`` of the triangle
-``(p0, p1, p2)``.
+``(p0, p1, p2)``. Triangles facing away from the camera are culled before the ray scene is built
+(as a rasteriser does): on a consistently oriented mesh they are never the first hit, and
+leaving them out nearly halves the cost of building the ray scene.
 """
 
 from __future__ import annotations
@@ -103,6 +105,7 @@ def render_mesh(
     triangles: np.ndarray,
     camera: PinholeCamera,
     pixel_offsets: np.ndarray | None = None,
+    cull_backfaces: bool = True,
 ) -> RenderResult:
     """Ray-cast a mesh.
 
@@ -112,6 +115,8 @@ def render_mesh(
         camera: pinhole camera.
         pixel_offsets: optional (H, W, 2) sub-pixel offsets (du, dv) added to each pixel's ray,
             pixels; used to model lateral jitter of a depth sensor.
+        cull_backfaces: leave out triangles that face away from the camera (counter-clockwise
+            triangles seen from outside are front-facing).
 
     Returns:
         The :class:`RenderResult` at the camera's full resolution.
@@ -121,11 +126,20 @@ def render_mesh(
     tri_id = np.full((H, W), -1, np.int32)
     bary = np.zeros((H, W, 3), np.float32)
     normal = np.zeros((H, W, 3), np.float32)
-    tris = np.ascontiguousarray(triangles, dtype=np.uint32)
     result = RenderResult(depth, tri_id, bary, normal, np.asarray(triangles))
     roi = projected_roi(vertices_cam, camera, margin_px=3)
-    if roi is None or len(tris) == 0:
+    if roi is None or len(triangles) == 0:
         return result
+    V = np.ascontiguousarray(vertices_cam, dtype=np.float32)
+    tri_idx = np.arange(len(triangles))
+    if cull_backfaces:
+        t = np.asarray(triangles)
+        a = V[t[:, 0]]
+        n = np.cross(V[t[:, 1]] - a, V[t[:, 2]] - a)
+        tri_idx = np.flatnonzero(np.einsum("ij,ij->i", n, a) < 0)  # normal towards the camera
+        if len(tri_idx) == 0:
+            return result
+    tris = np.ascontiguousarray(np.asarray(triangles)[tri_idx], dtype=np.uint32)
     r0, r1, c0, c1 = roi
     u, v = np.meshgrid(np.arange(c0, c1, dtype=np.float32), np.arange(r0, r1, dtype=np.float32))
     if pixel_offsets is not None:
@@ -139,17 +153,14 @@ def render_mesh(
     rays[..., 5] = 1.0
 
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(
-        o3d.core.Tensor(np.ascontiguousarray(vertices_cam, dtype=np.float32)),
-        o3d.core.Tensor(tris),
-    )
+    scene.add_triangles(o3d.core.Tensor(V), o3d.core.Tensor(tris))
     hit = scene.cast_rays(o3d.core.Tensor(rays))
     ids = hit["primitive_ids"].numpy()
     ok = ids != _MISS
     t = hit["t_hit"].numpy()
     uv = hit["primitive_uvs"].numpy()
     depth[r0:r1, c0:c1] = np.where(ok, t, 0.0)
-    tri_id[r0:r1, c0:c1] = np.where(ok, ids.astype(np.int64), -1)
+    tri_id[r0:r1, c0:c1] = np.where(ok, tri_idx[np.where(ok, ids, 0).astype(np.int64)], -1)
     b = np.stack([1.0 - uv[..., 0] - uv[..., 1], uv[..., 0], uv[..., 1]], axis=-1)
     bary[r0:r1, c0:c1] = np.where(ok[..., None], b, 0.0)
     normal[r0:r1, c0:c1] = hit["primitive_normals"].numpy()
