@@ -66,8 +66,9 @@ def vertex_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     v = np.asarray(vertices, dtype=np.float64)
     t = np.asarray(triangles)
     fn = np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])  # (F, 3), |fn| = 2 area
-    n = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(n, t[:, k], fn)
+    corners = t.reshape(-1)
+    n = np.stack(
+        [np.bincount(corners, np.repeat(fn[:, c], 3), minlength=len(v)) for c in range(3)], axis=1
+    )
     length = np.linalg.norm(n, axis=1, keepdims=True)
     return np.divide(n, length, out=np.zeros_like(n), where=length > 0)

@@ -199,7 +199,7 @@ def kinect_depth_noise(
     s_total = sigma_z(z, cfg)
     q = disparity_step_m(z, focal_px, cfg)
     s_pre = np.sqrt(np.maximum(s_total**2 - q**2 / 12.0, 0.0))
-    zn = z + rng.standard_normal(z.shape) * s_pre
+    zn = z + rng.standard_normal(z.shape, dtype=np.float32) * s_pre
     fb = focal_px * cfg.baseline_m
     with np.errstate(divide="ignore", invalid="ignore"):
         disp = np.where(valid & (zn > 0), fb / zn, 0.0)
@@ -410,12 +410,12 @@ def render_frame(
     albedo = clean.interpolate(scene.subject.albedo)
     normal = clean.interpolate(n_cam)
     normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-6)
-    lambert = np.clip(-(normal @ scene.light_dir_cam), 0.0, 1.0)
-    shade = cfg.ambient + (1.0 - cfg.ambient) * scene.light_gain * lambert
+    lambert = np.clip(-(normal @ scene.light_dir_cam.astype(np.float32)), 0.0, 1.0)
+    shade = np.float32(cfg.ambient) + np.float32((1.0 - cfg.ambient) * scene.light_gain) * lambert
     rgb = np.where(hit[..., None], albedo * shade[..., None], scene.background_rgb)
-    rgb = cv2.GaussianBlur(rgb.astype(np.float32), (0, 0), 0.6)
-    rgb = rgb * 255.0 + rng.standard_normal(rgb.shape) * cfg.color_noise_sigma
-    color = np.clip(np.round(rgb), 0, 255).astype(np.uint8)
+    rgb = cv2.GaussianBlur(rgb, (0, 0), 0.6) * np.float32(255.0)
+    rgb += rng.standard_normal(rgb.shape, dtype=np.float32) * np.float32(cfg.color_noise_sigma)
+    color = np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
 
     depth_true = np.where(hit, clean.depth_m, scene.background_depth_m).astype(np.float32)
     mask = np.zeros(cam.shape, np.uint8)
@@ -425,7 +425,7 @@ def render_frame(
     mask[hit] = np.where(is_face[near[hit]], MASK_FACE, MASK_HEAD)
 
     if cfg.noise.enabled:
-        offsets = rng.standard_normal((cam.height, cam.width, 2)).astype(np.float32)
+        offsets = rng.standard_normal((cam.height, cam.width, 2), dtype=np.float32)
         jit = render_mesh(S, tris, cam, pixel_offsets=offsets * cfg.noise.lateral_sigma_px)
         z = np.where(jit.mask, jit.depth_m, scene.background_depth_m)
         cos_head = np.abs(np.sum(jit.normal_cam * scene.rays_unit, axis=-1))
