@@ -245,3 +245,21 @@ def test_load_face_model_reads_env(monkeypatch, ict_path):
     monkeypatch.setenv(fm.ENV_ICT_DIR, ict_path)
     m = fm.load_face_model(ModelConfig(n_identity=20), progress=False)
     assert m.name == "ict-facekit" and m.n_id == 20
+
+
+@pytest.mark.slow
+def test_ict_git_clone_folder_loads_like_the_zip(ict_path, ict_model, tmp_path):
+    """The same model from a folder laid out as `git clone` gives it (extracted from the zip)."""
+    with zipfile.ZipFile(ict_path) as z:
+        members = [n for n in z.namelist() if "/FaceXModel/" in n and not n.endswith("/")]
+        for n in members:
+            target = tmp_path / "ICT-FaceKit" / "FaceXModel" / n.split("/FaceXModel/")[1]
+            target.parent.mkdir(parents=True, exist_ok=True)
+            target.write_bytes(z.read(n))
+    m = fm.load_ict_facekit(
+        tmp_path / "ICT-FaceKit", n_identity=50, cache_dir=str(tmp_path / "cache"), progress=False
+    )
+    np.testing.assert_array_equal(m.basis.neutral, ict_model.basis.neutral)
+    np.testing.assert_array_equal(m.basis.id_deltas, ict_model.basis.id_deltas)
+    np.testing.assert_array_equal(m.render_triangles, ict_model.render_triangles)
+    assert m.expression_names == ict_model.expression_names
