@@ -49,8 +49,9 @@ def _median_ms(fn: Callable[[], object], repeats: int, warmup: int = 2) -> float
 
 def _noise_stats(cfg: Config, rng: np.random.Generator) -> dict:
     """Residual std of the synthetic depth on a frontal and a 20-degree tilted plane."""
-    cam = PinholeCamera.from_fov(cfg.synth.camera.width, cfg.synth.camera.height,
-                                 cfg.synth.camera.focal_px)  # fmt: skip
+    cam = PinholeCamera.from_fov(
+        cfg.synth.camera.width, cfg.synth.camera.height, cfg.synth.camera.focal_px
+    )
     ncfg = dataclasses.replace(cfg.synth.noise, hole_fraction=0.0)
     rays = cam.pixel_rays()
     n = np.array([np.sin(np.radians(20)), 0.0, np.cos(np.radians(20))])
@@ -94,9 +95,14 @@ def bench_foundation(cfg: Config, quick: bool = False, progress: bool = True) ->
         t0 = time.perf_counter()
         model = synth_model = fm.procedural_face_model()
         res["model_load_cold_s"] = res["model_load_cached_s"] = time.perf_counter() - t0
-    res["model"] = {"name": model.name, "vertices": model.n_vertices, "n_identity": model.n_id,
-                    "n_expressions": model.n_exp, "fit_vertices": int(len(model.sets.fit)),
-                    "render_triangles": int(len(model.render_triangles))}  # fmt: skip
+    res["model"] = {
+        "name": model.name,
+        "vertices": model.n_vertices,
+        "n_identity": model.n_id,
+        "n_expressions": model.n_exp,
+        "fit_vertices": int(len(model.sets.fit)),
+        "render_triangles": int(len(model.render_triangles)),
+    }
 
     rng = np.random.default_rng(0)
     reps = 50 if quick else 500
@@ -108,8 +114,9 @@ def bench_foundation(cfg: Config, quick: bool = False, progress: bool = True) ->
     res["eq3_all_vertices_ms"] = _median_ms(lambda: B.blend(e), max(reps // 10, 10))
     res["eq2_blendshapes_ms"] = _median_ms(lambda: model.blendshapes(w), max(reps // 50, 5))
 
-    cam = PinholeCamera.from_fov(cfg.synth.camera.width, cfg.synth.camera.height,
-                                 cfg.synth.camera.focal_px)  # fmt: skip
+    cam = PinholeCamera.from_fov(
+        cfg.synth.camera.width, cfg.synth.camera.height, cfg.synth.camera.focal_px
+    )
     R = head_rotation(np.radians(20), np.radians(-5), 0.0)
     for z in (1.5, 2.0):
         S = fm.transform(B.blend(e), R, np.array([0.0, 0.0, z]))
@@ -165,8 +172,9 @@ def _md_foundation(r: dict) -> str:
 SUITES = {"foundation": (bench_foundation, _md_foundation)}
 
 
-def run_bench(suite: str, out: str | Path, cfg: Config, quick: bool = False,
-              progress: bool = True) -> dict:  # fmt: skip
+def run_bench(
+    suite: str, out: str | Path, cfg: Config, quick: bool = False, progress: bool = True
+) -> dict:
     """Run one suite and merge its results into ``out/bench.json`` and ``out/bench.md``."""
     if suite not in SUITES:
         raise ValueError(f"unknown bench suite {suite!r}; known: {sorted(SUITES)}")
@@ -177,13 +185,22 @@ def run_bench(suite: str, out: str | Path, cfg: Config, quick: bool = False,
     path = out / "bench.json"
     data = json.loads(path.read_text()) if path.is_file() else {}
     data[suite] = result
-    data["machine"] = {"platform": platform.platform(), "processor": platform.processor(),
-                       "cpus": os.cpu_count(), "python": platform.python_version()}  # fmt: skip
+    data["machine"] = {
+        "platform": platform.platform(),
+        "processor": platform.processor(),
+        "cpus": os.cpu_count(),
+        "python": platform.python_version(),
+    }
     tmp = path.with_name(".bench.json.tmp")
     tmp.write_text(json.dumps(data, indent=2))
     os.replace(tmp, path)
-    md = ["# facerecon benchmark", "", f"Machine: {data['machine']['platform']}, "
-          f"{data['machine']['cpus']} CPUs, Python {data['machine']['python']}", ""]  # fmt: skip
+    md = [
+        "# facerecon benchmark",
+        "",
+        f"Machine: {data['machine']['platform']}, "
+        f"{data['machine']['cpus']} CPUs, Python {data['machine']['python']}",
+        "",
+    ]
     md += [SUITES[k][1](data[k]) for k in SUITES if k in data]
     (out / "bench.md").write_text("\n".join(md))
     return result

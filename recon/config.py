@@ -127,9 +127,80 @@ class RecordingConfig:
 
 
 @dataclass(frozen=True)
+class RefineConfig:
+    """Joint 2D + 3D refinement (paper sec. 4.1, eq. 8-11).
+
+    Units chosen where the paper is silent: E2D in pixels^2, E3D in millimetres^2, T in
+    millimetres and R as a rotation vector in radians inside E_reg, so that the paper's weights
+    keep their balance.
+    """
+
+    w3d_pose: float = 2.0
+    """omega_3D in the (R, T) step."""
+    w3d_expr: float = 0.5
+    """omega_3D in the e step."""
+    alpha_R: float = 100.0
+    """Data-fidelity weight on R (rotation vector, rad^-2)."""
+    beta_R: float = 10000.0
+    """Laplacian smoothness weight on R (rad^-2)."""
+    alpha_T: float = 0.1
+    """Data-fidelity weight on T (mm^-2)."""
+    beta_T: float = 10.0
+    """Laplacian smoothness weight on T (mm^-2)."""
+    alpha_e: float = 0.0
+    """Data-fidelity weight on e (the paper: 0)."""
+    beta_e: float = 0.0
+    """Laplacian smoothness weight on e (the paper: 0)."""
+    e_ridge: float = 0.0
+    """Extra ridge on the e step (0: the paper's setting), per unit weight^2."""
+    n_icp: int = 400
+    """N_d: model vertices sampled for ICP pairs per iteration."""
+    outer_iters: int = 3
+    """Alternations of (R, T) and e, each with fresh ICP pairs."""
+    pose_iters: int = 2
+    """Gauss-Newton steps on (R, T) per alternation."""
+    expr_iters: int = 1
+    """Bounded Gauss-Newton steps on e per alternation."""
+    max_pair_dist_m: float = 0.02
+    """ICP pairs farther apart than this are rejected, metres."""
+    max_normal_angle_deg: float = 60.0
+    """ICP pairs whose normals differ by more than this are rejected, degrees."""
+    crop_margin_px: int = 12
+    """The depth cloud is cropped to the predicted head's image box plus this margin, pixels."""
+    crop_depth_margin_m: float = 0.06
+    """... and to the predicted head's depth range plus this margin, metres."""
+    normal_radius_m: float = 0.02
+    """Radius of the neighbourhood for Open3D normal estimation, metres."""
+    normal_max_nn: int = 40
+    """Most neighbours for Open3D normal estimation."""
+    damping: float = 1e-6
+    """Levenberg-Marquardt damping added to the normal equations (relative to their scale)."""
+
+
+@dataclass(frozen=True)
+class IdentityConfig:
+    """On-the-fly identity adaptation (paper sec. 4.2, eq. 12-13)."""
+
+    enabled: bool = True
+    """False: keep the mean identity."""
+    w3d: float = 0.5
+    """omega_3D of the point-to-point term."""
+    prior: float = 0.05
+    """Ridge on w_id towards 0 (the identity modes are N(0, 1)); the paper is silent."""
+    max_frames: int = 10
+    """Identity updates stop after this many frames..."""
+    tol: float = 0.02
+    """... or once a sweep changes w_id by less than this (L2)."""
+    n_points: int = 600
+    """Model vertices sampled for the point-to-point pairs."""
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole resolved configuration."""
 
     model: ModelConfig = field(default_factory=ModelConfig)
     synth: SynthConfig = field(default_factory=SynthConfig)
     recording: RecordingConfig = field(default_factory=RecordingConfig)
+    refine: RefineConfig = field(default_factory=RefineConfig)
+    identity: IdentityConfig = field(default_factory=IdentityConfig)

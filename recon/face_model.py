@@ -163,9 +163,9 @@ class LinearBasis:
         """Eq. 1: the face for identity ``w_id`` and expression ``w_exp`` (here: weights e)."""
         return self.blendshapes(w_id).blend(w_exp)
 
-    def identity_jacobian(self, w_exp: np.ndarray) -> np.ndarray:
-        """d shape / d w_id at expression ``w_exp``: (N_id, N_v, 3); constant for this model."""
-        return self.id_deltas
+    def identity_jacobian(self, w_exp: np.ndarray, idx: np.ndarray | None = None) -> np.ndarray:
+        """d shape / d w_id at expression ``w_exp``: (N_id, n, 3); constant for this model."""
+        return self.id_deltas if idx is None else self.id_deltas[:, idx]
 
 
 @dataclass(frozen=True)
@@ -211,9 +211,15 @@ class BilinearBasis:
         B = np.einsum("vce,je->jvc", core_id, self.u_exp).astype(np.float32)  # (N_e+1, N_v, 3)
         return Blendshapes(np.ascontiguousarray(B[0]), np.ascontiguousarray(B[1:] - B[0]))
 
-    def identity_jacobian(self, w_exp: np.ndarray) -> np.ndarray:
-        """d shape / d w_id at expression ``w_exp``: ``C_r x_3 w_exp^T`` as (N_id, N_v, 3)."""
-        return np.einsum("vcie,e->ivc", self.core, np.asarray(w_exp, dtype=np.float32))
+    def identity_jacobian(self, w_exp: np.ndarray, idx: np.ndarray | None = None) -> np.ndarray:
+        """d shape / d w_id at expression ``w_exp``: ``C_r x_3 w_exp^T`` as (N_id, n, 3)."""
+        core = self.core if idx is None else self.core[idx]
+        return np.einsum("vcie,e->ivc", core, np.asarray(w_exp, dtype=np.float32))
+
+    def expression_vector(self, e: np.ndarray) -> np.ndarray:
+        """gamma of eq. 13: ``(1 - sum e) u_exp_0 + sum_j e_j u_exp_j``, (N_core_e,)."""
+        e = np.asarray(e, dtype=np.float32)
+        return (1.0 - e.sum()) * self.u_exp[0] + e @ self.u_exp[1:]
 
 
 Basis = LinearBasis | BilinearBasis
@@ -318,6 +324,7 @@ def contour_landmark_indices(
     R: np.ndarray,
     T: np.ndarray,
     project: Callable[[np.ndarray], np.ndarray],
+    rows: np.ndarray | None = None,
 ) -> np.ndarray:
     """The 68 landmark vertices for a pose, with jaw points 0-16 on the silhouette.
 
@@ -329,26 +336,29 @@ def contour_landmark_indices(
 
     Args:
         model: the face model.
-        V: (N_v, 3) current shape in the model frame (eq. 3), metres.
+        V: (N_v, 3) current shape in the model frame (eq. 3), metres; or, with ``rows``, the
+            shape of a vertex subset that holds every landmark and contour candidate.
         R, T: head pose (eq. 4).
         project: maps (n, 3) camera-frame points to (n, 2) pixels.
+        rows: optional (N_v,) int map from model vertex to row of ``V`` (-1 where absent).
 
     Returns:
         (68,) int64 vertex indices.
     """
     idx = model.landmark_idx.copy()
+    at = (lambda i: V[i]) if rows is None else (lambda i: V[rows[i]])
     R = np.asarray(R, np.float64)
     T = np.asarray(T, np.float64).reshape(3)
     origin = project(T[None])[0]
     for k, cand in enumerate(model.contour_candidates):
         if len(cand) < 2:
             continue
-        side = 1.0 if V[model.landmark_idx[k], 0] >= 0 else -1.0
+        side = 1.0 if at(model.landmark_idx[k])[0] >= 0 else -1.0
         lateral = project((T + R @ np.array([side * 0.05, 0.0, 0.0]))[None])[0] - origin
         norm = np.linalg.norm(lateral)
         if norm < 1e-9:
             continue
-        uv = project(transform(V[cand], R, T))
+        uv = project(transform(at(cand), R, T))
         idx[k] = cand[int(np.argmax(uv @ (lateral / norm)))]
     return idx
 

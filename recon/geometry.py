@@ -72,3 +72,57 @@ def vertex_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     )
     length = np.linalg.norm(n, axis=1, keepdims=True)
     return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """Skew-symmetric cross-product matrices: (..., 3) -> (..., 3, 3), ``skew(a) @ b = a x b``."""
+    v = np.asarray(v)
+    out = np.zeros(v.shape[:-1] + (3, 3), dtype=v.dtype)
+    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
+    return out
+
+
+def so3_log(R: np.ndarray) -> np.ndarray:
+    """Rotation vector (3,) of a rotation matrix, radians; the inverse of :func:`so3_exp`."""
+    R = np.asarray(R, dtype=np.float64)
+    c = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
+    th = float(np.arccos(c))
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if th < 1e-7:
+        return 0.5 * w
+    if np.pi - th < 1e-5:  # near 180 degrees: axis from the symmetric part
+        A = (R + np.eye(3)) / 2.0
+        k = int(np.argmax(np.diag(A)))
+        axis = A[:, k] / np.sqrt(max(A[k, k], 1e-12))
+        return axis * th
+    return th / (2.0 * np.sin(th)) * w
+
+
+def so3_right_jacobian_inv(r: np.ndarray) -> np.ndarray:
+    """``d log(exp(r) exp(d)) / d d`` at d = 0: the inverse right Jacobian of SO(3), (3, 3)."""
+    r = np.asarray(r, dtype=np.float64)
+    th = float(np.linalg.norm(r))
+    K = skew(r)
+    if th < 1e-6:
+        return np.eye(3) + 0.5 * K + K @ K / 12.0
+    coef = 1.0 / th**2 - (1.0 + np.cos(th)) / (2.0 * th * np.sin(th))
+    return np.eye(3) + 0.5 * K + coef * (K @ K)
+
+
+def head_rotvec(R: np.ndarray) -> np.ndarray:
+    """Rotation vector of the head relative to frontal: ``log(FRONTAL_R^T R)``, radians."""
+    return so3_log(FRONTAL_R.T @ np.asarray(R))
+
+
+def projection_jacobian(pts_cam: np.ndarray, fx: float, fy: float) -> np.ndarray:
+    """d(u, v) / d(X, Y, Z) of the pinhole projection at each point: (N, 2, 3)."""
+    p = np.asarray(pts_cam, dtype=np.float64)
+    iz = 1.0 / p[:, 2]
+    J = np.zeros((len(p), 2, 3))
+    J[:, 0, 0] = fx * iz
+    J[:, 0, 2] = -fx * p[:, 0] * iz**2
+    J[:, 1, 1] = fy * iz
+    J[:, 1, 2] = -fy * p[:, 1] * iz**2
+    return J

@@ -1,0 +1,406 @@
+"""Joint 2D + 3D shape refinement (paper sec. 4.1, eq. 8-11).
+
+    (R, T, e) = argmin  E2D + w3D E3D + Ereg                                    (8)
+    E2D  = 1/N_l sum_i || Pi_p(S_i(R, T, e)) - l_i ||^2                         (9)
+    E3D  = 1/N_d sum_k ((S_k(R, T, e) - d_k) . n_k)^2                           (10)
+    Ereg = alpha || theta - theta* ||^2 + beta || theta - 2 theta_(t-1) + theta_(t-2) ||^2   (11)
+
+(R, T) and e are optimised alternately, as the paper does: the (R, T) step with w3D = 2 and
+alpha / beta = 100 / 10000 on R and 0.1 / 10 on T; the e step with w3D = 0.5, alpha = beta = 0 and
+e bounded to [0, 1]. Each alternation takes fresh ICP pairs.
+
+Choices where the paper is silent:
+- units: E2D in pixels^2, E3D in millimetres^2, T in millimetres and R as the head's rotation
+  vector relative to frontal (``log(FRONTAL_R^T R)``, radians) inside Ereg;
+- solver: Gauss-Newton with analytic Jacobians (a right-perturbation of R) for (R, T), and for e
+  a bounded Gauss-Newton step solved as a box-constrained linear least-squares problem
+  (a small primal active-set solver on the normal equations), which keeps e in [0, 1] exactly
+  (the paper uses ALGLIB BLEIC);
+- ICP pairs: N_d fitting vertices that face the camera, sampled at random, paired with their
+  nearest neighbour in the depth point cloud (Open3D nearest-neighbour search) cropped to the
+  predicted head's image box and depth range; Open3D estimates the cloud normals (oriented to the
+  camera); pairs farther apart than ``max_pair_dist_m`` or with normals more than
+  ``max_normal_angle_deg`` apart are rejected;
+- the jaw contour landmarks are re-chosen on the silhouette at the start of each alternation.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import open3d as o3d
+
+from recon import face_model as fm
+from recon.camera import PinholeCamera
+from recon.config import RefineConfig
+from recon.fitting import MM, FaceParams, SubjectRig, Terms, landmark_terms, plane_terms
+from recon.geometry import head_rotvec, so3_exp, so3_right_jacobian_inv
+
+
+@dataclass(frozen=True)
+class DepthCloud:
+    """The frame's depth as a point cloud around the head, with normals and a NN index.
+
+    Attributes:
+        points: (M, 3) float32 camera-frame points, metres.
+        normals: (M, 3) float32 unit normals, oriented towards the camera.
+        nns: Open3D ``NearestNeighborSearch`` over ``points`` (KNN index built), or None if empty.
+        box: (r0, r1, c0, c1) image box the cloud was cut from.
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+    nns: object | None
+    box: tuple[int, int, int, int]
+
+    @property
+    def empty(self) -> bool:
+        return self.nns is None
+
+    def nearest(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest cloud point of each query (n, 3): (indices (n,), distances (n,) metres)."""
+        idx, d2 = self.nns.knn_search(o3d.core.Tensor(np.ascontiguousarray(q, np.float32)), 1)
+        return idx.numpy()[:, 0].astype(np.int64), np.sqrt(d2.numpy()[:, 0])
+
+
+def head_box(
+    rig: SubjectRig, p: FaceParams, cam: PinholeCamera, margin_px: int
+) -> tuple[tuple[int, int, int, int], float, float]:
+    """Image box (r0, r1, c0, c1) and depth range of the fitting vertices at ``p``."""
+    S = fm.transform(rig.fit.blend(p.e), p.R, p.T)
+    uv = cam.project(S)
+    c0 = int(max(np.floor(uv[:, 0].min()) - margin_px, 0))
+    c1 = int(min(np.ceil(uv[:, 0].max()) + margin_px + 1, cam.width))
+    r0 = int(max(np.floor(uv[:, 1].min()) - margin_px, 0))
+    r1 = int(min(np.ceil(uv[:, 1].max()) + margin_px + 1, cam.height))
+    return (r0, max(r1, r0), c0, max(c1, c0)), float(S[:, 2].min()), float(S[:, 2].max())
+
+
+def prepare_cloud(
+    depth_m: np.ndarray, cam: PinholeCamera, rig: SubjectRig, p: FaceParams, cfg: RefineConfig
+) -> DepthCloud:
+    """Crop the depth map around the predicted head, back-project, estimate normals, index."""
+    box, z0, z1 = head_box(rig, p, cam, cfg.crop_margin_px)
+    r0, r1, c0, c1 = box
+    sub = depth_m[r0:r1, c0:c1]
+    keep = (sub > z0 - cfg.crop_depth_margin_m) & (sub < z1 + cfg.crop_depth_margin_m)
+    rows, cols = np.nonzero(keep)
+    if len(rows) < 10:
+        return DepthCloud(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32), None, box)
+    z = sub[rows, cols].astype(np.float64)
+    u, v = cols + c0, rows + r0
+    pts = np.stack([(u - cam.cx) / cam.fx * z, (v - cam.cy) / cam.fy * z, z], 1).astype(np.float32)
+    pcd = o3d.t.geometry.PointCloud(o3d.core.Tensor(pts))
+    pcd.estimate_normals(max_nn=cfg.normal_max_nn, radius=cfg.normal_radius_m)
+    n = pcd.point.normals.numpy().astype(np.float32)
+    flip = np.einsum("ij,ij->i", n, pts) > 0  # towards the camera at the origin
+    n[flip] *= -1
+    nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(pts))
+    nns.knn_index()
+    return DepthCloud(pts, n, nns, box)
+
+
+@dataclass(frozen=True)
+class IcpPairs:
+    """ICP correspondences of one alternation.
+
+    Attributes:
+        rows: (K,) rows into the rig's fitting subset (model vertices).
+        d: (K, 3) paired cloud points, metres; n: (K, 3) their normals.
+    """
+
+    rows: np.ndarray
+    d: np.ndarray
+    n: np.ndarray
+
+
+def icp_pairs(
+    rig: SubjectRig,
+    p: FaceParams,
+    cloud: DepthCloud,
+    cfg: RefineConfig,
+    rng: np.random.Generator,
+    n_samples: int | None = None,
+) -> IcpPairs:
+    """Sample camera-facing fitting vertices and pair them with their nearest cloud points."""
+    empty = IcpPairs(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)))
+    if cloud.empty:
+        return empty
+    S = fm.transform(rig.fit.blend(p.e), p.R, p.T)
+    n_model = rig.fit_normals @ np.asarray(p.R, np.float32).T
+    facing = np.flatnonzero(np.einsum("ij,ij->i", n_model, S) < 0)
+    if len(facing) == 0:
+        return empty
+    k = min(n_samples or cfg.n_icp, len(facing))
+    rows = rng.choice(facing, size=k, replace=False)
+    j, dist = cloud.nearest(S[rows])
+    cos_max = np.cos(np.radians(cfg.max_normal_angle_deg))
+    ok = (dist < cfg.max_pair_dist_m) & (
+        np.einsum("ij,ij->i", n_model[rows], cloud.normals[j]) > cos_max
+    )
+    return IcpPairs(
+        rows[ok], cloud.points[j[ok]].astype(np.float64), cloud.normals[j[ok]].astype(np.float64)
+    )
+
+
+@dataclass(frozen=True)
+class Energies:
+    """Values of the energy terms (eq. 9-11) at a parameter set."""
+
+    e2d: float
+    e3d: float
+    ereg: float
+
+
+@dataclass(frozen=True)
+class RefineResult:
+    """Output of :func:`refine`.
+
+    Attributes:
+        params: refined (R, T, e); D is carried over from the input.
+        before, after: energies at the start and at the end (with the final pairs).
+        pairs: the last ICP pairs; n_pairs_mean: average pairs per alternation.
+        timing_ms: time spent per part.
+    """
+
+    params: FaceParams
+    before: Energies
+    after: Energies
+    pairs: IcpPairs
+    n_pairs_mean: float
+    timing_ms: dict = field(default_factory=dict)
+
+
+def _pose_reg(
+    p: FaceParams,
+    star: FaceParams | None,
+    prev: tuple[FaceParams, FaceParams] | None,
+    cfg: RefineConfig,
+) -> Terms:
+    """Eq. 11 for (R, T) as residuals with their Jacobian in the pose step's parameters."""
+    r_now = head_rotvec(p.R)
+    Jr = so3_right_jacobian_inv(r_now)
+    T_mm = np.asarray(p.T) * MM
+    rs, Js = [], []
+    if star is not None:
+        rs += [
+            np.sqrt(cfg.alpha_R) * (r_now - head_rotvec(star.R)),
+            np.sqrt(cfg.alpha_T) * (T_mm - np.asarray(star.T) * MM),
+        ]
+        Js += [
+            np.c_[np.sqrt(cfg.alpha_R) * Jr, np.zeros((3, 3))],
+            np.c_[np.zeros((3, 3)), np.sqrt(cfg.alpha_T) * MM * np.eye(3)],
+        ]
+    if prev is not None:
+        p1, p2 = prev
+        acc_r = r_now - 2 * head_rotvec(p1.R) + head_rotvec(p2.R)
+        acc_t = T_mm - 2 * np.asarray(p1.T) * MM + np.asarray(p2.T) * MM
+        rs += [np.sqrt(cfg.beta_R) * acc_r, np.sqrt(cfg.beta_T) * acc_t]
+        Js += [
+            np.c_[np.sqrt(cfg.beta_R) * Jr, np.zeros((3, 3))],
+            np.c_[np.zeros((3, 3)), np.sqrt(cfg.beta_T) * MM * np.eye(3)],
+        ]
+    if not rs:
+        return Terms(np.zeros(0), np.zeros((0, 6)), np.zeros((0, 0)))
+    return Terms(np.concatenate(rs), np.concatenate(Js), np.zeros((len(rs) * 3, 0)))
+
+
+def _expr_reg(
+    p: FaceParams,
+    star: FaceParams | None,
+    prev: tuple[FaceParams, FaceParams] | None,
+    cfg: RefineConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    n = len(p.e)
+    rs, Js = [], []
+    if star is not None and cfg.alpha_e > 0:
+        rs.append(np.sqrt(cfg.alpha_e) * (p.e - star.e))
+        Js.append(np.sqrt(cfg.alpha_e) * np.eye(n))
+    if prev is not None and cfg.beta_e > 0:
+        rs.append(np.sqrt(cfg.beta_e) * (p.e - 2 * prev[0].e + prev[1].e))
+        Js.append(np.sqrt(cfg.beta_e) * np.eye(n))
+    if cfg.e_ridge > 0:
+        rs.append(np.sqrt(cfg.e_ridge) * p.e)
+        Js.append(np.sqrt(cfg.e_ridge) * np.eye(n))
+    if not rs:
+        return np.zeros(0), np.zeros((0, n))
+    return np.concatenate(rs), np.concatenate(Js)
+
+
+def _data_terms(
+    rig: SubjectRig,
+    p: FaceParams,
+    lm_rows: np.ndarray,
+    l_px: np.ndarray | None,
+    pairs: IcpPairs,
+    cam: PinholeCamera,
+    w2d: float,
+    w3d: float,
+) -> list[Terms]:
+    out = []
+    if l_px is not None and w2d > 0:
+        Vl = rig.lm.blend(p.e)[lm_rows].astype(np.float64)
+        out.append(landmark_terms(Vl, rig.lm.dB[:, lm_rows], p, l_px, cam, w2d))
+    if w3d > 0 and len(pairs.rows):
+        Vf = rig.fit.blend(p.e)[pairs.rows].astype(np.float64)
+        out.append(plane_terms(Vf, rig.fit.dB[:, pairs.rows], p, pairs.d, pairs.n, w3d))
+    return out
+
+
+def energies(
+    rig: SubjectRig,
+    p: FaceParams,
+    lm_rows: np.ndarray,
+    l_px: np.ndarray | None,
+    pairs: IcpPairs,
+    cam: PinholeCamera,
+    star: FaceParams | None,
+    prev: tuple[FaceParams, FaceParams] | None,
+    cfg: RefineConfig,
+) -> Energies:
+    """E2D (px^2), E3D (mm^2) and the pose part of Ereg at ``p``."""
+    e2d = e3d = 0.0
+    if l_px is not None:
+        Vl = rig.lm.blend(p.e)[lm_rows].astype(np.float64)
+        e2d = landmark_terms(Vl, rig.lm.dB[:, lm_rows], p, l_px, cam).energy()
+    if len(pairs.rows):
+        Vf = rig.fit.blend(p.e)[pairs.rows].astype(np.float64)
+        e3d = plane_terms(Vf, rig.fit.dB[:, pairs.rows], p, pairs.d, pairs.n).energy()
+    return Energies(e2d, e3d, _pose_reg(p, star, prev, cfg).energy())
+
+
+def box_qp(
+    H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, iters: int | None = None
+) -> np.ndarray:
+    """Minimise ``x^T H x / 2 + g^T x`` subject to ``lo <= x <= hi`` (H positive definite).
+
+    A primal active-set method: variables at a bound whose gradient pushes outwards start fixed;
+    solve on the free variables, and if that leaves the box, step to the first bound crossed and
+    fix that variable; once inside, release the fixed variable whose gradient points most into
+    the box. Exact at termination; the e step's few tens of variables take a handful of solves.
+    """
+    n = len(g)
+    x = np.clip(np.zeros(n), lo, hi)
+    grad = H @ x + g
+    fixed = ((x <= lo) & (grad > 0)) | ((x >= hi) & (grad < 0))
+    for _ in range(4 * n + 10 if iters is None else iters):
+        free = ~fixed
+        x_new = x.copy()
+        if free.any():
+            rhs = -(g[free] + H[np.ix_(free, fixed)] @ x[fixed])
+            x_new[free] = np.linalg.solve(H[np.ix_(free, free)], rhs)
+        out = free & ((x_new < lo - 1e-12) | (x_new > hi + 1e-12))
+        if out.any():
+            d = x_new - x
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = np.where(d < 0, (lo - x) / d, np.where(d > 0, (hi - x) / d, np.inf))
+            t = np.where(out, t, np.inf)
+            k = int(np.argmin(t))
+            x = np.clip(x + min(max(t[k], 0.0), 1.0) * d, lo, hi)
+            x[k] = lo[k] if d[k] < 0 else hi[k]
+            fixed[k] = True
+            continue
+        x = np.clip(x_new, lo, hi)
+        grad = H @ x + g
+        release = fixed & (((x <= lo) & (grad < 0)) | ((x >= hi) & (grad > 0)))
+        if not release.any():
+            return x
+        cand = np.flatnonzero(release)
+        fixed[cand[np.argmax(np.abs(grad[cand]))]] = False
+    return np.clip(x, lo, hi)
+
+
+def _gn_solve(J: np.ndarray, r: np.ndarray, damping: float) -> np.ndarray:
+    H = J.T @ J
+    H[np.diag_indices_from(H)] += damping * max(float(np.trace(H)) / len(H), 1e-12)
+    return -np.linalg.solve(H, J.T @ r)
+
+
+def refine(
+    rig: SubjectRig,
+    cam: PinholeCamera,
+    cloud: DepthCloud | None,
+    init: FaceParams,
+    l_px: np.ndarray | None,
+    cfg: RefineConfig,
+    star: FaceParams | None = None,
+    prev: tuple[FaceParams, FaceParams] | None = None,
+    w2d: float = 1.0,
+    use_3d: bool = True,
+    rng: np.random.Generator | None = None,
+) -> RefineResult:
+    """Minimise eq. 8 from ``init``.
+
+    Args:
+        rig: the subject.
+        cam: colour camera (depth registered to it).
+        cloud: the frame's prepared depth cloud (None: no E3D).
+        init: start parameters (usually the regressor's output, which is also ``star``).
+        l_px: (68, 2) tracked landmarks l_i (None: no E2D).
+        cfg: weights and iteration counts.
+        star: theta* of eq. 11 (the regressor's raw output); None drops the alpha terms.
+        prev: (theta_(t-1), theta_(t-2)); None drops the beta terms.
+        w2d: weight of E2D (1; 0 gives the depth-only baseline).
+        use_3d: False drops E3D (the RGB-only baseline).
+        rng: random generator for the ICP samples.
+    """
+    rng = rng or np.random.default_rng(0)
+    p = FaceParams(
+        np.asarray(init.R, np.float64),
+        np.asarray(init.T, np.float64),
+        np.clip(np.asarray(init.e, np.float64), 0, 1),
+        init.D,
+    )
+    timing = {"pairs": 0.0, "pose": 0.0, "expr": 0.0}
+    use_3d = use_3d and cloud is not None and not cloud.empty
+    no_pairs = IcpPairs(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)))
+    pairs = no_pairs
+    lm_rows = rig.landmark_rows(p.e, p.R, p.T, cam)
+    before = None
+    n_pairs = []
+    for _ in range(cfg.outer_iters):
+        t0 = time.perf_counter()
+        lm_rows = rig.landmark_rows(p.e, p.R, p.T, cam)
+        pairs = icp_pairs(rig, p, cloud, cfg, rng) if use_3d else no_pairs
+        n_pairs.append(len(pairs.rows))
+        timing["pairs"] += time.perf_counter() - t0
+        if before is None:
+            before = energies(rig, p, lm_rows, l_px, pairs, cam, star, prev, cfg)
+
+        t0 = time.perf_counter()
+        for _ in range(cfg.pose_iters):
+            terms = _data_terms(rig, p, lm_rows, l_px, pairs, cam, w2d, cfg.w3d_pose)
+            terms.append(_pose_reg(p, star, prev, cfg))
+            J = np.concatenate([t.J_pose for t in terms])
+            r = np.concatenate([t.r for t in terms])
+            if len(r) < 6:
+                break
+            x = _gn_solve(J, r, cfg.damping)
+            p = FaceParams(p.R @ so3_exp(x[:3]), p.T + x[3:], p.e, p.D)
+        timing["pose"] += time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        for _ in range(cfg.expr_iters):
+            terms = _data_terms(rig, p, lm_rows, l_px, pairs, cam, w2d, cfg.w3d_expr)
+            if not terms:
+                break
+            r_reg, J_reg = _expr_reg(p, star, prev, cfg)
+            J = np.concatenate([t.J_e for t in terms] + [J_reg])
+            r = np.concatenate([t.r for t in terms] + [r_reg])
+            H = J.T @ J
+            H[np.diag_indices_from(H)] += cfg.damping * max(float(np.trace(H)) / len(H), 1e-12)
+            x = box_qp(H, J.T @ r, -p.e, 1.0 - p.e)
+            p = FaceParams(p.R, p.T, np.clip(p.e + x, 0.0, 1.0), p.D)
+        timing["expr"] += time.perf_counter() - t0
+
+    after = energies(rig, p, lm_rows, l_px, pairs, cam, star, prev, cfg)
+    return RefineResult(
+        FaceParams(p.R, p.T, p.e.astype(np.float32), p.D),
+        before if before is not None else after,
+        after,
+        pairs,
+        float(np.mean(n_pairs)) if n_pairs else 0.0,
+        {k: v * 1000.0 for k, v in timing.items()},
+    )
