@@ -3,6 +3,8 @@
 Subcommands:
     synth    render a synthetic Kinect-class recording with ground truth
     preview  write a contact sheet PNG of any recording (colour, depth, landmarks)
+    train    train the 3D shape regressor on synthetic renders
+    run      track a recording: OUT/track.json
     bench    run a benchmark suite into DIR/bench.json and DIR/bench.md
 
 Every subcommand takes ``--config PRESET`` (a YAML file or a name in ``configs/``) and any number
@@ -70,6 +72,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, type=Path, help="PNG file to write")
     p.add_argument("--frames", type=int, default=6, help="frames to show (default 6)")
     _common(p)
+
+    t = sub.add_parser("train", help="train the 3D shape regressor on synthetic renders")
+    t.add_argument("--out", required=True, type=Path, help="regressor file to write (.npz)")
+    _common(t)
+
+    r = sub.add_parser("run", help="track a recording and write OUT/track.json")
+    r.add_argument("recording", type=Path, help="recording folder, TUM folder or .bag")
+    r.add_argument("--out", required=True, type=Path, help="output folder")
+    r.add_argument(
+        "--regressor",
+        type=Path,
+        metavar="NPZ",
+        help="trained regressor (default: the cached one, trained on first use)",
+    )
+    _common(r)
 
     b = sub.add_parser("bench", help="run a benchmark suite (bench.json + bench.md)")
     b.add_argument("suite", choices=["foundation"], help="which measurements")
@@ -142,6 +159,51 @@ def cmd_preview(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train(args: argparse.Namespace) -> int:
+    from pipeline.train import save_regressor, train
+
+    cfg = load_config(args.config, args.overrides, _extra(args))
+    model = load_face_model(cfg.model, progress=not args.quiet)
+    reg = train(cfg, model, progress=not args.quiet)
+    out = args.out if args.out.suffix == ".npz" else args.out.with_suffix(".npz")
+    save_regressor(reg, out)
+    save_config(cfg, out.with_suffix(".config.yaml"))
+    log.info(
+        "regressor written: %s (stages: %s)",
+        out,
+        ", ".join(f"{s['train_rmse_px']:.2f} px" for s in reg.meta["stages"]),
+    )
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from pipeline.run import run_recording
+
+    cfg = load_config(args.config, args.overrides, _extra(args))
+    s = run_recording(
+        args.recording,
+        args.out,
+        cfg,
+        regressor_path=str(args.regressor) if args.regressor else "",
+        progress=not args.quiet,
+    )
+    fps = s.processed / s.seconds if s.seconds > 0 else float("nan")
+    log.info(
+        "track: %s/track.json: %d frames, %d tracked, %d lost, %d without a face "
+        "(%d processed now, %.1f frames/s)",
+        s.out,
+        s.frames,
+        s.tracked,
+        s.lost,
+        s.no_face,
+        s.processed,
+        fps,
+    )
+    if s.tracked == 0:
+        log.warning("no frame was tracked: is there a face in the recording?")
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from pipeline.bench import run_bench
 
@@ -159,8 +221,14 @@ def main(argv: list[str] | None = None) -> int:
         format="%(levelname)s %(name)s: %(message)s",
     )
     try:
-        return {"synth": cmd_synth, "preview": cmd_preview, "bench": cmd_bench}[args.command](args)
-    except (ConfigError, RecordingError, FaceModelError, ValueError) as exc:
+        return {
+            "synth": cmd_synth,
+            "preview": cmd_preview,
+            "train": cmd_train,
+            "run": cmd_run,
+            "bench": cmd_bench,
+        }[args.command](args)
+    except (ConfigError, RecordingError, FaceModelError, ValueError, FileNotFoundError) as exc:
         log.debug("details", exc_info=True)
         print(f"facerecon {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -196,6 +196,71 @@ class IdentityConfig:
 
 
 @dataclass(frozen=True)
+class TrackerConfig:
+    """Frame-to-frame tracking: regress, refine, adapt identity, detect losses."""
+
+    landmarks: str = "regressor"
+    """Landmark source for E2D: "regressor" (the paper) or "mediapipe"."""
+    use_3d: bool = True
+    """Use E3D (False: the RGB-only baseline)."""
+    restart_passes: int = 2
+    """Cascade passes from a detection when (re)starting a track."""
+    lost_rmse_px: float = 6.0
+    """A frame is lost when the refined model's landmarks sit farther than this (RMSE) from
+    the tracked landmarks, in pixels at 2 m (scaled by 2 m / T_z)."""
+    lost_min_pairs: int = 30
+    """... or when fewer ICP pairs than this were found (with E3D on)."""
+    lost_e3d_mm2: float = 60.0
+    """... or when the mean squared point-to-plane residual exceeds this, mm^2."""
+    min_face_px: int = 20
+    """Faces narrower than this are not tracked, pixels."""
+
+
+@dataclass(frozen=True)
+class RegressorConfig:
+    """3D shape regressor training (paper sec. 3, Algorithm 1)."""
+
+    stages: int = 5
+    """N_t: cascade stages."""
+    radii_m: tuple[float, ...] = (0.030, 0.020, 0.014, 0.010, 0.007)
+    """Feature disc radius per stage on the face plane, metres (the last repeats)."""
+    n_features: int = 300
+    """Candidate pixel-difference features per landmark and stage."""
+    n_trees: int = 5
+    """Trees per landmark forest."""
+    tree_depth: int = 4
+    """Depth of each tree (2^depth leaves)."""
+    max_features: float = 0.3
+    """Fraction of the candidate features tried at each split."""
+    ridge: float = 1.0
+    """lambda of the global linear regression (scaled by samples per active leaf)."""
+    augment: int = 10
+    """Guess-truth pairs made from each training image."""
+    large_fraction: float = 0.2
+    """Share of guesses with large perturbations (restarts from a detection)."""
+    large_factor: float = 3.0
+    """How much larger the large perturbations are."""
+    guess_rot_deg: float = 4.0
+    """Standard deviation of the guess's rotation error per axis, degrees."""
+    guess_logz: float = 0.03
+    """Standard deviation of the guess's log-distance error."""
+    guess_shift: float = 0.01
+    """Standard deviation of the guess's lateral error, as a fraction of the distance."""
+    guess_e: float = 0.2
+    """Standard deviation of the guess's expression error (on 30 % of the weights)."""
+    seed: int = 1000
+    """Seed of the training subjects and guesses; benchmark recordings use seeds below 1000."""
+    n_subjects: int = 60
+    """Training subjects rendered."""
+    images_per_subject: int = 25
+    """Training images per subject."""
+    min_distance_m: float = 1.2
+    """Nearest training distance, metres."""
+    max_distance_m: float = 2.7
+    """Farthest training distance, metres."""
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole resolved configuration."""
 
@@ -204,3 +269,5 @@ class Config:
     recording: RecordingConfig = field(default_factory=RecordingConfig)
     refine: RefineConfig = field(default_factory=RefineConfig)
     identity: IdentityConfig = field(default_factory=IdentityConfig)
+    regressor: RegressorConfig = field(default_factory=RegressorConfig)
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)

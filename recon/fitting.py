@@ -83,12 +83,45 @@ class SubjectRig:
 
     def landmarks_2d(self, p: FaceParams, cam: PinholeCamera, with_d: bool = True) -> np.ndarray:
         """Pixel positions (68, 2) of the landmarks for ``p`` (plus D when present)."""
-        rows = self.landmark_rows(p.e, p.R, p.T, cam)
-        S = fm.transform(self.lm.blend(p.e)[rows], p.R, p.T)
-        uv = cam.project(S)
-        if with_d and p.D is not None:
-            uv = uv + p.D
-        return uv
+        D = p.D[None] if (with_d and p.D is not None) else None
+        return self.landmarks_2d_batch(
+            np.asarray(p.R)[None], np.asarray(p.T)[None], np.asarray(p.e)[None], D, cam
+        )[0]
+
+    def landmarks_2d_batch(
+        self, R: np.ndarray, T: np.ndarray, e: np.ndarray, D: np.ndarray | None, cam: PinholeCamera
+    ) -> np.ndarray:
+        """Vectorised :meth:`landmarks_2d` for K parameter sets: R (K, 3, 3), T (K, 3),
+        e (K, N_e), D (K, 68, 2) or None; returns (K, 68, 2) pixels."""
+        K = len(R)
+        V = self.lm.B0.reshape(-1)[None] + np.asarray(e, np.float32) @ self.lm.dB_flat
+        S = np.einsum("kij,knj->kni", R, V.reshape(K, -1, 3)) + T[:, None, :]  # (K, n, 3)
+        uv = np.stack(
+            [cam.fx * S[..., 0] / S[..., 2] + cam.cx, cam.fy * S[..., 1] / S[..., 2] + cam.cy],
+            axis=-1,
+        )  # (K, n, 2)
+        rows = self.rows[self.model.landmark_idx]
+        out = uv[:, rows].copy()
+        # Jaw points on the silhouette: the candidate farthest out along the head's projected
+        # lateral axis (see face_model.contour_landmark_indices).
+        for k, cand in enumerate(self.model.contour_candidates):
+            if len(cand) < 2:
+                continue
+            side = 1.0 if self.lm.B0[self.rows[self.model.landmark_idx[k]], 0] >= 0 else -1.0
+            tip = T + 0.05 * side * R[:, :, 0]
+            lat = np.stack(
+                [
+                    cam.fx * tip[:, 0] / tip[:, 2] - cam.fx * T[:, 0] / T[:, 2],
+                    cam.fy * tip[:, 1] / tip[:, 2] - cam.fy * T[:, 1] / T[:, 2],
+                ],
+                1,
+            )
+            c_uv = uv[:, self.rows[cand]]  # (K, n_cand, 2)
+            best = np.argmax(np.einsum("kcd,kd->kc", c_uv, lat), axis=1)
+            out[:, k] = c_uv[np.arange(K), best]
+        if D is not None:
+            out = out + D
+        return out
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,278 @@
+"""``facerecon run RECORDING --out OUT``: track every frame and write ``OUT/track.json``.
+
+The track is written as the run goes, one JSON line per frame, to ``OUT/track.partial.jsonl``;
+a run stopped and started again with the same recording and settings resumes after the last
+written frame, with the tracker state (identity, last poses) restored from those lines. When all
+frames are done, ``OUT/track.json`` is written in one atomic step and the partial file removed,
+so a finished track is never half-written. The resolved config goes to ``OUT/config.yaml``.
+
+``track.json``::
+
+    {"model": name, "expressions": [names], "identity": [w_id],
+     "frames": [{"index", "status": "tracked" | "lost" | "no_face", "R": 3x3, "T": [x, y, z]
+                 (metres, colour camera, S = R V + T), "e": [...], "landmarks_2d": 68x2,
+                 "timing_ms": {...}, "time_s", "has_depth", "message", ...}],
+     "run": {"fingerprint", "recording", "frames", "tracked", "lost", "no_face", ...}}
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from pipeline.config import save_config, to_dict
+from pipeline.io import open_recording
+from pipeline.train import ensure_regressor, regressor_key
+from recon import face_model as fm
+from recon.config import Config
+from recon.fitting import FaceParams, SubjectRig
+from recon.tracker import NO_FACE, TRACKED, TrackState, track_frame
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """What a run did: counts per status, frames processed now, and seconds spent."""
+
+    out: Path
+    frames: int
+    tracked: int
+    lost: int
+    no_face: int
+    processed: int
+    seconds: float
+
+
+def _fingerprint(recording: Path, n_frames: int, cfg: Config, reg_key: str) -> str:
+    blob = json.dumps(
+        {
+            "recording": str(recording.resolve()),
+            "frames": n_frames,
+            "config": to_dict(cfg),
+            "regressor": reg_key,
+        },
+        sort_keys=True,
+    )
+    return hashlib.sha1(blob.encode()).hexdigest()[:16]
+
+
+def _frame_record(
+    i: int, t: float, res, has_depth: bool, rig: SubjectRig, state: TrackState
+) -> dict:
+    rec: dict = {
+        "index": i,
+        "time_s": round(t, 6),
+        "status": res.status,
+        "has_depth": has_depth,
+        "restarted": res.restarted,
+        "timing_ms": {k: round(v, 3) for k, v in res.timing_ms.items()},
+    }
+    if res.message:
+        rec["message"] = res.message
+    if res.status == TRACKED:
+        p = res.params
+        rec.update(
+            {
+                "R": np.asarray(p.R).tolist(),
+                "T": np.asarray(p.T).tolist(),
+                "e": [round(float(x), 6) for x in p.e],
+                "landmarks_2d": np.round(res.landmarks_2d, 3).tolist(),
+                "D": np.round(p.D, 4).tolist() if p.D is not None else None,
+                "fit_rmse_px": round(res.fit_rmse_px, 4),
+                "icp_pairs": round(res.n_pairs, 1),
+                "energies": {"before": vars(res.before), "after": vars(res.after)},
+                "identity_delta": round(res.identity_delta, 6),
+            }
+        )
+    elif res.landmarks_2d is not None:
+        rec["landmarks_2d"] = np.round(res.landmarks_2d, 3).tolist()
+    rec["state"] = {
+        "identity": [round(float(x), 6) for x in rig.w_id],
+        "identity_frames": state.identity_frames,
+        "identity_done": state.identity_done,
+    }
+    return rec
+
+
+def _restore_state(model: fm.FaceModel, recs: list[dict]) -> TrackState:
+    last = recs[-1]
+    rig = SubjectRig(model, np.asarray(last["state"]["identity"], np.float32))
+    hist = []
+    for r in reversed(recs[-2:]):
+        if r["status"] != TRACKED:
+            break
+        hist.append(
+            FaceParams(np.asarray(r["R"]), np.asarray(r["T"]), np.asarray(r["e"], np.float32))
+        )
+    last_p = None
+    if last["status"] == TRACKED:
+        D = np.asarray(last["D"]) if last.get("D") is not None else None
+        last_p = FaceParams(
+            np.asarray(last["R"]), np.asarray(last["T"]), np.asarray(last["e"], np.float32), D
+        )
+    return TrackState(
+        rig, tuple(hist), last_p, last["state"]["identity_frames"], last["state"]["identity_done"]
+    )
+
+
+def _read_partial(path: Path, fingerprint: str) -> list[dict]:
+    if not path.is_file():
+        return []
+    lines = path.read_text().splitlines()
+    try:
+        head = json.loads(lines[0])
+    except (json.JSONDecodeError, IndexError):
+        return []
+    if head.get("fingerprint") != fingerprint:
+        log.warning("%s belongs to another run (other settings or recording); starting over", path)
+        return []
+    recs = []
+    for ln in lines[1:]:
+        try:
+            recs.append(json.loads(ln))
+        except json.JSONDecodeError:
+            break  # a torn last line from an interruption
+    # Keep the contiguous prefix 0..k.
+    out = []
+    for k, r in enumerate(recs):
+        if r.get("index") != k:
+            break
+        out.append(r)
+    return out
+
+
+def run_recording(
+    recording: str | Path,
+    out: str | Path,
+    cfg: Config,
+    regressor_path: str = "",
+    progress: bool = True,
+) -> RunSummary:
+    """Track a recording into ``out`` (see the module docstring), resuming when possible."""
+    recording, out = Path(recording), Path(out)
+    rec = open_recording(recording, cfg.recording)
+    n = len(rec)
+    model = fm.load_face_model(cfg.model, progress=progress)
+    if model.is_procedural:
+        log.warning(
+            "tracking with the PROCEDURAL stand-in face model; results are not "
+            "meaningful for real faces. %s",
+            fm.ICT_HELP,
+        )
+    reg = (
+        ensure_regressor(cfg, model, regressor_path, progress)
+        if cfg.tracker.landmarks == "regressor"
+        else None
+    )
+    if cfg.tracker.landmarks not in ("regressor", "mediapipe"):
+        raise ValueError(
+            f"tracker.landmarks must be 'regressor' or 'mediapipe', got {cfg.tracker.landmarks!r}"
+        )
+    source = None
+    if cfg.tracker.landmarks == "mediapipe":
+        from pipeline.mediapipe_source import MediapipeSource
+
+        source = MediapipeSource(model, rec.camera)
+    fp = _fingerprint(recording, n, cfg, regressor_key(model, cfg))
+    out.mkdir(parents=True, exist_ok=True)
+    final = out / "track.json"
+    if final.is_file():
+        try:
+            done = json.loads(final.read_text())
+            if done.get("run", {}).get("fingerprint") == fp:
+                log.info("%s is already complete for these settings", final)
+                r = done["run"]
+                return RunSummary(out, n, r["tracked"], r["lost"], r["no_face"], 0, 0.0)
+        except json.JSONDecodeError:
+            pass
+    save_config(cfg, out / "config.yaml")
+    partial = out / "track.partial.jsonl"
+    recs = _read_partial(partial, fp)
+    state = _restore_state(model, recs) if recs else TrackState(SubjectRig(model))
+    if recs:
+        log.info("resuming %s after frame %d of %d", out, len(recs) - 1, n)
+    tmp = partial.with_name(f".track.{os.getpid()}.tmp")
+    tmp.write_text(
+        "".join(
+            json.dumps(r) + "\n" for r in [{"fingerprint": fp, "recording": str(recording)}, *recs]
+        )
+    )
+    os.replace(tmp, partial)
+
+    t0 = time.perf_counter()
+    processed = 0
+    with partial.open("a") as f:
+        for i in tqdm(
+            range(len(recs), n),
+            desc="track",
+            unit="frame",
+            disable=not progress,
+            initial=len(recs),
+            total=n,
+        ):
+            fr = rec[i]
+            has_depth = bool(np.count_nonzero(fr.depth_m) > 0)
+            state, res = track_frame(
+                state, fr.color, fr.depth_m if has_depth else None, fr.camera, reg, cfg, i, source
+            )
+            if not has_depth and res.status == TRACKED:
+                res = type(res)(
+                    **{**vars(res), "message": "no depth in this frame: tracked from colour only"}
+                )
+            r = _frame_record(i, fr.timestamp_s, res, has_depth, state.rig, state)
+            recs.append(r)
+            f.write(json.dumps(r) + "\n")
+            f.flush()
+            processed += 1
+    seconds = time.perf_counter() - t0
+
+    counts = {s: sum(1 for r in recs if r["status"] == s) for s in (TRACKED, "lost", NO_FACE)}
+    frames_out = []
+    for r in recs:
+        keep = {k: v for k, v in r.items() if k != "state"}
+        frames_out.append(keep)
+    track = {
+        "model": model.name,
+        "model_procedural": model.is_procedural,
+        "expressions": list(model.expression_names),
+        "identity": recs[-1]["state"]["identity"] if recs else [0.0] * model.n_id,
+        "frames": frames_out,
+        "run": {
+            "fingerprint": fp,
+            "recording": str(recording),
+            "frames": n,
+            "tracked": counts[TRACKED],
+            "lost": counts["lost"],
+            "no_face": counts[NO_FACE],
+        },
+    }
+    tmp = final.with_name(f".track.{os.getpid()}.json.tmp")
+    tmp.write_text(json.dumps(track))
+    os.replace(tmp, final)
+    partial.unlink(missing_ok=True)
+    missing = [r["index"] for r in recs if not r["has_depth"]]
+    if missing:
+        log.warning(
+            "%d frames had no depth and were tracked from colour only: %s",
+            len(missing),
+            missing[:10],
+        )
+    not_tracked = [r["index"] for r in recs if r["status"] != TRACKED]
+    if not_tracked:
+        log.warning(
+            "%d of %d frames not tracked (lost or no face): %s%s",
+            len(not_tracked),
+            n,
+            not_tracked[:10],
+            "..." if len(not_tracked) > 10 else "",
+        )
+    return RunSummary(out, n, counts[TRACKED], counts["lost"], counts[NO_FACE], processed, seconds)

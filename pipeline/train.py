@@ -1,0 +1,126 @@
+"""``facerecon train``: render training faces, train the shape regressor, save it.
+
+The trained model is an artefact of the project's own code and synthetic data. ``facerecon run``
+and ``make demo`` train it on first use and cache it under the user cache folder, keyed by the
+face model, the training settings and the file format, so it is trained once per setting.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.config import to_dict
+from recon import face_model as fm
+from recon.camera import PinholeCamera
+from recon.config import Config
+from recon.regressor import FORMAT_VERSION, ShapeRegressor, train_regressor
+from recon.training_data import render_training_set
+
+log = logging.getLogger(__name__)
+
+
+def regressor_key(model: fm.FaceModel, cfg: Config) -> str:
+    """Cache key of the regressor a config would train for a model."""
+    s = cfg.synth
+    parts = {
+        "format": FORMAT_VERSION,
+        "model": [
+            model.name,
+            model.n_vertices,
+            model.n_id,
+            list(model.expression_names),
+            model.source if model.is_procedural else Path(model.source).name,
+        ],
+        "regressor": to_dict(cfg.regressor),
+        "camera": to_dict(s.camera),
+        "bounds": [s.max_yaw_deg, s.max_pitch_deg, s.max_roll_deg, s.n_identity],
+    }
+    return hashlib.sha1(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def default_regressor_path(model: fm.FaceModel, cfg: Config) -> Path:
+    return fm.cache_root(cfg.model.cache_dir) / f"regressor_{regressor_key(model, cfg)}.npz"
+
+
+def save_regressor(reg: ShapeRegressor, path: Path) -> None:
+    """Write atomically (a temporary file renamed into place)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
+    np.savez(tmp, **reg.save_arrays())
+    os.replace(tmp, path)
+
+
+def load_regressor(path: str | Path) -> ShapeRegressor:
+    """Read a regressor file written by :func:`save_regressor`."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"regressor {path} does not exist; make one with `facerecon train --out {path}`"
+        )
+    with np.load(path, allow_pickle=False) as z:
+        return ShapeRegressor.from_arrays({k: z[k] for k in z.files})
+
+
+def train(cfg: Config, track_model: fm.FaceModel, progress: bool = True) -> ShapeRegressor:
+    """Render the training set from all identity modes and train for ``track_model``."""
+    true_model = fm.load_face_model(cfg.model, n_identity=cfg.synth.n_identity, progress=progress)
+    if track_model.is_procedural:
+        true_model = track_model
+    t0 = time.perf_counter()
+    rigs, samples = render_training_set(
+        true_model, track_model, cfg.regressor, cfg.synth, progress=progress
+    )
+    t_render = time.perf_counter() - t0
+    cam = PinholeCamera.from_fov(
+        cfg.synth.camera.width, cfg.synth.camera.height, cfg.synth.camera.focal_px
+    )
+    t0 = time.perf_counter()
+    reg = train_regressor(track_model, rigs, samples, cam, cfg.regressor, progress=progress)
+    t_train = time.perf_counter() - t0
+    meta = dict(
+        reg.meta,
+        render_s=t_render,
+        train_s=t_train,
+        n_images=len(samples),
+        procedural=track_model.is_procedural,
+    )
+    log.info(
+        "regressor trained on %d images in %.0f s (render %.0f s, fit %.0f s)",
+        len(samples),
+        t_render + t_train,
+        t_render,
+        t_train,
+    )
+    return dataclasses.replace(reg, meta=meta)
+
+
+def ensure_regressor(
+    cfg: Config, track_model: fm.FaceModel, path: str = "", progress: bool = True
+) -> ShapeRegressor:
+    """The regressor at ``path``, or the cached default one, trained now if missing."""
+    if path:
+        return load_regressor(path)
+    p = default_regressor_path(track_model, cfg)
+    if p.is_file():
+        try:
+            reg = load_regressor(p)
+            log.info("regressor: %s", p)
+            return reg
+        except (OSError, ValueError, KeyError) as exc:
+            log.warning("cached regressor %s is unreadable (%s); training again", p, exc)
+    log.warning(
+        "no trained regressor for these settings yet: training one now (a few minutes, "
+        "once; cached as %s)",
+        p,
+    )
+    reg = train(cfg, track_model, progress)
+    save_regressor(reg, p)
+    return reg

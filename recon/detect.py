@@ -1,0 +1,144 @@
+"""Face detection to start the tracker and restart it after a loss.
+
+Two sources, best first:
+
+- OpenCV's bundled Haar cascades (frontal, and profile in both directions) on the colour image,
+  down to 20 px faces; a box is kept when the depth inside it puts the face at a plausible
+  physical width (8-30 cm);
+- the depth image alone: the nearest large blob is taken as the person, its top as the head,
+  and the face box is placed below the crown at a head's physical size.
+
+Convention: boxes in pixels (x0, y0, x1, y1), end exclusive.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from functools import lru_cache
+
+import cv2
+import numpy as np
+
+from recon.camera import PinholeCamera
+from recon.fitting import FaceParams, SubjectRig
+from recon.geometry import FRONTAL_R
+
+
+@dataclass(frozen=True)
+class FaceBox:
+    """A detected face.
+
+    Attributes:
+        box: (x0, y0, x1, y1) pixels.
+        depth_m: median depth of the face surface, metres (0 when unknown).
+        source: "haar-frontal", "haar-profile" or "depth".
+    """
+
+    box: tuple[int, int, int, int]
+    depth_m: float
+    source: str
+
+    @property
+    def center(self) -> tuple[float, float]:
+        return ((self.box[0] + self.box[2]) / 2.0, (self.box[1] + self.box[3]) / 2.0)
+
+    @property
+    def width(self) -> int:
+        return self.box[2] - self.box[0]
+
+
+@lru_cache(maxsize=4)
+def _cascade(name: str) -> cv2.CascadeClassifier:
+    path = os.path.join(cv2.data.haarcascades, name)
+    c = cv2.CascadeClassifier(path)
+    if c.empty():
+        raise RuntimeError(f"OpenCV cascade {path} could not be loaded")
+    return c
+
+
+def _box_depth(depth_m: np.ndarray, box: tuple[int, int, int, int]) -> float:
+    x0, y0, x1, y1 = box
+    w, h = x1 - x0, y1 - y0
+    core = depth_m[y0 + h // 4 : y1 - h // 4, x0 + w // 4 : x1 - w // 4]
+    v = core[core > 0]
+    return float(np.median(v)) if v.size > 5 else 0.0
+
+
+def detect_haar(
+    gray: np.ndarray, depth_m: np.ndarray | None, cam: PinholeCamera, min_px: int = 20
+) -> list[FaceBox]:
+    """Haar-cascade faces whose depth gives a plausible width, largest first."""
+    out = []
+    found = [
+        (b, "haar-frontal")
+        for b in _cascade("haarcascade_frontalface_default.xml").detectMultiScale(
+            gray, 1.1, 4, minSize=(min_px, min_px)
+        )
+    ]
+    if not found:
+        prof = _cascade("haarcascade_profileface.xml")
+        found += [
+            (b, "haar-profile")
+            for b in prof.detectMultiScale(gray, 1.1, 4, minSize=(min_px, min_px))
+        ]
+        flipped = prof.detectMultiScale(gray[:, ::-1].copy(), 1.1, 4, minSize=(min_px, min_px))
+        found += [((gray.shape[1] - x - w, y, w, h), "haar-profile") for x, y, w, h in flipped]
+    for (x, y, w, h), src in found:
+        box = (int(x), int(y), int(x + w), int(y + h))
+        z = _box_depth(depth_m, box) if depth_m is not None else 0.0
+        if z > 0:
+            width_m = w * z / cam.fx
+            if not 0.08 <= width_m <= 0.30:
+                continue
+        out.append(FaceBox(box, z, src))
+    return sorted(out, key=lambda b: -b.width)
+
+
+def detect_depth(
+    depth_m: np.ndarray, cam: PinholeCamera, max_range_m: float = 4.0
+) -> FaceBox | None:
+    """The head of the nearest person-sized blob in the depth image, or None."""
+    valid = (depth_m > 0.3) & (depth_m < max_range_m)
+    if valid.sum() < 50:
+        return None
+    z_near = float(np.percentile(depth_m[valid], 2))
+    mask = (valid & (depth_m < z_near + 0.35)).astype(np.uint8)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n < 2:
+        return None
+    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    rows, cols = np.nonzero(lab == k)
+    z = float(np.median(depth_m[rows, cols]))
+    head_px = 0.16 * cam.fx / z
+    if stats[k, cv2.CC_STAT_AREA] < 0.3 * head_px**2:
+        return None
+    top = rows.min()
+    band = rows < top + 0.5 * head_px
+    cx = float(np.median(cols[band]))
+    cy = top + 0.55 * head_px
+    half = 0.5 * 0.15 * cam.fx / z
+    box = (int(cx - half), int(cy - half), int(cx + half), int(cy + half))
+    zf = _box_depth(depth_m, box)
+    return FaceBox(box, zf or z, "depth")
+
+
+def detect_face(gray: np.ndarray, depth_m: np.ndarray | None, cam: PinholeCamera) -> FaceBox | None:
+    """The best face of a frame: a Haar box with plausible depth, else the depth head."""
+    faces = detect_haar(gray, depth_m, cam)
+    if faces:
+        return faces[0]
+    return detect_depth(depth_m, cam) if depth_m is not None else None
+
+
+def params_from_box(
+    rig: SubjectRig, box: FaceBox, cam: PinholeCamera, face_width_m: float = 0.15
+) -> FaceParams:
+    """A frontal start for the regressor: the landmark centroid at the box centre and depth."""
+    e = np.zeros(rig.model.n_exp, np.float32)
+    c_model = rig.lm.B0[rig.rows[rig.model.landmark_idx]].mean(axis=0).astype(np.float64)
+    z_surface = box.depth_m if box.depth_m > 0 else cam.fx * face_width_m / max(box.width, 1)
+    u, v = box.center
+    target = cam.backproject(np.array([[u, v]]), np.array([z_surface]))[0]
+    T = target - FRONTAL_R @ c_model
+    return FaceParams(FRONTAL_R.copy(), T, e, np.zeros((68, 2)))

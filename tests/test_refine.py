@@ -1,0 +1,111 @@
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.optimize import lsq_linear
+
+from recon import synth
+from recon.camera import PinholeCamera
+from recon.config import RefineConfig, SynthConfig
+from recon.fitting import FaceParams, SubjectRig, landmark_terms, plane_terms
+from recon.geometry import head_rotation, rotation_angle_deg, so3_exp
+from recon.refine import box_qp, prepare_cloud, refine
+
+
+def _fd_check(fun, J, n, h=1e-7):
+    num = np.stack(
+        [(fun(np.eye(n)[k] * h) - fun(-np.eye(n)[k] * h)) / (2 * h) for k in range(n)], axis=1
+    )
+    return np.abs(num - J).max() / np.abs(J).max()
+
+
+def test_jacobians_match_finite_differences(rng):
+    cam = PinholeCamera(500.0, 520.0, 300.0, 200.0, 640, 480)
+    V = rng.normal(size=(10, 3)) * 0.05
+    dB = rng.normal(size=(4, 10, 3)) * 0.01
+    e = rng.uniform(0, 1, 4)
+    p = FaceParams(head_rotation(0.2, 0.1, 0.05), np.array([0.01, 0.02, 1.5]), e)
+    l = rng.normal(size=(10, 2)) * 3 + 300
+    d = V @ p.R.T + p.T + rng.normal(size=(10, 3)) * 0.01
+    n = rng.normal(size=(10, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+
+    def at(x):
+        return FaceParams(p.R @ so3_exp(x[:3]), p.T + x[3:6], e + x[6:]), V + np.tensordot(
+            x[6:], dB, 1
+        )
+
+    t = landmark_terms(V, dB, p, l, cam)
+    f = lambda x: landmark_terms(at(x)[1], dB, at(x)[0], l, cam).r  # noqa: E731
+    assert _fd_check(f, np.c_[t.J_pose, t.J_e], 10) < 1e-6
+    t = plane_terms(V, dB, p, d, n)
+    f = lambda x: plane_terms(at(x)[1], dB, at(x)[0], d, n).r  # noqa: E731
+    assert _fd_check(f, np.c_[t.J_pose, t.J_e], 10) < 1e-6
+
+
+def test_box_qp_is_exact(rng):
+    for _ in range(50):
+        n = int(rng.integers(2, 40))
+        J = rng.normal(size=(n + 30, n))
+        r = rng.normal(size=n + 30) * 3
+        e = rng.uniform(0, 1, n) * (rng.random(n) < 0.5)
+        ref = lsq_linear(J, -r, bounds=(-e, 1 - e), method="bvls").x
+        x = box_qp(J.T @ J, J.T @ r, -e, 1 - e)
+        assert np.all(x >= -e - 1e-12) and np.all(x <= 1 - e + 1e-12)
+        f = lambda z: np.sum((J @ z + r) ** 2)  # noqa: E731
+        assert f(x) <= f(ref) * (1 + 1e-9) + 1e-12
+
+
+@pytest.fixture(scope="module")
+def clean_frame(proc_model):
+    cfg = SynthConfig(
+        frames=1,
+        distance_m=1.0,
+        seed=4,
+        noise=dataclasses.replace(SynthConfig().noise, enabled=False),
+        max_yaw_deg=20,
+        max_pitch_deg=10,
+        max_roll_deg=5,
+    )
+    scene, _, it = synth.synthesize(proc_model, cfg)
+    return scene, next(it)
+
+
+def test_refine_recovers_pose_from_landmarks_and_depth(proc_model, clean_frame):
+    scene, f = clean_frame
+    rig = SubjectRig(proc_model, scene.subject.w_id)
+    init = FaceParams(f.R @ so3_exp([0.03, -0.04, 0.02]), f.T + [0.01, -0.008, 0.02], f.e)
+    cfg = RefineConfig()
+    cloud = prepare_cloud(f.depth_m, scene.camera, rig, init, cfg)
+    assert len(cloud.points) > 500
+    res = refine(rig, scene.camera, cloud, init, f.landmarks_2d, cfg)
+    p = res.params
+    assert rotation_angle_deg(p.R, f.R) < 0.5
+    assert np.linalg.norm(p.T - f.T) < 0.002
+    assert res.after.e2d < res.before.e2d and res.after.e3d < res.before.e3d
+    assert res.n_pairs_mean > 100
+    assert np.all((p.e >= 0) & (p.e <= 1))
+
+
+def test_depth_fixes_what_landmarks_cannot(proc_model, clean_frame):
+    """Landmarks biased by one pixel: the 2D-only fit lands off in depth; E3D pulls it back."""
+    scene, f = clean_frame
+    rig = SubjectRig(proc_model, scene.subject.w_id)
+    l = f.landmarks_2d + (f.landmarks_2d - f.landmarks_2d.mean(0)) * 0.04  # a 4 % larger face
+    cfg = RefineConfig(expr_iters=0)
+    cloud = prepare_cloud(f.depth_m, scene.camera, rig, FaceParams(f.R, f.T, f.e), cfg)
+    init = FaceParams(f.R, f.T, f.e)
+    rgb = refine(rig, scene.camera, cloud, init, l, cfg, use_3d=False).params
+    both = refine(rig, scene.camera, cloud, init, l, cfg).params
+    assert abs(rgb.T[2] - f.T[2]) > 0.02  # the bigger face looks nearer
+    assert abs(both.T[2] - f.T[2]) < 0.25 * abs(rgb.T[2] - f.T[2])
+
+
+def test_expressions_stay_in_bounds(proc_model, clean_frame):
+    scene, f = clean_frame
+    rig = SubjectRig(proc_model, scene.subject.w_id)
+    l = f.landmarks_2d + np.random.default_rng(0).normal(size=(68, 2)) * 3.0
+    init = FaceParams(f.R, f.T, np.full(proc_model.n_exp, 0.5, np.float32))
+    res = refine(rig, scene.camera, None, init, l, RefineConfig(outer_iters=4))
+    assert np.all((res.params.e >= 0) & (res.params.e <= 1))
+    assert res.after.e2d < res.before.e2d

@@ -1,0 +1,117 @@
+import dataclasses
+
+import numpy as np
+import pytest
+
+from recon.camera import PinholeCamera
+from recon.config import RegressorConfig, SynthConfig
+from recon.fitting import FaceParams, SubjectRig
+from recon.geometry import head_rotation
+from recon.regressor import (
+    ShapeRegressor,
+    face_roll_2d,
+    params_apply,
+    params_delta,
+    perturb,
+    sample_pixels,
+    train_regressor,
+)
+from recon.training_data import render_training_set
+
+CAM = PinholeCamera.from_fov(640, 480, 525.0)
+
+
+def test_normalised_update_round_trip(rng):
+    a = FaceParams(
+        head_rotation(0.3, -0.1, 0.05),
+        np.array([0.05, -0.02, 1.8]),
+        rng.uniform(0, 1, 12),
+        rng.normal(size=(68, 2)),
+    )
+    b = FaceParams(
+        head_rotation(0.25, -0.05, 0.0),
+        np.array([0.07, -0.01, 1.9]),
+        rng.uniform(0, 1, 12),
+        rng.normal(size=(68, 2)),
+    )
+    c = params_apply(a, params_delta(a, b, CAM), CAM)
+    np.testing.assert_allclose(c.R, b.R, atol=1e-9)
+    np.testing.assert_allclose(c.T, b.T, atol=1e-12)
+    np.testing.assert_allclose(c.e, b.e, atol=1e-12)
+    np.testing.assert_allclose(c.D, b.D, atol=1e-9)
+
+
+def test_sample_pixels_scale_roll_and_crop_origin():
+    img = np.tile(np.arange(100, dtype=np.uint8), (80, 1))  # intensity = column
+    stack = img[None]
+    centers = np.array([[[60.0, 40.0]]])  # frame pixels; the crop starts at column 10
+    origins = np.array([[10.0, 0.0]])
+    off = np.array([[[[0.01, 0.0], [0.0, 0.01]]]])  # 1 cm right, 1 cm down (face frame)
+    roll = np.eye(2)[None]
+    v = sample_pixels(stack, np.array([0]), origins, centers, np.array([500.0]), roll, off)
+    assert v[0, 0, 0] == 55  # 60 + 5 px - 10 origin
+    assert v[0, 0, 1] == 50
+    roll90 = face_roll_2d(np.array([[0.0, 0, 0], [1.0, 0, 0], [0, 0, 1]]))  # head x -> image y
+    v = sample_pixels(stack, np.array([0]), origins, centers, np.array([500.0]), roll90[None], off)
+    assert v[0, 0, 0] == 50 and v[0, 0, 1] == 45  # right became down, down became left
+
+
+@pytest.fixture(scope="module")
+def tiny(proc_model):
+    cfg = RegressorConfig(
+        n_subjects=3,
+        images_per_subject=8,
+        augment=4,
+        stages=2,
+        n_features=60,
+        n_trees=3,
+        tree_depth=3,
+        ridge=10.0,
+        min_distance_m=1.0,
+        max_distance_m=1.4,
+    )
+    rigs, samples = render_training_set(proc_model, proc_model, cfg, SynthConfig(), progress=False)
+    reg = train_regressor(proc_model, rigs, samples, CAM, cfg, progress=False)
+    return cfg, rigs, samples, reg
+
+
+def test_training_lowers_the_landmark_error(tiny):
+    cfg, rigs, samples, reg = tiny
+    rmse = [s["train_rmse_px"] for s in reg.meta["stages"]]
+    assert len(reg.stages) == 2 and rmse[1] < rmse[0]
+    # The cascade, run from guesses on the training images, lands nearer the truth on average.
+    rng = np.random.default_rng(0)
+    before, after = [], []
+    for s in samples[::3]:
+        rig = rigs[s.rig_index]
+        frame = np.zeros((480, 640), np.uint8)
+        c0, r0 = s.origin.astype(int)
+        frame[r0 : r0 + s.gray.shape[0], c0 : c0 + s.gray.shape[1]] = s.gray
+        g = perturb(s.truth, rng, cfg, large=False)
+        tl = rig.landmarks_2d(s.truth, CAM)
+        before.append(np.sqrt(np.mean(np.sum((rig.landmarks_2d(g, CAM) - tl) ** 2, 1))))
+        p = reg.predict(rig, frame, CAM, g)
+        after.append(np.sqrt(np.mean(np.sum((rig.landmarks_2d(p, CAM) - tl) ** 2, 1))))
+        assert np.all((p.e >= 0) & (p.e <= 1))
+    assert np.mean(after) < np.mean(before)
+
+
+def test_save_load_round_trip(tiny, proc_model, tmp_path):
+    from pipeline.train import load_regressor, save_regressor
+
+    _, rigs, samples, reg = tiny
+    save_regressor(reg, tmp_path / "r.npz")
+    back = load_regressor(tmp_path / "r.npz")
+    s = samples[0]
+    frame = np.zeros((480, 640), np.uint8)
+    c0, r0 = s.origin.astype(int)
+    frame[r0 : r0 + s.gray.shape[0], c0 : c0 + s.gray.shape[1]] = s.gray
+    a = reg.predict(rigs[0], frame, CAM, s.truth)
+    b = back.predict(rigs[0], frame, CAM, s.truth)
+    np.testing.assert_allclose(a.T, b.T)
+    np.testing.assert_allclose(a.D, b.D, atol=1e-5)
+    assert back.expression_names == proc_model.expression_names
+    other = dataclasses.replace(back, expression_names=("x",))
+    with pytest.raises(ValueError, match="another face model"):
+        other.predict(rigs[0], frame, CAM, s.truth)
+    assert isinstance(back, ShapeRegressor)
