@@ -25,7 +25,7 @@ def test_jacobians_match_finite_differences(rng):
     dB = rng.normal(size=(4, 10, 3)) * 0.01
     e = rng.uniform(0, 1, 4)
     p = FaceParams(head_rotation(0.2, 0.1, 0.05), np.array([0.01, 0.02, 1.5]), e)
-    l = rng.normal(size=(10, 2)) * 3 + 300
+    lm = rng.normal(size=(10, 2)) * 3 + 300
     d = V @ p.R.T + p.T + rng.normal(size=(10, 3)) * 0.01
     n = rng.normal(size=(10, 3))
     n /= np.linalg.norm(n, axis=1, keepdims=True)
@@ -35,8 +35,8 @@ def test_jacobians_match_finite_differences(rng):
             x[6:], dB, 1
         )
 
-    t = landmark_terms(V, dB, p, l, cam)
-    f = lambda x: landmark_terms(at(x)[1], dB, at(x)[0], l, cam).r  # noqa: E731
+    t = landmark_terms(V, dB, p, lm, cam)
+    f = lambda x: landmark_terms(at(x)[1], dB, at(x)[0], lm, cam).r  # noqa: E731
     assert _fd_check(f, np.c_[t.J_pose, t.J_e], 10) < 1e-6
     t = plane_terms(V, dB, p, d, n)
     f = lambda x: plane_terms(at(x)[1], dB, at(x)[0], d, n).r  # noqa: E731
@@ -52,7 +52,10 @@ def test_box_qp_is_exact(rng):
         ref = lsq_linear(J, -r, bounds=(-e, 1 - e), method="bvls").x
         x = box_qp(J.T @ J, J.T @ r, -e, 1 - e)
         assert np.all(x >= -e - 1e-12) and np.all(x <= 1 - e + 1e-12)
-        f = lambda z: np.sum((J @ z + r) ** 2)  # noqa: E731
+
+        def f(z, J=J, r=r):
+            return np.sum((J @ z + r) ** 2)
+
         assert f(x) <= f(ref) * (1 + 1e-9) + 1e-12
 
 
@@ -91,12 +94,12 @@ def test_depth_fixes_what_landmarks_cannot(proc_model, clean_frame):
     """Landmarks biased by one pixel: the 2D-only fit lands off in depth; E3D pulls it back."""
     scene, f = clean_frame
     rig = SubjectRig(proc_model, scene.subject.w_id)
-    l = f.landmarks_2d + (f.landmarks_2d - f.landmarks_2d.mean(0)) * 0.04  # a 4 % larger face
+    lm = f.landmarks_2d + (f.landmarks_2d - f.landmarks_2d.mean(0)) * 0.04  # a 4 % larger face
     cfg = RefineConfig(expr_iters=0)
     cloud = prepare_cloud(f.depth_m, scene.camera, rig, FaceParams(f.R, f.T, f.e), cfg)
     init = FaceParams(f.R, f.T, f.e)
-    rgb = refine(rig, scene.camera, cloud, init, l, cfg, use_3d=False).params
-    both = refine(rig, scene.camera, cloud, init, l, cfg).params
+    rgb = refine(rig, scene.camera, cloud, init, lm, cfg, use_3d=False).params
+    both = refine(rig, scene.camera, cloud, init, lm, cfg).params
     assert abs(rgb.T[2] - f.T[2]) > 0.02  # the bigger face looks nearer
     assert abs(both.T[2] - f.T[2]) < 0.25 * abs(rgb.T[2] - f.T[2])
 
@@ -104,8 +107,8 @@ def test_depth_fixes_what_landmarks_cannot(proc_model, clean_frame):
 def test_expressions_stay_in_bounds(proc_model, clean_frame):
     scene, f = clean_frame
     rig = SubjectRig(proc_model, scene.subject.w_id)
-    l = f.landmarks_2d + np.random.default_rng(0).normal(size=(68, 2)) * 3.0
+    lm = f.landmarks_2d + np.random.default_rng(0).normal(size=(68, 2)) * 3.0
     init = FaceParams(f.R, f.T, np.full(proc_model.n_exp, 0.5, np.float32))
-    res = refine(rig, scene.camera, None, init, l, RefineConfig(outer_iters=4))
+    res = refine(rig, scene.camera, None, init, lm, RefineConfig(outer_iters=4))
     assert np.all((res.params.e >= 0) & (res.params.e <= 1))
     assert res.after.e2d < res.before.e2d

@@ -5,7 +5,7 @@ import pytest
 
 from recon.camera import PinholeCamera
 from recon.config import RegressorConfig, SynthConfig
-from recon.fitting import FaceParams, SubjectRig
+from recon.fitting import FaceParams
 from recon.geometry import head_rotation
 from recon.regressor import (
     ShapeRegressor,
