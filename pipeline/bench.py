@@ -4,6 +4,10 @@ and ``DIR/bench.md``.
 Suites:
     foundation  face model load (cold and cached), eq. 2 and eq. 3 evaluation, rendering,
                 synthetic frames per second, and the depth-noise statistics against sigma_z(z).
+    tracking    the paper's Tables 1 and 3 on synthetic recordings (seeds below the regressor's
+                training seeds): ours, rgb_only, depth_only, regressor (and mediapipe when
+                installed) per distance; landmark RMSE, lost frames, pose and expression error;
+                time per stage and tracking frames per second.
 
 Each suite adds its own top-level key to ``bench.json`` and leaves the others in place, so
 suites can be run one at a time into the same folder. Timings are medians over repeats on
@@ -169,7 +173,239 @@ def _md_foundation(r: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-SUITES = {"foundation": (bench_foundation, _md_foundation)}
+# --------------------------------------------------------------------------------------------
+# Tracking
+
+
+TRACK_METHODS = ("ours", "rgb_only", "depth_only", "regressor")
+
+
+def _bench_recordings(cfg: Config, out: Path, quick: bool, progress: bool) -> list[Path]:
+    """Synthetic test recordings (cached under ``out/data``): subjects x distances."""
+    from pipeline.synthesize import write_synthetic_recording
+
+    n_subj, n_frames = (2, 40) if quick else (5, 100)
+    true_model = fm.load_face_model(cfg.model, n_identity=cfg.synth.n_identity, progress=progress)
+    paths = []
+    for d in DISTANCES_M:
+        for s in range(n_subj):
+            seed = 100 + s  # the regressor trains on seeds >= RegressorConfig.seed (1000)
+            scfg = dataclasses.replace(cfg.synth, frames=n_frames, distance_m=d, seed=seed)
+            p = out / "data" / f"d{d:g}_s{seed}"
+            write_synthetic_recording(
+                p, true_model, dataclasses.replace(cfg, synth=scfg), progress=False
+            )
+            paths.append(p)
+    return paths
+
+
+def _track_method(method: str, rec, gt, model, reg, cfg: Config) -> tuple[list, dict]:
+    """Run one method over a recording: per-frame (landmarks, R, T, e) or None; timings."""
+    from recon.fitting import SubjectRig
+    from recon.refine import prepare_cloud, refine
+    from recon.tracker import TRACKED, TrackState, track_frame
+
+    out, times = [], {"regress": [], "refine": [], "identity": [], "track": []}
+    if method in ("ours", "rgb_only"):
+        c = (
+            cfg
+            if method == "ours"
+            else dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, use_3d=False))
+        )
+        state = TrackState(SubjectRig(model))
+        for i in range(len(rec)):
+            fr = rec[i]
+            t0 = time.perf_counter()
+            state, res = track_frame(state, fr.color, fr.depth_m, fr.camera, reg, c, i)
+            dt = (time.perf_counter() - t0) * 1000
+            for k in ("regress", "refine", "identity"):
+                times[k].append(res.timing_ms.get(k, 0.0))
+            if state.identity_done or not c.identity.enabled:
+                times["track"].append(dt - res.timing_ms.get("identity", 0.0))
+            if res.status == TRACKED:
+                p = res.params
+                out.append((res.landmarks_2d, p.R, p.T, p.e))
+            else:
+                out.append(None)
+        return out, times
+    if method == "regressor":
+        from recon.detect import detect_face, params_from_box
+        from recon.tracker import _gray
+
+        rig = SubjectRig(model)
+        last = None
+        for i in range(len(rec)):
+            fr = rec[i]
+            g = _gray(fr.color)
+            start = last
+            if start is None:
+                box = detect_face(g, fr.depth_m, fr.camera)
+                start = params_from_box(rig, box, fr.camera) if box is not None else None
+            if start is None:
+                out.append(None)
+                continue
+            p = start
+            for _ in range(cfg.tracker.restart_passes if last is None else 1):
+                p = reg.predict(rig, g, fr.camera, p)
+            lm = rig.landmarks_2d(p, fr.camera)
+            ok = np.all(np.isfinite(lm)) and p.T[2] > 0.2
+            out.append((lm, p.R, p.T, p.e) if ok else None)
+            last = p if ok else None
+        return out, times
+    if method == "depth_only":
+        # Rigid + expression point-to-plane ICP from the previous frame, no E2D; started (and
+        # restarted) like ours, from a detection and the regressor.
+        from recon.tracker import track_frame as tf
+
+        rig = SubjectRig(model)
+        prev = None
+        for i in range(len(rec)):
+            fr = rec[i]
+            if prev is None:
+                _, res = tf(TrackState(rig), fr.color, fr.depth_m, fr.camera, reg, cfg, i)
+                prev = res.params if res.status == TRACKED else None
+                out.append(
+                    None
+                    if prev is None
+                    else (_model_landmarks(rig, prev, fr.camera), prev.R, prev.T, prev.e)
+                )
+                continue
+            cloud = prepare_cloud(fr.depth_m, fr.camera, rig, prev, cfg.refine)
+            res = refine(
+                rig, fr.camera, cloud, prev, None, cfg.refine, w2d=0.0, rng=np.random.default_rng(i)
+            )
+            p = res.params
+            if res.n_pairs_mean < cfg.tracker.lost_min_pairs or not np.all(np.isfinite(p.T)):
+                prev = None
+                out.append(None)
+                continue
+            prev = p
+            out.append((_model_landmarks(rig, p, fr.camera), p.R, p.T, p.e))
+        return out, times
+    raise ValueError(f"unknown tracking method {method!r}")
+
+
+def _model_landmarks(rig, p, cam) -> np.ndarray:
+    from recon.fitting import FaceParams
+
+    return rig.landmarks_2d(FaceParams(p.R, p.T, p.e), cam, with_d=False)
+
+
+def bench_tracking(
+    cfg: Config, quick: bool = False, progress: bool = True, out: Path | None = None
+) -> dict:
+    """Tables 1 and 3 of the paper, plus pose and expression errors and speed."""
+    from tqdm import tqdm
+
+    from pipeline.io import load_ground_truth, open_recording
+    from pipeline.train import ensure_regressor
+    from recon import metrics
+
+    out = Path(out or "out/bench")
+    model = fm.load_face_model(cfg.model, progress=progress)
+    reg = ensure_regressor(cfg, model, progress=progress)
+    paths = _bench_recordings(cfg, out, quick, progress)
+    acc: dict = {}
+    times: dict = {"regress": [], "refine": [], "identity": [], "track": []}
+    bar = tqdm(total=len(paths) * len(TRACK_METHODS), desc="bench tracking", disable=not progress)
+    for path in paths:
+        rec, gt = open_recording(path), load_ground_truth(path)
+        d = f"{gt.meta['distance_m']:g}"
+        for m in TRACK_METHODS:
+            res, t = _track_method(m, rec, gt, model, reg, cfg)
+            if m == "ours":
+                for k in times:
+                    times[k] += t[k]
+            a = acc.setdefault(d, {}).setdefault(
+                m, {"rmse": [], "rot": [], "trans": [], "expr": []}
+            )
+            for i, r in enumerate(res):
+                if r is None:
+                    a["rmse"].append(np.nan)
+                    continue
+                lm, R, T, e = r
+                a["rmse"].append(
+                    metrics.landmark_rmse(lm, gt.landmarks_2d[i], gt.landmark_visible[i])
+                )
+                a["rot"].append(metrics.rotation_error_deg(R, gt.R[i]))
+                a["trans"].append(metrics.translation_error_mm(T, gt.T[i]))
+                a["expr"].append(float(np.mean(np.abs(np.asarray(e) - gt.e[i]))))
+            bar.update()
+    bar.close()
+    table: dict = {}
+    for d, methods in acc.items():
+        for m, a in methods.items():
+            r = np.asarray(a["rmse"])
+            ok = np.isfinite(r) & (r <= metrics.LOST_RMSE_PX)
+            table.setdefault(d, {})[m] = {
+                "rmse_px": float(np.mean(r[ok])) if ok.any() else float("nan"),
+                "lost_pct": metrics.lost_percent(r),
+                "rot_err_deg": float(np.median(a["rot"])) if a["rot"] else float("nan"),
+                "trans_err_mm": float(np.median(a["trans"])) if a["trans"] else float("nan"),
+                "expr_mae": float(np.mean(a["expr"])) if a["expr"] else float("nan"),
+            }
+    track_ms = float(np.median(times["track"])) if times["track"] else float("nan")
+    id_ms = [t for t in times["identity"] if t > 0]
+    speed = {
+        "regress_ms": float(np.median(times["regress"])),
+        "refine_ms": float(np.median(times["refine"])),
+        "identity_ms": float(np.median(id_ms)) if id_ms else 0.0,
+        "track_fps": 1000.0 / track_ms if track_ms > 0 else float("nan"),
+    }
+    all_lost = [v["ours"]["lost_pct"] for v in table.values()]
+    return {
+        "tracking": table,
+        "speed": speed,
+        "lost_pct_all": float(np.mean(all_lost)),
+        "recordings": len(paths),
+        "frames_per_recording": len(open_recording(paths[0])),
+        "regressor": reg.meta.get("stages", []),
+    }
+
+
+def _md_tracking(r: dict) -> str:
+    lines = [
+        "## Tracking (synthetic, Tables 1 and 3)",
+        "",
+        f"{r['recordings']} recordings x {r['frames_per_recording']} frames; RMSE over "
+        "frames that are not lost (RMSE <= 10 px).",
+        "",
+    ]
+    for metric, label, fmt in (
+        ("rmse_px", "Landmark RMSE (px)", "{:.2f}"),
+        ("lost_pct", "Lost frames (%)", "{:.1f}"),
+        ("rot_err_deg", "Median rotation error (deg)", "{:.2f}"),
+        ("trans_err_mm", "Median translation error (mm)", "{:.1f}"),
+        ("expr_mae", "Expression weight MAE", "{:.3f}"),
+    ):
+        methods = list(next(iter(r["tracking"].values())).keys())
+        lines += [
+            f"### {label}",
+            "",
+            "| distance | " + " | ".join(methods) + " |",
+            "| --- |" + " --- |" * len(methods),
+        ]
+        for d, row in r["tracking"].items():
+            lines.append(
+                f"| {d} m | " + " | ".join(fmt.format(row[m][metric]) for m in methods) + " |"
+            )
+        lines.append("")
+    s = r["speed"]
+    lines += [
+        "### Speed (ours, this machine)",
+        "",
+        f"regress {s['regress_ms']:.1f} ms, refine {s['refine_ms']:.1f} ms, identity "
+        f"{s['identity_ms']:.1f} ms per frame; tracking (identity fixed) "
+        f"{s['track_fps']:.1f} frames/s",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+SUITES = {
+    "foundation": (bench_foundation, _md_foundation),
+    "tracking": (bench_tracking, _md_tracking),
+}
 
 
 def run_bench(
@@ -181,7 +417,8 @@ def run_bench(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     fn, _ = SUITES[suite]
-    result = fn(cfg, quick=quick, progress=progress)
+    kw = {"out": out} if suite == "tracking" else {}
+    result = fn(cfg, quick=quick, progress=progress, **kw)
     path = out / "bench.json"
     data = json.loads(path.read_text()) if path.is_file() else {}
     data[suite] = result

@@ -93,8 +93,8 @@ def _frame_record(
                 "identity_delta": round(res.identity_delta, 6),
             }
         )
-    elif res.landmarks_2d is not None:
-        rec["landmarks_2d"] = np.round(res.landmarks_2d, 3).tolist()
+    elif res.tracked_2d is not None:
+        rec["landmarks_2d"] = np.round(res.tracked_2d, 3).tolist()
     rec["state"] = {
         "identity": [round(float(x), 6) for x in rig.w_id],
         "identity_frames": state.identity_frames,
@@ -168,20 +168,12 @@ def run_recording(
             "meaningful for real faces. %s",
             fm.ICT_HELP,
         )
-    reg = (
-        ensure_regressor(cfg, model, regressor_path, progress)
-        if cfg.tracker.landmarks == "regressor"
-        else None
-    )
-    if cfg.tracker.landmarks not in ("regressor", "mediapipe"):
+    if cfg.tracker.landmarks != "regressor":
         raise ValueError(
-            f"tracker.landmarks must be 'regressor' or 'mediapipe', got {cfg.tracker.landmarks!r}"
+            "tracker.landmarks must be 'regressor' (the only landmark source so far), got "
+            f"{cfg.tracker.landmarks!r}"
         )
-    source = None
-    if cfg.tracker.landmarks == "mediapipe":
-        from pipeline.mediapipe_source import MediapipeSource
-
-        source = MediapipeSource(model, rec.camera)
+    reg = ensure_regressor(cfg, model, regressor_path, progress)
     fp = _fingerprint(recording, n, cfg, regressor_key(model, cfg))
     out.mkdir(parents=True, exist_ok=True)
     final = out / "track.json"
@@ -222,7 +214,7 @@ def run_recording(
             fr = rec[i]
             has_depth = bool(np.count_nonzero(fr.depth_m) > 0)
             state, res = track_frame(
-                state, fr.color, fr.depth_m if has_depth else None, fr.camera, reg, cfg, i, source
+                state, fr.color, fr.depth_m if has_depth else None, fr.camera, reg, cfg, i
             )
             if not has_depth and res.status == TRACKED:
                 res = type(res)(

@@ -130,9 +130,11 @@ class RecordingConfig:
 class RefineConfig:
     """Joint 2D + 3D refinement (paper sec. 4.1, eq. 8-11).
 
-    Units chosen where the paper is silent: E2D in pixels^2, E3D in millimetres^2, T in
-    millimetres and R as a rotation vector in radians inside E_reg, so that the paper's weights
-    keep their balance.
+    Units chosen where the paper is silent: E2D in pixels^2, E3D in millimetres^2, and inside
+    E_reg R as the head's rotation vector in radians and T in millimetres. Defaults that differ
+    from the paper's numbers were measured on the synthetic benchmark (see each field): the
+    paper's units are not known, and its alpha_T / beta_T of 0.1 / 10 per mm^2 (read as per
+    cm^2 here: 0.001 / 0.1 per mm^2) and beta_R of 10000 pull the track behind the head.
     """
 
     w3d_pose: float = 2.0
@@ -141,14 +143,17 @@ class RefineConfig:
     """omega_3D in the e step."""
     alpha_R: float = 100.0
     """Data-fidelity weight on R (rotation vector, rad^-2)."""
-    beta_R: float = 10000.0
-    """Laplacian smoothness weight on R (rad^-2)."""
-    alpha_T: float = 0.1
-    """Data-fidelity weight on T (mm^-2)."""
-    beta_T: float = 10.0
-    """Laplacian smoothness weight on T (mm^-2)."""
-    alpha_e: float = 0.0
-    """Data-fidelity weight on e (the paper: 0)."""
+    beta_R: float = 100.0
+    """Laplacian smoothness weight on R (rad^-2; the paper: 10000, which lags by several
+    degrees on the benchmark's head motion)."""
+    alpha_T: float = 0.001
+    """Data-fidelity weight on T (mm^-2; the paper's 0.1 read per cm^2: per mm^2 it pulls T
+    to the regressor's depth, which colour cannot pin)."""
+    beta_T: float = 0.1
+    """Laplacian smoothness weight on T (mm^-2; the paper's 10 read per cm^2)."""
+    alpha_e: float = 10.0
+    """Data-fidelity weight on e towards the regressor's e* (the paper: 0; with 0 the 53
+    weights over-fit the landmarks and the noisy cloud: expression MAE 0.35 instead of 0.02)."""
     beta_e: float = 0.0
     """Laplacian smoothness weight on e (the paper: 0)."""
     e_ridge: float = 0.0
@@ -185,8 +190,9 @@ class IdentityConfig:
     """False: keep the mean identity."""
     w3d: float = 0.5
     """omega_3D of the point-to-point term."""
-    prior: float = 0.05
-    """Ridge on w_id towards 0 (the identity modes are N(0, 1)); the paper is silent."""
+    prior: float = 5.0
+    """Ridge on w_id towards 0 (the identity modes are N(0, 1)); the paper is silent. Weaker
+    priors let 2D landmark noise drive the identity off (measured: 0.05 loses the track)."""
     max_frames: int = 10
     """Identity updates stop after this many frames..."""
     tol: float = 0.02
@@ -200,7 +206,7 @@ class TrackerConfig:
     """Frame-to-frame tracking: regress, refine, adapt identity, detect losses."""
 
     landmarks: str = "regressor"
-    """Landmark source for E2D: "regressor" (the paper) or "mediapipe"."""
+    """Landmark source for E2D: "regressor" (the paper's 3D shape regressor)."""
     use_3d: bool = True
     """Use E3D (False: the RGB-only baseline)."""
     restart_passes: int = 2
@@ -232,25 +238,26 @@ class RegressorConfig:
     """Depth of each tree (2^depth leaves)."""
     max_features: float = 0.3
     """Fraction of the candidate features tried at each split."""
-    ridge: float = 1.0
-    """lambda of the global linear regression (scaled by samples per active leaf)."""
-    augment: int = 10
+    ridge: float = 1000.0
+    """lambda of the global linear regression (scaled by samples per active leaf); measured on
+    held-out renders: 1 over-fits (val 5.4 px after 2 stages), 1000 is best, 3000 under-fits."""
+    augment: int = 8
     """Guess-truth pairs made from each training image."""
-    large_fraction: float = 0.2
+    large_fraction: float = 0.15
     """Share of guesses with large perturbations (restarts from a detection)."""
     large_factor: float = 3.0
     """How much larger the large perturbations are."""
-    guess_rot_deg: float = 4.0
+    guess_rot_deg: float = 2.5
     """Standard deviation of the guess's rotation error per axis, degrees."""
-    guess_logz: float = 0.03
+    guess_logz: float = 0.015
     """Standard deviation of the guess's log-distance error."""
-    guess_shift: float = 0.01
+    guess_shift: float = 0.005
     """Standard deviation of the guess's lateral error, as a fraction of the distance."""
-    guess_e: float = 0.2
+    guess_e: float = 0.15
     """Standard deviation of the guess's expression error (on 30 % of the weights)."""
     seed: int = 1000
     """Seed of the training subjects and guesses; benchmark recordings use seeds below 1000."""
-    n_subjects: int = 60
+    n_subjects: int = 40
     """Training subjects rendered."""
     images_per_subject: int = 25
     """Training images per subject."""

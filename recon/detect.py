@@ -3,8 +3,9 @@
 Two sources, best first:
 
 - OpenCV's bundled Haar cascades (frontal, and profile in both directions) on the colour image,
-  down to 20 px faces; a box is kept when the depth inside it puts the face at a plausible
-  physical width (8-30 cm);
+  down to 20 px faces; with depth, a box is kept only when it puts the face at a plausible
+  physical width (8-30 cm) and the face stands in front of its surroundings (the far part of a
+  ring around the box lies at least 8 cm behind it), which rejects faces seen in the clutter;
 - the depth image alone: the nearest large blob is taken as the person, its top as the head,
   and the face box is placed below the crown at a head's physical size.
 
@@ -65,6 +66,19 @@ def _box_depth(depth_m: np.ndarray, box: tuple[int, int, int, int]) -> float:
     return float(np.median(v)) if v.size > 5 else 0.0
 
 
+def _stands_out(depth_m: np.ndarray, box: tuple[int, int, int, int], z: float) -> bool:
+    """The face is nearer than the far part of a ring around its box."""
+    x0, y0, x1, y1 = box
+    w, h = x1 - x0, y1 - y0
+    H, W = depth_m.shape
+    X0, Y0 = max(x0 - w // 2, 0), max(y0 - h // 2, 0)
+    X1, Y1 = min(x1 + w // 2, W), min(y1 + h // 2, H)
+    ring = depth_m[Y0:Y1, X0:X1].copy()
+    ring[y0 - Y0 : y1 - Y0, x0 - X0 : x1 - X0] = 0
+    v = ring[ring > 0]
+    return v.size > 10 and float(np.percentile(v, 75)) > z + 0.08
+
+
 def detect_haar(
     gray: np.ndarray, depth_m: np.ndarray | None, cam: PinholeCamera, min_px: int = 20
 ) -> list[FaceBox]:
@@ -89,7 +103,7 @@ def detect_haar(
         z = _box_depth(depth_m, box) if depth_m is not None else 0.0
         if z > 0:
             width_m = w * z / cam.fx
-            if not 0.08 <= width_m <= 0.30:
+            if not 0.08 <= width_m <= 0.30 or not _stands_out(depth_m, box, z):
                 continue
         out.append(FaceBox(box, z, src))
     return sorted(out, key=lambda b: -b.width)
@@ -102,25 +116,33 @@ def detect_depth(
     valid = (depth_m > 0.3) & (depth_m < max_range_m)
     if valid.sum() < 50:
         return None
-    z_near = float(np.percentile(depth_m[valid], 2))
-    mask = (valid & (depth_m < z_near + 0.35)).astype(np.uint8)
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    if n < 2:
-        return None
-    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    rows, cols = np.nonzero(lab == k)
-    z = float(np.median(depth_m[rows, cols]))
-    head_px = 0.16 * cam.fx / z
-    if stats[k, cv2.CC_STAT_AREA] < 0.3 * head_px**2:
+    # From near to far: the first depth slab whose largest blob is at least head-sized.
+    for pct in (0.1, 0.5, 1.0, 2.0, 5.0, 10.0):
+        z_near = float(np.percentile(depth_m[valid], pct))
+        mask = (valid & (depth_m < z_near + 0.35)).astype(np.uint8)
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        if n < 2:
+            continue
+        k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+        rows, cols = np.nonzero(lab == k)
+        z = float(np.median(depth_m[rows, cols]))
+        head_px = 0.16 * cam.fx / z
+        if stats[k, cv2.CC_STAT_AREA] >= 0.3 * head_px**2:
+            break
+    else:
         return None
     top = rows.min()
     band = rows < top + 0.5 * head_px
+    if top == 0 or np.ptp(cols[band]) > 2.0 * head_px:
+        return None  # no crown in view, or a blob far wider than a head (a wall, a table)
     cx = float(np.median(cols[band]))
     cy = top + 0.55 * head_px
     half = 0.5 * 0.15 * cam.fx / z
     box = (int(cx - half), int(cy - half), int(cx + half), int(cy + half))
-    zf = _box_depth(depth_m, box)
-    return FaceBox(box, zf or z, "depth")
+    zf = _box_depth(depth_m, box) or z
+    if not _stands_out(depth_m, box, zf):
+        return None
+    return FaceBox(box, zf, "depth")
 
 
 def detect_face(gray: np.ndarray, depth_m: np.ndarray | None, cam: PinholeCamera) -> FaceBox | None:

@@ -5,9 +5,11 @@
     E3D  = 1/N_d sum_k ((S_k(R, T, e) - d_k) . n_k)^2                           (10)
     Ereg = alpha || theta - theta* ||^2 + beta || theta - 2 theta_(t-1) + theta_(t-2) ||^2   (11)
 
-(R, T) and e are optimised alternately, as the paper does: the (R, T) step with w3D = 2 and
-alpha / beta = 100 / 10000 on R and 0.1 / 10 on T; the e step with w3D = 0.5, alpha = beta = 0 and
-e bounded to [0, 1]. Each alternation takes fresh ICP pairs.
+(R, T) and e are optimised alternately, as the paper does: an (R, T) step with w3D = 2 and an
+e step with w3D = 0.5 and e bounded to [0, 1]. Each alternation takes fresh ICP pairs. The
+paper's alpha / beta are 100 / 10000 on R, 0.1 / 10 on T and 0 on e; the defaults in
+:class:`recon.config.RefineConfig` keep w3D and alpha_R, and differ where the synthetic benchmark
+showed the paper's numbers (in our units) lagging or over-fitting; each field says why.
 
 Choices where the paper is silent:
 - units: E2D in pixels^2, E3D in millimetres^2, T in millimetres and R as the head's rotation

@@ -67,7 +67,9 @@ class FrameResult:
     Attributes:
         status: "tracked", "lost" or "no_face".
         params: refined (R, T, e) with D, or None when not tracked.
-        landmarks_2d: (68, 2) tracked landmarks l (pixels), or None.
+        landmarks_2d: (68, 2) output landmarks: the refined model's projection plus the
+            regressor's displacements D, pixels; or None.
+        tracked_2d: (68, 2) the landmarks l that drove E2D (``Pi_p(S(P*)) + D``), or None.
         raw: the landmark source's P* (regressor output), or None.
         before, after: energies of the refinement.
         n_pairs: mean ICP pairs per alternation.
@@ -81,6 +83,7 @@ class FrameResult:
     status: str
     params: FaceParams | None = None
     landmarks_2d: np.ndarray | None = None
+    tracked_2d: np.ndarray | None = None
     raw: FaceParams | None = None
     before: Energies | None = None
     after: Energies | None = None
@@ -206,16 +209,18 @@ def track_frame(
     state = TrackState(
         rig, (FaceParams(p.R, p.T, p.e), *state.history[:1]), nxt, id_frames, id_done
     )
+    out = fit + (p_star.D if p_star.D is not None else 0.0)
     return state, FrameResult(
         TRACKED,
-        FaceParams(p.R, p.T, p.e, p_star.D),
-        l_px,
-        p_star,
-        res.before,
-        res.after,
-        res.n_pairs_mean,
-        fit_rmse,
-        delta,
-        restarted,
-        timing,
+        params=FaceParams(p.R, p.T, p.e, p_star.D),
+        landmarks_2d=out,
+        tracked_2d=l_px,
+        raw=p_star,
+        before=res.before,
+        after=res.after,
+        n_pairs=res.n_pairs_mean,
+        fit_rmse_px=fit_rmse,
+        identity_delta=delta,
+        restarted=restarted,
+        timing_ms=timing,
     )

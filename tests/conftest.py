@@ -48,3 +48,36 @@ def cam_asym() -> PinholeCamera:
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(1234)
+
+
+@pytest.fixture(scope="session")
+def tiny_regressor(proc_model):
+    """A small regressor trained on procedural renders: (cfg, rigs, samples, regressor)."""
+    from recon.config import RegressorConfig, SynthConfig
+    from recon.regressor import train_regressor
+    from recon.training_data import render_training_set
+
+    cfg = RegressorConfig(
+        n_subjects=3,
+        images_per_subject=8,
+        augment=4,
+        stages=2,
+        n_features=60,
+        n_trees=3,
+        tree_depth=3,
+        ridge=10.0,
+        min_distance_m=1.0,
+        max_distance_m=1.4,
+    )
+    rigs, samples = render_training_set(proc_model, proc_model, cfg, SynthConfig(), progress=False)
+    cam = PinholeCamera.from_fov(640, 480, 525.0)
+    return cfg, rigs, samples, train_regressor(proc_model, rigs, samples, cam, cfg, progress=False)
+
+
+@pytest.fixture(scope="session")
+def tiny_regressor_file(tiny_regressor, tmp_path_factory):
+    from pipeline.train import save_regressor
+
+    path = tmp_path_factory.mktemp("reg") / "tiny.npz"
+    save_regressor(tiny_regressor[3], path)
+    return path

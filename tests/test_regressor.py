@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 
 from recon.camera import PinholeCamera
-from recon.config import RegressorConfig, SynthConfig
 from recon.fitting import FaceParams
 from recon.geometry import head_rotation
 from recon.regressor import (
@@ -14,9 +13,7 @@ from recon.regressor import (
     params_delta,
     perturb,
     sample_pixels,
-    train_regressor,
 )
-from recon.training_data import render_training_set
 
 CAM = PinholeCamera.from_fov(640, 480, 525.0)
 

@@ -1,0 +1,145 @@
+import json
+
+import numpy as np
+import pytest
+
+import pipeline.run as run_mod
+from pipeline.cli import main
+from pipeline.config import load_config
+from pipeline.io import RecordingWriter, load_ground_truth
+from pipeline.synthesize import write_synthetic_recording
+from recon.camera import PinholeCamera
+
+
+@pytest.fixture(autouse=True)
+def _procedural(monkeypatch):
+    monkeypatch.delenv("FACERECON_ICT_DIR", raising=False)
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory, proc_model):
+    out = tmp_path_factory.mktemp("rec") / "r"
+    cfg = load_config(
+        overrides=[
+            "synth.frames=8",
+            "synth.distance_m=1.2",
+            "synth.seed=21",
+            "synth.max_yaw_deg=15",
+            "synth.max_pitch_deg=8",
+        ]
+    )
+    write_synthetic_recording(out, proc_model, cfg, progress=False)
+    return out
+
+
+def _cfg():
+    return load_config(overrides=["model.n_identity=5"])
+
+
+def test_run_writes_a_complete_track(recording, tmp_path, tiny_regressor_file):
+    s = run_mod.run_recording(
+        recording, tmp_path / "o", _cfg(), str(tiny_regressor_file), progress=False
+    )
+    assert s.frames == 8 and s.processed == 8
+    track = json.loads((tmp_path / "o" / "track.json").read_text())
+    assert track["model"] == "procedural" and track["model_procedural"]
+    assert len(track["expressions"]) == 12 and len(track["identity"]) == 5
+    gt = load_ground_truth(recording)
+    assert [f["index"] for f in track["frames"]] == list(range(8))
+    for f in track["frames"]:
+        assert f["status"] in ("tracked", "lost", "no_face")
+        assert set(f["timing_ms"]) >= {"regress"}
+        if f["status"] == "tracked":
+            R = np.asarray(f["R"])
+            np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-6)
+            assert np.linalg.norm(np.asarray(f["T"]) - gt.T[f["index"]]) < 0.15
+            assert np.asarray(f["landmarks_2d"]).shape == (68, 2)
+            assert all(0 <= x <= 1 for x in f["e"])
+    assert sum(f["status"] == "tracked" for f in track["frames"]) >= 4
+    assert not (tmp_path / "o" / "track.partial.jsonl").exists()
+    assert (tmp_path / "o" / "config.yaml").is_file()
+    # A finished run is not redone.
+    again = run_mod.run_recording(
+        recording, tmp_path / "o", _cfg(), str(tiny_regressor_file), progress=False
+    )
+    assert again.processed == 0
+
+
+def test_interrupted_run_resumes(recording, tmp_path, tiny_regressor_file, monkeypatch):
+    full = run_mod.run_recording(
+        recording, tmp_path / "full", _cfg(), str(tiny_regressor_file), progress=False
+    )
+    ref = json.loads((tmp_path / "full" / "track.json").read_text())["frames"]
+    real = run_mod.track_frame
+
+    def stop_at_5(state, color, depth, cam, reg, cfg, i, *a):
+        if i == 5:
+            raise KeyboardInterrupt
+        return real(state, color, depth, cam, reg, cfg, i, *a)
+
+    monkeypatch.setattr(run_mod, "track_frame", stop_at_5)
+    with pytest.raises(KeyboardInterrupt):
+        run_mod.run_recording(
+            recording, tmp_path / "cut", _cfg(), str(tiny_regressor_file), progress=False
+        )
+    assert not (tmp_path / "cut" / "track.json").exists()
+    lines = (tmp_path / "cut" / "track.partial.jsonl").read_text().splitlines()
+    assert len(lines) == 1 + 5  # header + frames 0-4
+    monkeypatch.setattr(run_mod, "track_frame", real)
+    rest = run_mod.run_recording(
+        recording, tmp_path / "cut", _cfg(), str(tiny_regressor_file), progress=False
+    )
+    assert rest.processed == 3 and full.processed == 8
+    got = json.loads((tmp_path / "cut" / "track.json").read_text())["frames"]
+    assert [f["status"] for f in got] == [f["status"] for f in ref]
+    for a, b in zip(got, ref, strict=True):
+        if a["status"] == "tracked":
+            np.testing.assert_allclose(a["T"], b["T"], atol=2e-3)
+
+
+def test_no_face_and_missing_depth(tmp_path, tiny_regressor_file):
+    cam = PinholeCamera.from_fov(640, 480, 525.0)
+    w = RecordingWriter(tmp_path / "wall", cam)
+    rng = np.random.default_rng(0)
+    for i in range(3):
+        color = rng.integers(0, 255, (480, 640, 3), dtype=np.uint8)
+        depth = np.full((480, 640), 3.0, np.float32) if i != 1 else np.zeros((480, 640))
+        w.write(i, color, depth)
+    s = run_mod.run_recording(
+        tmp_path / "wall", tmp_path / "o", _cfg(), str(tiny_regressor_file), progress=False
+    )
+    assert s.no_face == 3 and s.tracked == 0
+    frames = json.loads((tmp_path / "o" / "track.json").read_text())["frames"]
+    assert [f["has_depth"] for f in frames] == [True, False, True]
+    assert all(f["message"] for f in frames)
+
+
+def test_cli_run(recording, tmp_path, tiny_regressor_file):
+    rc = main(
+        [
+            "run",
+            str(recording),
+            "--out",
+            str(tmp_path / "c"),
+            "--regressor",
+            str(tiny_regressor_file),
+            "--set",
+            "model.n_identity=5",
+            "-q",
+        ]
+    )
+    assert rc == 0 and (tmp_path / "c" / "track.json").is_file()
+    assert (
+        main(
+            [
+                "run",
+                str(recording),
+                "--out",
+                str(tmp_path / "d"),
+                "--regressor",
+                str(tmp_path / "missing.npz"),
+                "-q",
+            ]
+        )
+        == 2
+    )
