@@ -54,22 +54,8 @@ def test_sample_pixels_scale_roll_and_crop_origin():
 
 
 @pytest.fixture(scope="module")
-def tiny(proc_model):
-    cfg = RegressorConfig(
-        n_subjects=3,
-        images_per_subject=8,
-        augment=4,
-        stages=2,
-        n_features=60,
-        n_trees=3,
-        tree_depth=3,
-        ridge=10.0,
-        min_distance_m=1.0,
-        max_distance_m=1.4,
-    )
-    rigs, samples = render_training_set(proc_model, proc_model, cfg, SynthConfig(), progress=False)
-    reg = train_regressor(proc_model, rigs, samples, CAM, cfg, progress=False)
-    return cfg, rigs, samples, reg
+def tiny(tiny_regressor):
+    return tiny_regressor
 
 
 def test_training_lowers_the_landmark_error(tiny):
