@@ -1,4 +1,4 @@
-# Quick start:  make demo   (set up, then synthesise a recording and write its contact sheet)
+# Quick start:  make demo   (set up, synthesise a recording at 2 m, track it)
 #               make test   (set up, then run the tests)
 SHELL := /bin/bash
 VENV  := .venv
@@ -20,7 +20,8 @@ setup:
 
 demo: setup
 	$(BIN)/facerecon synth --config demo --out $(OUT)/recording --preview $(OUT)/contact_sheet.png
-	@echo "demo: recording in $(OUT)/recording, contact sheet $(OUT)/contact_sheet.png"
+	$(BIN)/facerecon run $(OUT)/recording --out $(OUT)/run
+	@echo "demo: recording $(OUT)/recording (contact sheet $(OUT)/contact_sheet.png), track $(OUT)/run/track.json"
 
 test: setup
 	$(BIN)/python -m pytest

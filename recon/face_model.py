@@ -114,6 +114,11 @@ class Blendshapes:
             raise ValueError(f"expected {self.n_exp} expression weights, got shape {e.shape}")
         return (self.B0.reshape(-1) + e @ self.dB_flat).reshape(-1, 3)
 
+    def blend_rows(self, e: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """Eq. 3 on some rows only: ``blend(e)[rows]`` without blending the rest, (k, 3)."""
+        e = np.asarray(e, dtype=np.float32)
+        return self.B0[rows] + np.tensordot(e, self.dB[:, rows], axes=1)
+
     def subset(self, idx: np.ndarray) -> Blendshapes:
         """The same blendshapes on a vertex subset (contiguous copies, for fast eq. 3)."""
         idx = np.asarray(idx, dtype=np.int64)

@@ -23,7 +23,7 @@ import numpy as np
 
 from recon import face_model as fm
 from recon.camera import PinholeCamera
-from recon.geometry import projection_jacobian, skew, vertex_normals
+from recon.geometry import vertex_normals
 
 MM = 1000.0
 """Metres to millimetres: the unit of the 3D residuals."""
@@ -64,6 +64,13 @@ class SubjectRig:
         self.lm = self.B.subset(pool)
         self.fit_idx = model.sets.fit
         self.fit = self.B.subset(self.fit_idx)
+        self._lm_rows = self.rows[model.landmark_idx]
+        cc = model.contour_candidates
+        width = max(len(c) for c in cc)
+        self._jaw_cand = np.stack(
+            [np.pad(self.rows[c], (0, width - len(c)), mode="edge") for c in cc]
+        )  # (17, C), padded with the last candidate
+        self._jaw_side = np.where(self.B.B0[model.landmark_idx[:17], 0] >= 0, 1.0, -1.0)
         # Neutral normals at the fitting vertices (model frame): used for visibility and the
         # ICP normal test; expressions tilt them little.
         self.fit_normals = vertex_normals(self.B.B0, model.triangles)[self.fit_idx].astype(
@@ -77,9 +84,8 @@ class SubjectRig:
         self, e: np.ndarray, R: np.ndarray, T: np.ndarray, cam: PinholeCamera
     ) -> np.ndarray:
         """Rows of ``self.lm`` for the 68 landmarks at this pose (jaw on the silhouette)."""
-        V = self.lm.blend(e)
-        idx = fm.contour_landmark_indices(self.model, V, R, T, cam.project, rows=self.rows)
-        return self.rows[idx]
+        rows, _ = self._rows_uv(np.asarray(R)[None], np.asarray(T)[None], np.asarray(e)[None], cam)
+        return rows[0]
 
     def landmarks_2d(self, p: FaceParams, cam: PinholeCamera, with_d: bool = True) -> np.ndarray:
         """Pixel positions (68, 2) of the landmarks for ``p`` (plus D when present)."""
@@ -93,6 +99,18 @@ class SubjectRig:
     ) -> np.ndarray:
         """Vectorised :meth:`landmarks_2d` for K parameter sets: R (K, 3, 3), T (K, 3),
         e (K, N_e), D (K, 68, 2) or None; returns (K, 68, 2) pixels."""
+        rows, uv = self._rows_uv(R, T, e, cam)
+        out = uv[np.arange(len(R))[:, None], rows]
+        return out + D if D is not None else out
+
+    def _rows_uv(self, R, T, e, cam) -> tuple[np.ndarray, np.ndarray]:
+        """(K, 68) landmark rows with the jaw on the silhouette, and (K, n_pool, 2) pixels.
+
+        The rule of :func:`recon.face_model.contour_landmark_indices`, vectorised: each jaw
+        point takes the candidate farthest out along the head's projected lateral axis.
+        """
+        R = np.asarray(R, np.float64)
+        T = np.asarray(T, np.float64)
         K = len(R)
         V = self.lm.B0.reshape(-1)[None] + np.asarray(e, np.float32) @ self.lm.dB_flat
         S = np.einsum("kij,knj->kni", R, V.reshape(K, -1, 3)) + T[:, None, :]  # (K, n, 3)
@@ -100,28 +118,19 @@ class SubjectRig:
             [cam.fx * S[..., 0] / S[..., 2] + cam.cx, cam.fy * S[..., 1] / S[..., 2] + cam.cy],
             axis=-1,
         )  # (K, n, 2)
-        rows = self.rows[self.model.landmark_idx]
-        out = uv[:, rows].copy()
-        # Jaw points on the silhouette: the candidate farthest out along the head's projected
-        # lateral axis (see face_model.contour_landmark_indices).
-        for k, cand in enumerate(self.model.contour_candidates):
-            if len(cand) < 2:
-                continue
-            side = 1.0 if self.lm.B0[self.rows[self.model.landmark_idx[k]], 0] >= 0 else -1.0
-            tip = T + 0.05 * side * R[:, :, 0]
-            lat = np.stack(
-                [
-                    cam.fx * tip[:, 0] / tip[:, 2] - cam.fx * T[:, 0] / T[:, 2],
-                    cam.fy * tip[:, 1] / tip[:, 2] - cam.fy * T[:, 1] / T[:, 2],
-                ],
-                1,
-            )
-            c_uv = uv[:, self.rows[cand]]  # (K, n_cand, 2)
-            best = np.argmax(np.einsum("kcd,kd->kc", c_uv, lat), axis=1)
-            out[:, k] = c_uv[np.arange(K), best]
-        if D is not None:
-            out = out + D
-        return out
+
+        def proj(P):
+            return np.stack([cam.fx * P[:, 0] / P[:, 2], cam.fy * P[:, 1] / P[:, 2]], axis=1)
+
+        o = proj(T)
+        lat_pos = proj(T + 0.05 * R[:, :, 0]) - o
+        lat_neg = proj(T - 0.05 * R[:, :, 0]) - o
+        lat = np.where(self._jaw_side[None, :, None] > 0, lat_pos[:, None], lat_neg[:, None])
+        c_uv = uv[:, self._jaw_cand]  # (K, 17, C, 2)
+        best = np.argmax(np.einsum("kjcd,kjd->kjc", c_uv, lat), axis=2)  # (K, 17)
+        rows = np.tile(self._lm_rows, (K, 1))
+        rows[:, :17] = self._jaw_cand[np.arange(17)[None], best]
+        return rows, uv
 
 
 @dataclass(frozen=True)
@@ -143,6 +152,7 @@ def landmark_terms(
     l_px: np.ndarray,
     cam: PinholeCamera,
     weight: float = 1.0,
+    need: str = "pe",
 ) -> Terms:
     """Eq. 9: ``sqrt(weight / N_l) (Pi_p(R V_i + T) - l_i)``.
 
@@ -153,32 +163,61 @@ def landmark_terms(
         l_px: (L, 2) target landmarks.
         cam: camera.
         weight: term weight.
+        need: which Jacobians to build: "p" pose, "e" expression (others come back empty).
     """
     R = np.asarray(p.R, np.float64)
-    S = V @ R.T + p.T
-    Jp = projection_jacobian(S, cam.fx, cam.fy)  # (L, 2, 3)
+    S = V @ R.T + np.asarray(p.T, np.float64)
+    iz = 1.0 / S[:, 2]
     s = np.sqrt(weight / len(V))
-    r = (cam.project(S) - l_px).reshape(-1) * s
-    dS_drot = -R @ skew(V.astype(np.float64))  # (L, 3, 3)
-    J_pose = np.concatenate([Jp @ dS_drot, Jp], axis=2).reshape(-1, 6) * s
-    RdB = np.einsum("ij,elj->lie", R, dB)  # (L, 3, N_e)
-    J_e = np.einsum("lai,lie->lae", Jp, RdB).reshape(-1, dB.shape[0]) * s
-    return Terms(r, J_pose, J_e)
+    r = np.empty((len(V), 2))
+    r[:, 0] = cam.fx * S[:, 0] * iz + cam.cx - l_px[:, 0]
+    r[:, 1] = cam.fy * S[:, 1] * iz + cam.cy - l_px[:, 1]
+    # Rows of d(u, v)/dS: a = (fx/z, 0, -fx x/z^2), b = (0, fy/z, -fy y/z^2).
+    a = np.zeros((len(V), 3))
+    b = np.zeros((len(V), 3))
+    a[:, 0] = cam.fx * iz
+    a[:, 2] = -cam.fx * S[:, 0] * iz**2
+    b[:, 1] = cam.fy * iz
+    b[:, 2] = -cam.fy * S[:, 1] * iz**2
+    Ra, Rb = a @ R, b @ R  # R^T a, R^T b
+    J_pose = np.zeros((2 * len(V), 0))
+    J_e = np.zeros((2 * len(V), 0))
+    if "p" in need:
+        # w^T R (-[V]x) = (V x R^T w)^T for the right perturbation R exp([delta]x).
+        J_pose = np.empty((len(V), 2, 6))
+        J_pose[:, 0, :3] = np.cross(V, Ra)
+        J_pose[:, 1, :3] = np.cross(V, Rb)
+        J_pose[:, 0, 3:] = a
+        J_pose[:, 1, 3:] = b
+        J_pose = J_pose.reshape(-1, 6) * s
+    if "e" in need:
+        J_e = np.stack([np.einsum("lc,elc->le", Ra, dB), np.einsum("lc,elc->le", Rb, dB)], axis=1)
+        J_e = J_e.reshape(-1, dB.shape[0]) * s
+    return Terms(r.reshape(-1) * s, J_pose, J_e)
 
 
 def plane_terms(
-    V: np.ndarray, dB: np.ndarray, p: FaceParams, d: np.ndarray, n: np.ndarray, weight: float = 1.0
+    V: np.ndarray,
+    dB: np.ndarray,
+    p: FaceParams,
+    d: np.ndarray,
+    n: np.ndarray,
+    weight: float = 1.0,
+    need: str = "pe",
 ) -> Terms:
     """Eq. 10: ``sqrt(weight / N_d) ((R V_k + T - d_k) . n_k)`` in millimetres."""
     R = np.asarray(p.R, np.float64)
-    S = V @ R.T + p.T
+    S = V @ R.T + np.asarray(p.T, np.float64)
     s = np.sqrt(weight / max(len(V), 1)) * MM
     r = np.einsum("kc,kc->k", S - d, n) * s
-    # d/d delta of n . (R exp(delta) V) = n^T R (-[V]x) = (R^T n) x V ... written as below.
     Rn = n @ R  # (K, 3) = R^T n
-    J_rot = np.cross(V, Rn)  # n^T R (-[V]x) = (V x R^T n)^T
-    J_pose = np.concatenate([J_rot, n], axis=1) * s
-    J_e = np.einsum("kc,ekc->ke", Rn, dB) * s
+    J_pose = np.zeros((len(V), 0))
+    J_e = np.zeros((len(V), 0))
+    if "p" in need:
+        # n^T R (-[V]x) = (V x R^T n)^T for the right perturbation R exp([delta]x).
+        J_pose = np.concatenate([np.cross(V, Rn), n], axis=1) * s
+    if "e" in need:
+        J_e = np.einsum("kc,ekc->ke", Rn, dB) * s
     return Terms(r, J_pose, J_e)
 
 

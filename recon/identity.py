@@ -73,7 +73,7 @@ def update_identity(
     blocks_J, blocks_r = [], []
 
     rows = rig.landmark_rows(p.e, p.R, p.T, cam)
-    Vl = rig.lm.blend(p.e)[rows].astype(np.float64)
+    Vl = rig.lm.blend_rows(p.e, rows).astype(np.float64)
     D_lm = model.basis.identity_jacobian(gamma, rig.pool_idx[rows])  # (N_id, L, 3)
     t2 = landmark_terms(Vl, D_lm, p, np.asarray(l_px, np.float64), cam)
     blocks_J.append(t2.J_e)
@@ -83,7 +83,7 @@ def update_identity(
     if cloud is not None and not cloud.empty and cfg.w3d > 0:
         pairs = icp_pairs(rig, p, cloud, refine_cfg, rng, n_samples=cfg.n_points)
         if len(pairs.rows):
-            Vf = rig.fit.blend(p.e)[pairs.rows].astype(np.float64)
+            Vf = rig.fit.blend_rows(p.e, pairs.rows).astype(np.float64)
             r3 = point_terms(Vf, p, pairs.d, cfg.w3d)
             D_f = model.basis.identity_jacobian(gamma, rig.fit_idx[pairs.rows])  # (N_id, K, 3)
             s = np.sqrt(cfg.w3d / len(pairs.rows)) * MM

@@ -130,18 +130,20 @@ def icp_pairs(
     empty = IcpPairs(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)))
     if cloud.empty:
         return empty
-    S = fm.transform(rig.fit.blend(p.e), p.R, p.T)
-    n_model = rig.fit_normals @ np.asarray(p.R, np.float32).T
-    facing = np.flatnonzero(np.einsum("ij,ij->i", n_model, S) < 0)
+    k = n_samples or cfg.n_icp
+    n_fit = len(rig.fit_idx)
+    # Draw candidates first and blend only those (eq. 3 on a few hundred rows, not thousands).
+    cand = rng.choice(n_fit, size=min(3 * k, n_fit), replace=False)
+    S = rig.fit.blend_rows(p.e, cand) @ np.asarray(p.R, np.float32).T + np.asarray(p.T, np.float32)
+    n_model = rig.fit_normals[cand] @ np.asarray(p.R, np.float32).T
+    facing = np.flatnonzero(np.einsum("ij,ij->i", n_model, S) < 0)[:k]
     if len(facing) == 0:
         return empty
-    k = min(n_samples or cfg.n_icp, len(facing))
-    rows = rng.choice(facing, size=k, replace=False)
-    j, dist = cloud.nearest(S[rows])
+    rows = cand[facing]
+    S, n_model = S[facing], n_model[facing]
+    j, dist = cloud.nearest(S)
     cos_max = np.cos(np.radians(cfg.max_normal_angle_deg))
-    ok = (dist < cfg.max_pair_dist_m) & (
-        np.einsum("ij,ij->i", n_model[rows], cloud.normals[j]) > cos_max
-    )
+    ok = (dist < cfg.max_pair_dist_m) & (np.einsum("ij,ij->i", n_model, cloud.normals[j]) > cos_max)
     return IcpPairs(
         rows[ok], cloud.points[j[ok]].astype(np.float64), cloud.normals[j[ok]].astype(np.float64)
     )
@@ -240,14 +242,15 @@ def _data_terms(
     cam: PinholeCamera,
     w2d: float,
     w3d: float,
+    need: str,
 ) -> list[Terms]:
     out = []
     if l_px is not None and w2d > 0:
-        Vl = rig.lm.blend(p.e)[lm_rows].astype(np.float64)
-        out.append(landmark_terms(Vl, rig.lm.dB[:, lm_rows], p, l_px, cam, w2d))
+        Vl = rig.lm.blend_rows(p.e, lm_rows).astype(np.float64)
+        out.append(landmark_terms(Vl, rig.lm.dB[:, lm_rows], p, l_px, cam, w2d, need))
     if w3d > 0 and len(pairs.rows):
-        Vf = rig.fit.blend(p.e)[pairs.rows].astype(np.float64)
-        out.append(plane_terms(Vf, rig.fit.dB[:, pairs.rows], p, pairs.d, pairs.n, w3d))
+        Vf = rig.fit.blend_rows(p.e, pairs.rows).astype(np.float64)
+        out.append(plane_terms(Vf, rig.fit.dB[:, pairs.rows], p, pairs.d, pairs.n, w3d, need))
     return out
 
 
@@ -265,11 +268,11 @@ def energies(
     """E2D (px^2), E3D (mm^2) and the pose part of Ereg at ``p``."""
     e2d = e3d = 0.0
     if l_px is not None:
-        Vl = rig.lm.blend(p.e)[lm_rows].astype(np.float64)
-        e2d = landmark_terms(Vl, rig.lm.dB[:, lm_rows], p, l_px, cam).energy()
+        Vl = rig.lm.blend_rows(p.e, lm_rows).astype(np.float64)
+        e2d = landmark_terms(Vl, rig.lm.dB[:, lm_rows], p, l_px, cam, need="").energy()
     if len(pairs.rows):
-        Vf = rig.fit.blend(p.e)[pairs.rows].astype(np.float64)
-        e3d = plane_terms(Vf, rig.fit.dB[:, pairs.rows], p, pairs.d, pairs.n).energy()
+        Vf = rig.fit.blend_rows(p.e, pairs.rows).astype(np.float64)
+        e3d = plane_terms(Vf, rig.fit.dB[:, pairs.rows], p, pairs.d, pairs.n, need="").energy()
     return Energies(e2d, e3d, _pose_reg(p, star, prev, cfg).energy())
 
 
@@ -373,7 +376,7 @@ def refine(
 
         t0 = time.perf_counter()
         for _ in range(cfg.pose_iters):
-            terms = _data_terms(rig, p, lm_rows, l_px, pairs, cam, w2d, cfg.w3d_pose)
+            terms = _data_terms(rig, p, lm_rows, l_px, pairs, cam, w2d, cfg.w3d_pose, "p")
             terms.append(_pose_reg(p, star, prev, cfg))
             J = np.concatenate([t.J_pose for t in terms])
             r = np.concatenate([t.r for t in terms])
@@ -385,7 +388,7 @@ def refine(
 
         t0 = time.perf_counter()
         for _ in range(cfg.expr_iters):
-            terms = _data_terms(rig, p, lm_rows, l_px, pairs, cam, w2d, cfg.w3d_expr)
+            terms = _data_terms(rig, p, lm_rows, l_px, pairs, cam, w2d, cfg.w3d_expr, "e")
             if not terms:
                 break
             r_reg, J_reg = _expr_reg(p, star, prev, cfg)

@@ -1,0 +1,51 @@
+import json
+
+import numpy as np
+import pytest
+
+from pipeline.bench import TRACK_METHODS, _track_method, run_bench
+from pipeline.config import load_config
+from pipeline.io import load_ground_truth, open_recording
+from pipeline.synthesize import write_synthetic_recording
+
+
+@pytest.fixture(autouse=True)
+def _procedural(monkeypatch):
+    monkeypatch.delenv("FACERECON_ICT_DIR", raising=False)
+
+
+def test_every_tracking_method_runs(proc_model, tiny_regressor, tmp_path):
+    cfg = load_config(
+        overrides=[
+            "synth.frames=5",
+            "synth.distance_m=1.2",
+            "synth.seed=33",
+            "synth.max_yaw_deg=10",
+            "model.n_identity=5",
+        ]
+    )
+    write_synthetic_recording(tmp_path / "r", proc_model, cfg, progress=False)
+    rec, gt = open_recording(tmp_path / "r"), load_ground_truth(tmp_path / "r")
+    reg = tiny_regressor[3]
+    for m in TRACK_METHODS:
+        res, times = _track_method(m, rec, gt, proc_model, reg, cfg)
+        assert len(res) == 5
+        got = [r for r in res if r is not None]
+        assert got, f"{m} tracked no frame"
+        for lm, R, T, e in got:
+            assert lm.shape == (68, 2) and R.shape == (3, 3) and np.all(np.isfinite(T))
+            assert np.all((np.asarray(e) >= 0) & (np.asarray(e) <= 1))
+    with pytest.raises(ValueError, match="unknown"):
+        _track_method("nope", rec, gt, proc_model, reg, cfg)
+
+
+def test_foundation_bench_writes_json_and_markdown(tmp_path):
+    cfg = load_config()
+    run_bench("foundation", tmp_path, cfg, quick=True, progress=False)
+    data = json.loads((tmp_path / "bench.json").read_text())
+    f = data["foundation"]
+    assert f["model"]["name"] == "procedural"
+    for z in ("1.5", "2", "2.5"):
+        assert abs(f["depth_noise"][z]["tilted_ratio"] - 1.0) < 0.05
+    md = (tmp_path / "bench.md").read_text()
+    assert "## Foundation" in md and "eq. 3" in md
