@@ -345,7 +345,7 @@ def bench_tracking(
                 "expr_mae": float(np.mean(a["expr"])) if a["expr"] else float("nan"),
             }
     track_ms = float(np.median(times["track"])) if times["track"] else float("nan")
-    id_ms = [t for t in times["identity"] if t > 0]
+    id_ms = [t for t in times["identity"] if t > 0.05]  # frames that ran an identity sweep
     speed = {
         "regress_ms": float(np.median(times["regress"])),
         "refine_ms": float(np.median(times["refine"])),

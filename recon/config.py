@@ -195,6 +195,8 @@ class IdentityConfig:
     priors let 2D landmark noise drive the identity off (measured: 0.05 loses the track)."""
     max_frames: int = 10
     """Identity updates stop after this many frames..."""
+    min_frames: int = 3
+    """... but not before this many,"""
     tol: float = 0.02
     """... or once a sweep changes w_id by less than this (L2)."""
     n_points: int = 600

@@ -201,7 +201,7 @@ def track_frame(
         upd = update_identity(rig, p, l_px, cloud, cam, ic, cfg.refine, rng)
         rig, delta = upd.rig, upd.delta
         id_frames += 1
-        id_done = delta < ic.tol or id_frames >= ic.max_frames
+        id_done = id_frames >= ic.max_frames or (id_frames >= ic.min_frames and delta < ic.tol)
     timing["identity"] = (time.perf_counter() - t0) * 1000
 
     # Next frame starts from the refined pose with the regressor's displacements.
