@@ -177,7 +177,17 @@ def _md_foundation(r: dict) -> str:
 # Tracking
 
 
-TRACK_METHODS = ("ours", "rgb_only", "depth_only", "regressor")
+TRACK_METHODS = ("ours", "rgb_only", "depth_only", "regressor", "mediapipe")
+
+
+def _methods() -> tuple[str, ...]:
+    """The tracking methods that can run here (mediapipe only where it is installed)."""
+    try:
+        import mediapipe  # noqa: F401
+    except ImportError:
+        log.warning("mediapipe is not installed: the 'mediapipe' column is left out")
+        return TRACK_METHODS[:-1]
+    return TRACK_METHODS
 
 
 def _bench_recordings(cfg: Config, out: Path, quick: bool, progress: bool) -> list[Path]:
@@ -282,6 +292,38 @@ def _track_method(method: str, rec, gt, model, reg, cfg: Config) -> tuple[list, 
             prev = p
             out.append((_model_landmarks(rig, p, fr.camera), p.R, p.T, p.e))
         return out, times
+    if method == "mediapipe":
+        # mediapipe's own landmarks (mapped to 68 points) on a crop from the last frame's
+        # landmarks, or a detection; the pose comes from fitting the model to them (eq. 7).
+        from recon.detect import detect_face
+        from recon.fitting import FaceParams
+        from recon.landmark_fit import fit_landmarks
+        from recon.mediapipe_landmarks import MediapipeLandmarker
+        from recon.tracker import _gray
+
+        lmk = MediapipeLandmarker()
+        rig = SubjectRig(model)
+        prev_lm, prev_p = None, None
+        for i in range(len(rec)):
+            fr = rec[i]
+            box = None
+            if prev_lm is not None:
+                box = (*prev_lm.min(0), *prev_lm.max(0))
+            else:
+                det = detect_face(_gray(fr.color), fr.depth_m, fr.camera)
+                box = det.box if det is not None else None
+            t0 = time.perf_counter()
+            lm = lmk.landmarks_68(fr.color, box)
+            times["regress"].append((time.perf_counter() - t0) * 1000)
+            if lm is None:
+                out.append(None)
+                prev_lm = prev_p = None
+                continue
+            init = None if prev_p is None else FaceParams(prev_p.R, prev_p.T, prev_p.e)
+            fit, _ = fit_landmarks(rig, lm, fr.camera, init=init, iters=5)
+            prev_lm, prev_p = lm, fit.params
+            out.append((lm, fit.params.R, fit.params.T, fit.params.e))
+        return out, times
     raise ValueError(f"unknown tracking method {method!r}")
 
 
@@ -307,11 +349,12 @@ def bench_tracking(
     paths = _bench_recordings(cfg, out, quick, progress)
     acc: dict = {}
     times: dict = {"regress": [], "refine": [], "identity": [], "track": []}
-    bar = tqdm(total=len(paths) * len(TRACK_METHODS), desc="bench tracking", disable=not progress)
+    methods = _methods()
+    bar = tqdm(total=len(paths) * len(methods), desc="bench tracking", disable=not progress)
     for path in paths:
         rec, gt = open_recording(path), load_ground_truth(path)
         d = f"{gt.meta['distance_m']:g}"
-        for m in TRACK_METHODS:
+        for m in methods:
             res, t = _track_method(m, rec, gt, model, reg, cfg)
             if m == "ours":
                 for k in times:
@@ -343,6 +386,7 @@ def bench_tracking(
                 "rot_err_deg": float(np.median(a["rot"])) if a["rot"] else float("nan"),
                 "trans_err_mm": float(np.median(a["trans"])) if a["trans"] else float("nan"),
                 "expr_mae": float(np.mean(a["expr"])) if a["expr"] else float("nan"),
+                "detect_pct": float(100.0 * np.mean(np.isfinite(r))),
             }
     track_ms = float(np.median(times["track"])) if times["track"] else float("nan")
     id_ms = [t for t in times["identity"] if t > 0.05]  # frames that ran an identity sweep
@@ -377,6 +421,7 @@ def _md_tracking(r: dict) -> str:
         ("rot_err_deg", "Median rotation error (deg)", "{:.2f}"),
         ("trans_err_mm", "Median translation error (mm)", "{:.1f}"),
         ("expr_mae", "Expression weight MAE", "{:.3f}"),
+        ("detect_pct", "Frames with output (%)", "{:.1f}"),
     ):
         methods = list(next(iter(r["tracking"].values())).keys())
         lines += [

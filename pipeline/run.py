@@ -168,12 +168,17 @@ def run_recording(
             "meaningful for real faces. %s",
             fm.ICT_HELP,
         )
-    if cfg.tracker.landmarks != "regressor":
+    if cfg.tracker.landmarks not in ("regressor", "mediapipe"):
         raise ValueError(
-            "tracker.landmarks must be 'regressor' (the only landmark source so far), got "
-            f"{cfg.tracker.landmarks!r}"
+            f"tracker.landmarks must be 'regressor' or 'mediapipe', got {cfg.tracker.landmarks!r}"
         )
-    reg = ensure_regressor(cfg, model, regressor_path, progress)
+    reg, source = None, None
+    if cfg.tracker.landmarks == "regressor":
+        reg = ensure_regressor(cfg, model, regressor_path, progress)
+    else:
+        from recon.mediapipe_landmarks import MediapipeSource
+
+        source = MediapipeSource()
     fp = _fingerprint(recording, n, cfg, regressor_key(model, cfg))
     out.mkdir(parents=True, exist_ok=True)
     final = out / "track.json"
@@ -214,7 +219,7 @@ def run_recording(
             fr = rec[i]
             has_depth = bool(np.count_nonzero(fr.depth_m) > 0)
             state, res = track_frame(
-                state, fr.color, fr.depth_m if has_depth else None, fr.camera, reg, cfg, i
+                state, fr.color, fr.depth_m if has_depth else None, fr.camera, reg, cfg, i, source
             )
             if not has_depth and res.status == TRACKED:
                 res = type(res)(

@@ -208,7 +208,8 @@ class TrackerConfig:
     """Frame-to-frame tracking: regress, refine, adapt identity, detect losses."""
 
     landmarks: str = "regressor"
-    """Landmark source for E2D: "regressor" (the paper's 3D shape regressor)."""
+    """Landmark source for E2D: "regressor" (the paper's 3D shape regressor) or "mediapipe"
+    (mediapipe's face mesh on a face crop, for real faces unlike the training renders)."""
     use_3d: bool = True
     """Use E3D (False: the RGB-only baseline)."""
     restart_passes: int = 2

@@ -37,8 +37,9 @@ from recon.regressor import ShapeRegressor
 
 TRACKED, LOST, NO_FACE = "tracked", "lost", "no_face"
 
-LandmarkSource = Callable[[np.ndarray, FaceParams | None], FaceParams | None]
-"""An alternative landmark source: (RGB frame, previous P or None) -> P* or None."""
+LandmarkSource = Callable[..., FaceParams | None]
+"""An alternative landmark source, called as ``source(rgb, depth_m, rig, cam, last_p)`` and
+returning P* (with D) or None when it finds no face (see recon.mediapipe_landmarks)."""
 
 
 @dataclass(frozen=True)
@@ -123,7 +124,7 @@ def track_frame(
     restarted = state.last_p is None
     p_star = None
     if landmark_source is not None:
-        p_star = landmark_source(color, state.last_p)
+        p_star = landmark_source(color, depth_m, rig, cam, state.last_p)
     elif regressor is not None:
         start = state.last_p
         if start is None:

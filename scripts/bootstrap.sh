@@ -43,8 +43,11 @@ stamp=.venv/.facerecon-installed
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   echo "bootstrap: installing the project and its dependencies into .venv"
   .venv/bin/python -m pip install -q --upgrade pip
-  .venv/bin/python -m pip install -q -e '.[dev]'
+  .venv/bin/python -m pip install -q -e '.[dev,mediapipe]'
+  # mediapipe without its dependencies: they would replace the headless OpenCV with
+  # opencv-contrib-python and pull jax; its runtime needs come with the [mediapipe] extra.
+  .venv/bin/python -m pip install -q --no-deps 'mediapipe==0.10.14'
   touch "$stamp"
 fi
-.venv/bin/python -c 'import open3d, pymeshlab, rerun, cv2' \
+.venv/bin/python -c 'import open3d, pymeshlab, rerun, cv2, mediapipe' \
   || { echo "bootstrap: the installed packages do not import (see above)" >&2; exit 1; }

@@ -1,0 +1,71 @@
+import json
+
+import numpy as np
+import pytest
+
+from pipeline.config import load_config
+from pipeline.run import run_recording
+from pipeline.synthesize import write_synthetic_recording
+from recon import face_model as fm
+from recon import synth
+from recon.config import SynthConfig
+from recon.fitting import SubjectRig
+from recon.mediapipe_landmarks import MP_TO_68, MediapipeLandmarker, MediapipeSource
+from recon.metrics import landmark_rmse
+
+
+@pytest.fixture(scope="module")
+def ict100(ict_path):
+    return fm.load_ict_facekit(ict_path, n_identity=100, progress=False)
+
+
+@pytest.fixture(scope="module")
+def frames(ict100):
+    _, _, it = synth.synthesize(ict100, SynthConfig(frames=3, distance_m=1.5, seed=77))
+    return list(it)
+
+
+def test_map_is_68_distinct_mesh_points():
+    assert MP_TO_68.shape == (68,) and len(set(MP_TO_68.tolist())) == 68
+    assert MP_TO_68.min() >= 0 and MP_TO_68.max() < 468
+
+
+def test_landmarks_on_a_small_face(frames):
+    lmk = MediapipeLandmarker()
+    for f in frames:
+        lm = f.landmarks_2d
+        got = lmk.landmarks_68(f.color, (*lm.min(0), *lm.max(0)))
+        assert got is not None and got.shape == (68, 2)
+        assert landmark_rmse(got, lm, f.landmark_visible) < 4.0
+    assert lmk.landmarks_68(np.zeros((480, 640, 3), np.uint8), None) is None
+
+
+def test_source_fits_the_model_to_the_landmarks(frames, ict_model):
+    from recon.camera import PinholeCamera
+
+    cam = PinholeCamera.from_fov(640, 480, 525.0)
+    src = MediapipeSource()
+    rig = SubjectRig(ict_model)
+    f = frames[0]
+    p = src(f.color, f.depth_m, rig, cam, None)
+    assert p is not None and p.D.shape == (68, 2)
+    # l = Pi_p(S) + D reproduces mediapipe's landmarks.
+    lm = src.landmarker.landmarks_68(f.color, (*f.landmarks_2d.min(0), *f.landmarks_2d.max(0)))
+    assert landmark_rmse(rig.landmarks_2d(p, cam), lm) < 3.0
+    assert abs(p.T[2] - f.T[2]) < 0.25
+
+
+def test_run_with_mediapipe_landmarks(ict100, ict_path, tmp_path, monkeypatch):
+    monkeypatch.setenv(fm.ENV_ICT_DIR, ict_path)
+    cfg = load_config(
+        overrides=[
+            "synth.frames=3",
+            "synth.distance_m=1.5",
+            "synth.seed=78",
+            "tracker.landmarks=mediapipe",
+        ]
+    )
+    write_synthetic_recording(tmp_path / "r", ict100, cfg, progress=False)
+    s = run_recording(tmp_path / "r", tmp_path / "o", cfg, progress=False)
+    frames = json.loads((tmp_path / "o" / "track.json").read_text())["frames"]
+    assert len(frames) == 3 and s.tracked >= 2
