@@ -212,6 +212,8 @@ class TrackerConfig:
     (mediapipe's face mesh on a face crop, for real faces unlike the training renders)."""
     use_3d: bool = True
     """Use E3D (False: the RGB-only baseline)."""
+    landmarks_with_d: bool = True
+    """E2D targets l = Pi_p(S(P*)) + D, as the paper; False drops the regressor's D."""
     restart_passes: int = 2
     """Cascade passes from a detection when (re)starting a track."""
     lost_rmse_px: float = 6.0
@@ -260,8 +262,9 @@ class RegressorConfig:
     """Standard deviation of the guess's expression error (on 30 % of the weights)."""
     seed: int = 1000
     """Seed of the training subjects and guesses; benchmark recordings use seeds below 1000."""
-    n_subjects: int = 40
-    """Training subjects rendered."""
+    n_subjects: int = 80
+    """Training subjects rendered (80 x 25 images: 12 minutes on 2 cores; 40 gave 2.69 instead
+    of 2.23 px for the raw regressor on a 1.5 m benchmark recording)."""
     images_per_subject: int = 25
     """Training images per subject."""
     min_distance_m: float = 1.2
