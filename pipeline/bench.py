@@ -239,26 +239,15 @@ def _track_method(method: str, rec, gt, model, reg, cfg: Config) -> tuple[list, 
                 out.append(None)
         return out, times
     if method == "regressor":
-        from recon.detect import detect_face, params_from_box
-        from recon.tracker import _gray
+        from recon.tracker import _gray, regress
 
         rig = SubjectRig(model)
         last = None
         for i in range(len(rec)):
             fr = rec[i]
-            g = _gray(fr.color)
-            start = last
-            if start is None:
-                box = detect_face(g, fr.depth_m, fr.camera)
-                start = params_from_box(rig, box, fr.camera) if box is not None else None
-            if start is None:
-                out.append(None)
-                continue
-            p = start
-            for _ in range(cfg.tracker.restart_passes if last is None else 1):
-                p = reg.predict(rig, g, fr.camera, p)
-            lm = rig.landmarks_2d(p, fr.camera)
-            ok = np.all(np.isfinite(lm)) and p.T[2] > 0.2
+            p = regress(rig, _gray(fr.color), fr.depth_m, fr.camera, reg, last, cfg.tracker)
+            lm = None if p is None else rig.landmarks_2d(p, fr.camera)
+            ok = lm is not None and np.all(np.isfinite(lm)) and p.T[2] > 0.2
             out.append((lm, p.R, p.T, p.e) if ok else None)
             last = p if ok else None
         return out, times

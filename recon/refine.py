@@ -266,13 +266,8 @@ def energies(
     cfg: RefineConfig,
 ) -> Energies:
     """E2D (px^2), E3D (mm^2) and the pose part of Ereg at ``p``."""
-    e2d = e3d = 0.0
-    if l_px is not None:
-        Vl = rig.lm.blend_rows(p.e, lm_rows).astype(np.float64)
-        e2d = landmark_terms(Vl, rig.lm.dB[:, lm_rows], p, l_px, cam, need="").energy()
-    if len(pairs.rows):
-        Vf = rig.fit.blend_rows(p.e, pairs.rows).astype(np.float64)
-        e3d = plane_terms(Vf, rig.fit.dB[:, pairs.rows], p, pairs.d, pairs.n, need="").energy()
+    e2d = sum(t.energy() for t in _data_terms(rig, p, lm_rows, l_px, pairs, cam, 1.0, 0.0, ""))
+    e3d = sum(t.energy() for t in _data_terms(rig, p, lm_rows, l_px, pairs, cam, 0.0, 1.0, ""))
     return Energies(e2d, e3d, _pose_reg(p, star, prev, cfg).energy())
 
 

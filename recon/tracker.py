@@ -103,6 +103,28 @@ def _gray(color: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(color, cv2.COLOR_RGB2GRAY)
 
 
+def regress(
+    rig: SubjectRig,
+    gray: np.ndarray,
+    depth_m: np.ndarray | None,
+    cam: PinholeCamera,
+    regressor: ShapeRegressor,
+    last_p: FaceParams | None,
+    tc,
+) -> FaceParams | None:
+    """P* from the regressor: one pass from the last frame's P, or ``tc.restart_passes`` passes
+    from a face detection when there is no track; None when no face is found."""
+    if last_p is not None:
+        return regressor.predict(rig, gray, cam, last_p)
+    box = detect_face(gray, depth_m, cam)
+    if box is None or box.width < tc.min_face_px:
+        return None
+    p = params_from_box(rig, box, cam)
+    for _ in range(tc.restart_passes):
+        p = regressor.predict(rig, gray, cam, p)
+    return p
+
+
 def track_frame(
     state: TrackState,
     color: np.ndarray,
@@ -127,15 +149,7 @@ def track_frame(
     if landmark_source is not None:
         p_star = landmark_source(color, depth_m, rig, cam, state.last_p)
     elif regressor is not None:
-        start = state.last_p
-        if start is None:
-            box = detect_face(gray, depth_m, cam)
-            if box is not None and box.width >= tc.min_face_px:
-                start = params_from_box(rig, box, cam)
-        if start is not None:
-            p_star = start
-            for _ in range(tc.restart_passes if restarted else 1):
-                p_star = regressor.predict(rig, gray, cam, p_star)
+        p_star = regress(rig, gray, depth_m, cam, regressor, state.last_p, tc)
     timing["regress"] = (time.perf_counter() - t0) * 1000
     if p_star is None:
         return (
