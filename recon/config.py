@@ -174,6 +174,9 @@ class RefineConfig:
     """The depth cloud is cropped to the predicted head's image box plus this margin, pixels."""
     crop_depth_margin_m: float = 0.06
     """... and to the predicted head's depth range plus this margin, metres."""
+    max_cloud_points: int = 6000
+    """Larger head crops (faces nearer than ~1.2 m) are subsampled on a regular pixel grid to
+    about this many points (3000 halves the refine time at 1.5 m but costs 0.08 px there)."""
     normal_radius_m: float = 0.02
     """Radius of the neighbourhood for Open3D normal estimation, metres."""
     normal_max_nn: int = 40

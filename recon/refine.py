@@ -88,6 +88,11 @@ def prepare_cloud(
     r0, r1, c0, c1 = box
     sub = depth_m[r0:r1, c0:c1]
     keep = (sub > z0 - cfg.crop_depth_margin_m) & (sub < z1 + cfg.crop_depth_margin_m)
+    stride = int(np.ceil(np.sqrt(max(int(keep.sum()), 1) / max(cfg.max_cloud_points, 1))))
+    if stride > 1:  # near faces: a regular pixel grid keeps the cloud (and normals) cheap
+        grid = np.zeros_like(keep)
+        grid[::stride, ::stride] = True
+        keep &= grid
     rows, cols = np.nonzero(keep)
     if len(rows) < 10:
         return DepthCloud(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32), None, box)
