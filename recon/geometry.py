@@ -114,15 +114,3 @@ def so3_right_jacobian_inv(r: np.ndarray) -> np.ndarray:
 def head_rotvec(R: np.ndarray) -> np.ndarray:
     """Rotation vector of the head relative to frontal: ``log(FRONTAL_R^T R)``, radians."""
     return so3_log(FRONTAL_R.T @ np.asarray(R))
-
-
-def projection_jacobian(pts_cam: np.ndarray, fx: float, fy: float) -> np.ndarray:
-    """d(u, v) / d(X, Y, Z) of the pinhole projection at each point: (N, 2, 3)."""
-    p = np.asarray(pts_cam, dtype=np.float64)
-    iz = 1.0 / p[:, 2]
-    J = np.zeros((len(p), 2, 3))
-    J[:, 0, 0] = fx * iz
-    J[:, 0, 2] = -fx * p[:, 0] * iz**2
-    J[:, 1, 1] = fy * iz
-    J[:, 1, 2] = -fy * p[:, 1] * iz**2
-    return J
