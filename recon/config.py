@@ -177,10 +177,15 @@ class RefineConfig:
     max_cloud_points: int = 6000
     """Larger head crops (faces nearer than ~1.2 m) are subsampled on a regular pixel grid to
     about this many points (3000 halves the refine time at 1.5 m but costs 0.08 px there)."""
-    normal_radius_m: float = 0.02
-    """Radius of the neighbourhood for Open3D normal estimation, metres."""
-    normal_max_nn: int = 40
-    """Most neighbours for Open3D normal estimation."""
+    normal_radius_m: float = 0.0
+    """Radius of the neighbourhood for Open3D normal estimation, metres; 0: the
+    ``normal_max_nn`` nearest neighbours only (Open3D's radius search is ~3x slower: 30 vs
+    15 ms on a 5k-point cloud here, and measured no more accurate)."""
+    normal_max_nn: int = 24
+    """Neighbours for Open3D normal estimation (24 measured better than 16 and 40 at 2.5 m)."""
+    normal_max_points: int = 2500
+    """Clouds larger than this get their normals estimated on every k-th point (about this
+    many), each point taking its nearest such point's normal (0: on every point)."""
     damping: float = 1e-6
     """Levenberg-Marquardt damping added to the normal equations (relative to their scale)."""
 

@@ -30,6 +30,7 @@ import re
 import zipfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -114,18 +115,23 @@ class Blendshapes:
             raise ValueError(f"expected {self.n_exp} expression weights, got shape {e.shape}")
         return (self.B0.reshape(-1) + e @ self.dB_flat).reshape(-1, 3)
 
+    @cached_property
+    def dB_rows(self) -> np.ndarray:
+        """(n, 3, N_e) copy of ``dB`` with each vertex's deltas contiguous: picking a few
+        rows is then a block copy instead of N_e strided gathers (made on first use)."""
+        return np.ascontiguousarray(self.dB.transpose(1, 2, 0))
+
     def blend_rows(self, e: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """Eq. 3 on some rows only: ``blend(e)[rows]`` without blending the rest, (k, 3)."""
         e = np.asarray(e, dtype=np.float32)
-        return self.B0[rows] + np.tensordot(e, self.dB[:, rows], axes=1)
+        return self.B0[rows] + self.dB_rows[rows] @ e
 
     def subset(self, idx: np.ndarray) -> Blendshapes:
         """The same blendshapes on a vertex subset (contiguous copies, for fast eq. 3)."""
         idx = np.asarray(idx, dtype=np.int64)
         full = idx if self.idx is None else self.idx[idx]
-        return Blendshapes(
-            np.ascontiguousarray(self.B0[idx]), np.ascontiguousarray(self.dB[:, idx]), full
-        )
+        dB = np.ascontiguousarray(self.dB_rows[idx].transpose(2, 0, 1))
+        return Blendshapes(np.ascontiguousarray(self.B0[idx]), dB, full)
 
 
 @dataclass(frozen=True)

@@ -99,14 +99,34 @@ def prepare_cloud(
     z = sub[rows, cols].astype(np.float64)
     u, v = cols + c0, rows + r0
     pts = np.stack([(u - cam.cx) / cam.fx * z, (v - cam.cy) / cam.fy * z, z], 1).astype(np.float32)
-    pcd = o3d.t.geometry.PointCloud(o3d.core.Tensor(pts))
-    pcd.estimate_normals(max_nn=cfg.normal_max_nn, radius=cfg.normal_radius_m)
-    n = pcd.point.normals.numpy().astype(np.float32)
-    flip = np.einsum("ij,ij->i", n, pts) > 0  # towards the camera at the origin
-    n[flip] *= -1
+    n = _cloud_normals(pts, cfg)
     nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(pts))
     nns.knn_index()
     return DepthCloud(pts, n, nns, box)
+
+
+def _cloud_normals(pts: np.ndarray, cfg: RefineConfig) -> np.ndarray:
+    """Open3D normals of the cloud, oriented towards the camera.
+
+    Open3D's estimate costs ~3.7 us a point here; a cloud larger than ``normal_max_points``
+    gets its normals on every k-th point and each point takes its nearest such point's normal.
+    """
+    k = int(np.ceil(len(pts) / cfg.normal_max_points)) if cfg.normal_max_points > 0 else 1
+    coarse = np.ascontiguousarray(pts[::k]) if k > 1 else pts
+    pcd = o3d.t.geometry.PointCloud(o3d.core.Tensor(coarse))
+    if cfg.normal_radius_m > 0:
+        pcd.estimate_normals(max_nn=cfg.normal_max_nn, radius=cfg.normal_radius_m)
+    else:  # k nearest neighbours only: no radius search, several times faster
+        pcd.estimate_normals(max_nn=cfg.normal_max_nn)
+    n = pcd.point.normals.numpy().astype(np.float32)
+    if k > 1:
+        nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(coarse))
+        nns.knn_index()
+        idx, _ = nns.knn_search(o3d.core.Tensor(pts), 1)
+        n = n[idx.numpy()[:, 0]]
+    flip = np.einsum("ij,ij->i", n, pts) > 0
+    n[flip] *= -1
+    return n
 
 
 @dataclass(frozen=True)
@@ -239,9 +259,9 @@ def _expr_reg(
 
 
 def _data_terms(
-    rig: SubjectRig,
+    lm: fm.Blendshapes,
+    fit: fm.Blendshapes,
     p: FaceParams,
-    lm_rows: np.ndarray,
     l_px: np.ndarray | None,
     pairs: IcpPairs,
     cam: PinholeCamera,
@@ -249,13 +269,15 @@ def _data_terms(
     w3d: float,
     need: str,
 ) -> list[Terms]:
+    """E2D and E3D terms; ``lm`` / ``fit`` are the landmark rows and the paired fitting rows
+    of the rig's blendshapes, gathered once per alternation (:meth:`Blendshapes.subset`)."""
     out = []
     if l_px is not None and w2d > 0:
-        Vl = rig.lm.blend_rows(p.e, lm_rows).astype(np.float64)
-        out.append(landmark_terms(Vl, rig.lm.dB[:, lm_rows], p, l_px, cam, w2d, need))
+        Vl = lm.blend(p.e).astype(np.float64)
+        out.append(landmark_terms(Vl, lm.dB, p, l_px, cam, w2d, need))
     if w3d > 0 and len(pairs.rows):
-        Vf = rig.fit.blend_rows(p.e, pairs.rows).astype(np.float64)
-        out.append(plane_terms(Vf, rig.fit.dB[:, pairs.rows], p, pairs.d, pairs.n, w3d, need))
+        Vf = fit.blend(p.e).astype(np.float64)
+        out.append(plane_terms(Vf, fit.dB, p, pairs.d, pairs.n, w3d, need))
     return out
 
 
@@ -271,8 +293,13 @@ def energies(
     cfg: RefineConfig,
 ) -> Energies:
     """E2D (px^2), E3D (mm^2) and the pose part of Ereg at ``p``."""
-    e2d = sum(t.energy() for t in _data_terms(rig, p, lm_rows, l_px, pairs, cam, 1.0, 0.0, ""))
-    e3d = sum(t.energy() for t in _data_terms(rig, p, lm_rows, l_px, pairs, cam, 0.0, 1.0, ""))
+    lm, fit = rig.lm.subset(lm_rows), rig.fit.subset(pairs.rows)
+    return _energies(lm, fit, p, l_px, pairs, cam, star, prev, cfg)
+
+
+def _energies(lm, fit, p, l_px, pairs, cam, star, prev, cfg) -> Energies:
+    e2d = sum(t.energy() for t in _data_terms(lm, fit, p, l_px, pairs, cam, 1.0, 0.0, ""))
+    e3d = sum(t.energy() for t in _data_terms(lm, fit, p, l_px, pairs, cam, 0.0, 1.0, ""))
     return Energies(e2d, e3d, _pose_reg(p, star, prev, cfg).energy())
 
 
@@ -370,13 +397,14 @@ def refine(
         lm_rows = rig.landmark_rows(p.e, p.R, p.T, cam)
         pairs = icp_pairs(rig, p, cloud, cfg, rng) if use_3d else no_pairs
         n_pairs.append(len(pairs.rows))
+        lm, fit = rig.lm.subset(lm_rows), rig.fit.subset(pairs.rows)
         timing["pairs"] += time.perf_counter() - t0
         if before is None:
-            before = energies(rig, p, lm_rows, l_px, pairs, cam, star, prev, cfg)
+            before = _energies(lm, fit, p, l_px, pairs, cam, star, prev, cfg)
 
         t0 = time.perf_counter()
         for _ in range(cfg.pose_iters):
-            terms = _data_terms(rig, p, lm_rows, l_px, pairs, cam, w2d, cfg.w3d_pose, "p")
+            terms = _data_terms(lm, fit, p, l_px, pairs, cam, w2d, cfg.w3d_pose, "p")
             terms.append(_pose_reg(p, star, prev, cfg))
             J = np.concatenate([t.J_pose for t in terms])
             r = np.concatenate([t.r for t in terms])
@@ -388,7 +416,7 @@ def refine(
 
         t0 = time.perf_counter()
         for _ in range(cfg.expr_iters):
-            terms = _data_terms(rig, p, lm_rows, l_px, pairs, cam, w2d, cfg.w3d_expr, "e")
+            terms = _data_terms(lm, fit, p, l_px, pairs, cam, w2d, cfg.w3d_expr, "e")
             if not terms:
                 break
             r_reg, J_reg = _expr_reg(p, star, prev, cfg)
@@ -400,7 +428,9 @@ def refine(
             p = FaceParams(p.R, p.T, np.clip(p.e + x, 0.0, 1.0), p.D)
         timing["expr"] += time.perf_counter() - t0
 
-    after = energies(rig, p, lm_rows, l_px, pairs, cam, star, prev, cfg)
+    if before is None:  # no alternation ran
+        lm, fit = rig.lm.subset(lm_rows), rig.fit.subset(pairs.rows)
+    after = _energies(lm, fit, p, l_px, pairs, cam, star, prev, cfg)
     return RefineResult(
         FaceParams(p.R, p.T, p.e.astype(np.float32), p.D),
         before if before is not None else after,

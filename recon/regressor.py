@@ -31,6 +31,7 @@ import json
 import logging
 from dataclasses import asdict, dataclass
 
+import numba
 import numpy as np
 
 from recon import face_model as fm
@@ -206,10 +207,21 @@ class ShapeRegressor:
         if tuple(rig.model.expression_names) != self.expression_names:
             raise ValueError("the regressor was trained for another face model's expressions")
         p = FaceParams(init.R, init.T, init.e, np.zeros((68, 2)) if init.D is None else init.D)
-        stack, idx, origin = gray[None], np.zeros(1, np.int64), np.zeros((1, 2))
+        img = np.ascontiguousarray(gray, np.uint8)
         for st in self.stages[: n_stages or len(self.stages)]:
             lm, scale, roll = landmark_frames(rig, [p], cam)
-            phi = _stage_leaves(st, stack, idx, origin, lm, scale, roll)[0]
+            phi = _walk_one(
+                img,
+                lm[0],
+                roll[0] * scale[0],
+                st.offsets,
+                st.feature,
+                st.threshold,
+                st.left,
+                st.right,
+                st.leaf,
+                st.depth,
+            )
             dq = st.bias + st.W[phi].sum(axis=0)
             p = params_apply(p, dq.astype(np.float64), cam)
         return p
@@ -253,6 +265,37 @@ class ShapeRegressor:
         model, names = meta.pop("model"), tuple(meta.pop("expressions"))
         meta.pop("version")
         return cls(tuple(stages), model, names, meta)
+
+
+@numba.njit(cache=True, nogil=True)
+def _walk_one(img, lm, rs, offsets, feature, threshold, left, right, leaf, depth):
+    """:func:`_stage_leaves` for one image (the tracker's case), compiled: (68 * n_trees,)
+    leaf columns. ``rs`` is ``scale * roll``; the crop origin is the frame's (0, 0)."""
+    L, n_trees, _ = feature.shape
+    h, w = img.shape
+    out = np.empty(L * n_trees, np.int64)
+    for li in range(L):
+        cx, cy = lm[li, 0], lm[li, 1]
+        for ti in range(n_trees):
+            node = 0
+            for _ in range(depth):
+                f = feature[li, ti, node]
+                if f < 0:
+                    break
+                v = np.zeros(2)
+                for k in range(2):
+                    ox, oy = offsets[li, f, k, 0], offsets[li, f, k, 1]
+                    c = int(np.rint(cx + rs[0, 0] * ox + rs[0, 1] * oy))
+                    r = int(np.rint(cy + rs[1, 0] * ox + rs[1, 1] * oy))
+                    c = min(max(c, 0), w - 1)
+                    r = min(max(r, 0), h - 1)
+                    v[k] = img[r, c]
+                if v[0] - v[1] <= threshold[li, ti, node]:
+                    node = left[li, ti, node]
+                else:
+                    node = right[li, ti, node]
+            out[li * n_trees + ti] = leaf[li, ti, node]
+    return out
 
 
 def _stage_leaves(st: Stage, stack, img_idx, origins, lm, scale, roll) -> np.ndarray:

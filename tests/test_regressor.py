@@ -98,3 +98,35 @@ def test_save_load_round_trip(tiny, proc_model, tmp_path):
     with pytest.raises(ValueError, match="another face model"):
         other.predict(rigs[0], frame, CAM, s.truth)
     assert isinstance(back, ShapeRegressor)
+
+
+def test_compiled_walk_matches_the_vectorised_walk(tiny):
+    """predict()'s compiled tree walk picks the same leaves as the batch walk training uses,
+    including samples that fall off the image (clamped to the edge)."""
+    from recon.regressor import _stage_leaves, _walk_one
+
+    _, _, samples, reg = tiny
+    rng = np.random.default_rng(3)
+    img = rng.integers(0, 256, (120, 160), dtype=np.uint8)
+    for st in reg.stages:
+        for _ in range(4):
+            lm = rng.uniform(-20, 180, (1, 68, 2))
+            scale = np.array([rng.uniform(100, 900)])
+            roll = face_roll_2d(head_rotation(0.0, 0.0, np.radians(rng.uniform(-40, 40))))[None]
+            a = _stage_leaves(
+                st, img[None], np.zeros(1, np.int64), np.zeros((1, 2)), lm, scale, roll
+            )
+            b = _walk_one(
+                img,
+                lm[0],
+                roll[0] * scale[0],
+                st.offsets,
+                st.feature,
+                st.threshold,
+                st.left,
+                st.right,
+                st.leaf,
+                st.depth,
+            )
+            np.testing.assert_array_equal(a[0], b)
+            assert len(np.unique(b)) > 1
