@@ -8,6 +8,10 @@ Suites:
                 training seeds): ours, rgb_only, depth_only, regressor (and mediapipe when
                 installed) per distance; landmark RMSE, lost frames, pose and expression error;
                 time per stage and tracking frames per second.
+    depth       the paper's Table 4: depth MAE of raw, colour-guided, blendshape and face-prior
+                depth on the same recordings (pipeline.bench_recon).
+    recon       fused-surface error of TSDF meshes (raw, filtered rigid, filtered neutralised)
+                and of the blendshape against the true neutral face (pipeline.bench_recon).
 
 Each suite adds its own top-level key to ``bench.json`` and leaves the others in place, so
 suites can be run one at a time into the same folder. Timings are medians over repeats on
@@ -436,22 +440,31 @@ def _md_tracking(r: dict) -> str:
     return "\n".join(lines)
 
 
-SUITES = {
-    "foundation": (bench_foundation, _md_foundation),
-    "tracking": (bench_tracking, _md_tracking),
-}
+def _suites() -> dict:
+    from pipeline.bench_recon import bench_depth, bench_recon, md_depth, md_recon
+
+    return {
+        "foundation": (bench_foundation, _md_foundation),
+        "tracking": (bench_tracking, _md_tracking),
+        "depth": (bench_depth, md_depth),
+        "recon": (bench_recon, md_recon),
+    }
+
+
+SUITE_NAMES = ("foundation", "tracking", "depth", "recon")
 
 
 def run_bench(
     suite: str, out: str | Path, cfg: Config, quick: bool = False, progress: bool = True
 ) -> dict:
     """Run one suite and merge its results into ``out/bench.json`` and ``out/bench.md``."""
-    if suite not in SUITES:
-        raise ValueError(f"unknown bench suite {suite!r}; known: {sorted(SUITES)}")
+    if suite not in SUITE_NAMES:
+        raise ValueError(f"unknown bench suite {suite!r}; known: {list(SUITE_NAMES)}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    fn, _ = SUITES[suite]
-    kw = {"out": out} if suite == "tracking" else {}
+    suites = _suites()
+    fn, _ = suites[suite]
+    kw = {} if suite == "foundation" else {"out": out}
     result = fn(cfg, quick=quick, progress=progress, **kw)
     path = out / "bench.json"
     data = json.loads(path.read_text()) if path.is_file() else {}
@@ -472,6 +485,6 @@ def run_bench(
         f"{data['machine']['cpus']} CPUs, Python {data['machine']['python']}",
         "",
     ]
-    md += [SUITES[k][1](data[k]) for k in SUITES if k in data]
+    md += [suites[k][1](data[k]) for k in SUITE_NAMES if k in data]
     (out / "bench.md").write_text("\n".join(md))
     return result

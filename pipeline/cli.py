@@ -77,7 +77,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--out", required=True, type=Path, help="regressor file to write (.npz)")
     _common(t)
 
-    r = sub.add_parser("run", help="track a recording and write OUT/track.json")
+    r = sub.add_parser(
+        "run",
+        help="track a recording (OUT/track.json), recover its depth, fuse the face mesh and "
+        "export the rig",
+    )
     r.add_argument("recording", type=Path, help="recording folder, TUM folder or .bag")
     r.add_argument("--out", required=True, type=Path, help="output folder")
     r.add_argument(
@@ -89,7 +93,9 @@ def build_parser() -> argparse.ArgumentParser:
     _common(r)
 
     b = sub.add_parser("bench", help="run a benchmark suite (bench.json + bench.md)")
-    b.add_argument("suite", choices=["foundation", "tracking"], help="which measurements")
+    b.add_argument(
+        "suite", choices=["foundation", "tracking", "depth", "recon"], help="which measurements"
+    )
     b.add_argument("--out", required=True, type=Path, help="folder for bench.json and bench.md")
     b.add_argument("--quick", action="store_true", help="fewer repeats, for a smoke run")
     _common(b)
@@ -201,6 +207,18 @@ def cmd_run(args: argparse.Namespace) -> int:
     )
     if s.tracked == 0:
         log.warning("no frame was tracked: is there a face in the recording?")
+        return 0
+    from pipeline.reconstruct import reconstruct
+    from recon import face_model as fm
+
+    model = fm.load_face_model(cfg.model, progress=False)
+    r = reconstruct(args.recording, args.out, cfg, model, progress=not args.quiet)
+    outs = [p for v in r.get("outputs", {}).values() for p in v]
+    log.info(
+        "reconstruction: %d frames fused; wrote %s",
+        r["frames_used"],
+        ", ".join(f"{args.out}/{p}" for p in outs) or "nothing (all stages off)",
+    )
     return 0
 
 

@@ -52,12 +52,17 @@ class RunSummary:
     seconds: float
 
 
+TRACK_SECTIONS = ("model", "recording", "refine", "identity", "regressor", "tracker")
+"""The config sections the track depends on (the later stages have their own fingerprint)."""
+
+
 def _fingerprint(recording: Path, n_frames: int, cfg: Config, reg_key: str) -> str:
+    c = to_dict(cfg)
     blob = json.dumps(
         {
             "recording": str(recording.resolve()),
             "frames": n_frames,
-            "config": to_dict(cfg),
+            "config": {k: c[k] for k in TRACK_SECTIONS},
             "regressor": reg_key,
         },
         sort_keys=True,

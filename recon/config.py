@@ -282,6 +282,100 @@ class RegressorConfig:
 
 
 @dataclass(frozen=True)
+class DepthFilterConfig:
+    """Face-prior depth recovery (paper sec. 5, eq. 14-16)."""
+
+    enabled: bool = True
+    """False: fuse the raw depth."""
+    lambda_d: float = 1.0
+    """lambda_d: weight of the raw depth Z (the neighbour weights sum to about 2)."""
+    lambda_f: float = 10.0
+    """lambda_f: weight of the face prior V. With the corrected prior a strong weight is best
+    (measured MAE at 1.75 / 2.0 m: 1.16 / 1.48 mm with 3, 1.00 / 1.26 with 10, the same with
+    30); with the plain V (no correction) 1 is better than 10 (2.52 / 2.82 against 3.95 / 4.23)."""
+    iterations: int = 10
+    """Iterations of eq. 16 (5 already measured as good as 20 with the defaults)."""
+    baseline_lambda_d: float = 0.3
+    """lambda_d of the colour-guided baseline (lambda_f = 0), tuned for it on the benchmark:
+    3.71 / 4.10 mm at 1.75 / 2.0 m against 3.98 / 4.53 with 1.0."""
+    radius_px: int = 1
+    """Omega_i: the (2r + 1)^2 - 1 pixels around i."""
+    sigma_space_px: float = 1.0
+    """Pixel-distance scale of the trilateral weight, pixels."""
+    sigma_color: float = 20.0
+    """Colour-difference scale (RGB Euclidean, 0-255 units)."""
+    sigma_depth_m: float = 0.02
+    """Depth-difference scale, metres (face relief stays, the step to the background does not)."""
+    prior_max_gap_m: float = 0.03
+    """The prior acts only where |Z - V| is at most this, metres (occluders keep their depth)."""
+    prior_correction_sigma_px: float = 2.0
+    """V is corrected by the Gaussian low-pass (this sigma, pixels) of Z - V before eq. 16, which
+    removes the tracked model's smooth pose / identity error (0: the paper's plain V; 1.5, 2, 4
+    measured 1.06, 1.00, 1.26 mm at 1.75 m)."""
+    margin_px: int = 8
+    """The filter runs on the rendered face's box plus this margin, pixels."""
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    """TSDF fusion of the (filtered) depth in the head frame (Open3D VoxelBlockGrid)."""
+
+    enabled: bool = True
+    """False: no fused mesh."""
+    neutralise: bool = True
+    """Move each depth point by the inverse of the tracked expression displacement before
+    fusing (False: plain rigid fusion)."""
+    voxel_size_m: float = 0.002
+    """TSDF voxel edge, metres."""
+    trunc_voxels: float = 4.0
+    """Truncation distance, in voxels."""
+    depth_max_m: float = 3.5
+    """Depth beyond this is not fused, metres."""
+    block_resolution: int = 8
+    """Voxels per block edge."""
+    block_count: int = 20000
+    """Blocks the hash map is sized for (a head at 2 mm needs a few thousand)."""
+    head_margin_px: int = 2
+    """Only pixels on the rendered head (dilated by this, pixels) are fused..."""
+    max_gap_m: float = 0.02
+    """... and only where the depth lies within this of the rendered head, metres."""
+    min_weight: float = 3.0
+    """Surfaces seen in fewer frames than this (TSDF weight) are left out of the mesh."""
+    use_color: bool = True
+    """Fuse colour too (vertex colours of the mesh)."""
+
+
+@dataclass(frozen=True)
+class MeshConfig:
+    """Clean-up of the fused mesh with pymeshlab."""
+
+    enabled: bool = True
+    """False: export the mesh as extracted."""
+    taubin_steps: int = 10
+    """Taubin smoothing iterations (0: none)."""
+    taubin_lambda: float = 0.5
+    """Taubin lambda."""
+    taubin_mu: float = -0.53
+    """Taubin mu."""
+    target_faces: int = 0
+    """Quadric edge-collapse decimation to this many faces (0: keep all)."""
+    max_hole_edges: int = 30
+    """Holes with at most this many boundary edges are closed (0: none)."""
+
+
+@dataclass(frozen=True)
+class ExportConfig:
+    """What ``facerecon run`` writes besides the track."""
+
+    depth_png: bool = True
+    """Write the filtered depth maps as uint16 millimetre PNGs under OUT/depth_filtered/."""
+    rig: bool = True
+    """Write the personalised rig with its animation (OUT/rig.glb) and OUT/animation.csv."""
+    fps: float = 30.0
+    """Frame rate for the animation when the recording has no timestamps."""
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole resolved configuration."""
 
@@ -292,3 +386,7 @@ class Config:
     identity: IdentityConfig = field(default_factory=IdentityConfig)
     regressor: RegressorConfig = field(default_factory=RegressorConfig)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    depth_filter: DepthFilterConfig = field(default_factory=DepthFilterConfig)
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+    mesh: MeshConfig = field(default_factory=MeshConfig)
+    export: ExportConfig = field(default_factory=ExportConfig)

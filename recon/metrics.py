@@ -152,3 +152,107 @@ def surface_distance(
         complete_pct=float(100.0 * np.mean(back <= complete_mm)),
         n=int(d.size),
     )
+
+
+def _closest_triangles(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray):
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.core.Tensor(np.ascontiguousarray(vertices, np.float32)),
+        o3d.core.Tensor(np.ascontiguousarray(triangles, np.uint32)),
+    )
+    q = scene.compute_closest_points(o3d.core.Tensor(np.ascontiguousarray(points, np.float32)))
+    return q["primitive_ids"].numpy().astype(np.int64), q["points"].numpy().astype(np.float64)
+
+
+def rigid_align(
+    src: np.ndarray, dst: np.ndarray, dst_normals: np.ndarray, max_dist_m: float, iters: int = 30
+) -> np.ndarray:
+    """4x4 rigid transform taking ``src`` points onto the surface sampled by ``dst`` (Open3D
+    point-to-plane ICP from the identity)."""
+    import open3d as o3d
+
+    s = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(src, np.float64)))
+    d = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(dst, np.float64)))
+    d.normals = o3d.utility.Vector3dVector(np.asarray(dst_normals, np.float64))
+    reg = o3d.pipelines.registration.registration_icp(
+        s,
+        d,
+        max_dist_m,
+        np.eye(4),
+        o3d.pipelines.registration.TransformationEstimationPointToPlane(),
+        o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=iters),
+    )
+    return np.asarray(reg.transformation)
+
+
+@dataclass(frozen=True)
+class FaceSurfaceError:
+    """Reconstruction error over the face area, after a rigid alignment.
+
+    Attributes:
+        distance: accuracy (reconstructed face-area vertices to the true surface) and
+            completeness (true face-area vertices within 2 mm of the reconstruction).
+        align_mm: RMS displacement of the reconstruction's face vertices by the alignment.
+    """
+
+    distance: SurfaceDistance
+    align_mm: float
+
+
+def face_surface_error(
+    pred_vertices: np.ndarray,
+    pred_triangles: np.ndarray,
+    true_vertices: np.ndarray,
+    true_triangles: np.ndarray,
+    true_face_idx: np.ndarray,
+    align: bool = True,
+    max_dist_m: float = 0.01,
+    complete_mm: float = 2.0,
+) -> FaceSurfaceError:
+    """Error of a reconstructed face against the true neutral surface, over the face area.
+
+    The reconstruction lives in the tracked head frame, the truth in the true model frame; a
+    consistent pose offset between the two is not a shape error, so the reconstruction is first
+    aligned rigidly to the truth (point-to-plane ICP, pairs within ``max_dist_m``), as face
+    reconstruction benchmarks do. Then the reconstruction is cut to the vertices whose closest
+    true point lies on a face-area triangle, and measured with :func:`surface_distance`.
+    """
+    from recon.geometry import vertex_normals
+
+    pv = np.asarray(pred_vertices, np.float64)
+    tv = np.asarray(true_vertices, np.float64)
+    tf = np.asarray(true_triangles)
+    in_face = np.zeros(len(tv), bool)
+    in_face[np.asarray(true_face_idx)] = True
+    face_tri = in_face[tf].all(axis=1)
+    nan = SurfaceDistance(float("nan"), float("nan"), float("nan"), 0.0, 0)
+    if len(pv) == 0 or len(pred_triangles) == 0:
+        return FaceSurfaceError(
+            nan,
+            float("nan"),
+        )
+    align_mm = 0.0
+    if align:
+        tri, _ = _closest_triangles(pv, tv, tf)
+        sel = face_tri[tri]
+        if sel.sum() >= 10:
+            tn = vertex_normals(tv.astype(np.float32), tf)
+            M = rigid_align(pv[sel], tv[in_face], tn[in_face], max_dist_m)
+            moved = pv @ M[:3, :3].T + M[:3, 3]
+            align_mm = float(1000.0 * np.sqrt(np.mean(np.sum((moved[sel] - pv[sel]) ** 2, 1))))
+            pv = moved
+    tri, _ = _closest_triangles(pv, tv, tf)
+    keep = face_tri[tri]
+    pf = np.asarray(pred_triangles)
+    keep_tri = keep[pf].all(axis=1)
+    if keep_tri.sum() == 0:
+        return FaceSurfaceError(nan, align_mm)
+    used = np.unique(pf[keep_tri])
+    remap = np.full(len(pv), -1, np.int64)
+    remap[used] = np.arange(len(used))
+    dist = surface_distance(
+        pv[used], remap[pf[keep_tri]], tv, tf, np.flatnonzero(in_face), complete_mm
+    )
+    return FaceSurfaceError(dist, align_mm)

@@ -1,0 +1,230 @@
+"""Benchmark suites ``depth`` (the paper's Table 4) and ``recon`` (fused-surface error).
+
+Both run on the tracking suite's synthetic test recordings (``DIR/data``, the same seeds and
+distances) and track each recording once with the full tracker through the product's own path
+(:func:`pipeline.run.run_recording` into ``DIR/runs/NAME``, cached and resumable).
+
+depth: per tracked frame, depth MAE (mm) against the true depth over face pixels where the raw
+depth and the prior are both valid, for ``raw``; ``color_guided`` (eq. 16 with lambda_f = 0);
+``bs_surface`` (V, the tracked blendshape's depth), ``drwfp`` (the face-prior filter with the
+defaults) and ``drwfp_plain`` (the same with the paper's plain V: no prior correction,
+lambda_f = 1).
+
+recon: per recording, TSDF meshes fused from all tracked frames and cleaned like the product
+does (``tsdf_raw``: raw depth, rigid; ``tsdf_drwfp``: filtered, rigid;
+``tsdf_drwfp_neutralised``: filtered and expression-neutralised, the product's default) and the
+tracked subject's neutral blendshape (``bs_surface``), against the subject's true neutral
+surface over the face area, after a rigid alignment (:func:`recon.metrics.face_surface_error`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+
+from recon import face_model as fm
+from recon import metrics
+from recon.config import Config
+
+log = logging.getLogger(__name__)
+
+DEPTH_METHODS = ("raw", "color_guided", "bs_surface", "drwfp", "drwfp_plain")
+RECON_METHODS = ("tsdf_raw", "tsdf_drwfp", "tsdf_drwfp_neutralised", "bs_surface")
+
+
+def _tracked_runs(cfg: Config, out: Path, quick: bool, progress: bool):
+    """Bench recordings with their tracks: [(path, track dict, gt)]."""
+    from pipeline.bench import _bench_recordings
+    from pipeline.io import load_ground_truth
+    from pipeline.run import run_recording
+
+    runs = []
+    for p in _bench_recordings(cfg, out, quick, progress):
+        run_dir = out / "runs" / p.name
+        run_recording(p, run_dir, cfg, progress=False)
+        runs.append((p, json.loads((run_dir / "track.json").read_text()), load_ground_truth(p)))
+    return runs
+
+
+def bench_depth(cfg: Config, quick: bool = False, progress: bool = True, out: Path | None = None):
+    """Depth MAE per distance and method (Table 4), and the filter's time per frame."""
+    from tqdm import tqdm
+
+    from pipeline.io import open_recording
+    from recon.depth_filter import color_guided_depth, expand_roi, recover_depth, render_prior
+
+    out = Path(out or "out/bench")
+    model = fm.load_face_model(cfg.model, progress=progress)
+    runs = _tracked_runs(cfg, out, quick, progress)
+    acc: dict = {}
+    filter_ms = []
+    step = 2 if quick else 1
+    for path, track, gt in tqdm(runs, desc="bench depth", disable=not progress):
+        rec = open_recording(path)
+        bs = model.blendshapes(np.asarray(track["identity"], np.float32))
+        d = f"{gt.meta['distance_m']:g}"
+        a = acc.setdefault(d, {m: [] for m in DEPTH_METHODS})
+        for f in track["frames"][::step]:
+            if f["status"] != "tracked":
+                continue
+            i = f["index"]
+            fr = rec[i]
+            R, T, e = np.asarray(f["R"]), np.asarray(f["T"]), np.asarray(f["e"], np.float32)
+            prior = render_prior(model, bs, R, T, e, fr.camera)
+            if prior.roi is None:
+                continue
+            box = expand_roi(prior.roi, cfg.depth_filter.margin_px, fr.depth_m.shape)
+            t0 = time.perf_counter()
+            drwfp = recover_depth(fr.depth_m, fr.color, prior.depth_m, box, cfg.depth_filter)
+            filter_ms.append((time.perf_counter() - t0) * 1e3)
+            cg = color_guided_depth(fr.depth_m, fr.color, box, cfg.depth_filter)
+            plain_cfg = dataclasses.replace(cfg.depth_filter, prior_correction_sigma_px=0.0)
+            plain = recover_depth(fr.depth_m, fr.color, prior.depth_m, box, plain_cfg, 1.0)
+            true = gt.depth_true(i)
+            face = (gt.mask(i) == 1) & (fr.depth_m > 0) & (prior.depth_m > 0)
+            outs = (fr.depth_m, cg, prior.depth_m, drwfp, plain)
+            for m, dm in zip(DEPTH_METHODS, outs, strict=True):
+                a[m].append(metrics.depth_mae_mm(dm, true, face))
+    table = {
+        d: {m: float(np.nanmean(v)) if v else float("nan") for m, v in a.items()}
+        for d, a in acc.items()
+    }
+    return {
+        "depth": table,
+        "speed": {"filter_ms": float(np.median(filter_ms)) if filter_ms else float("nan")},
+        "recordings": len(runs),
+    }
+
+
+def bench_recon(cfg: Config, quick: bool = False, progress: bool = True, out: Path | None = None):
+    """Fused-surface error per distance and method, and TSDF integration time per frame."""
+    from tqdm import tqdm
+
+    from pipeline.io import open_recording
+    from recon.depth_filter import expand_roi, recover_depth, render_prior
+    from recon.fusion import FaceFusion, expression_offset_cam, head_mask, neutralise_depth
+    from recon.mesh import clean_mesh
+
+    out = Path(out or "out/bench")
+    model = fm.load_face_model(cfg.model, progress=progress)
+    true_model = fm.load_face_model(cfg.model, n_identity=cfg.synth.n_identity, progress=False)
+    runs = _tracked_runs(cfg, out, quick, progress)
+    acc: dict = {}
+    fuse_ms, neut_ms = [], []
+    for path, track, gt in tqdm(runs, desc="bench recon", disable=not progress):
+        rec = open_recording(path)
+        w_id = np.asarray(track["identity"], np.float32)
+        bs = model.blendshapes(w_id)
+        cam = rec[0].camera
+        vols = {m: FaceFusion(cam, cfg.fusion) for m in RECON_METHODS[:3]}
+        for f in track["frames"]:
+            if f["status"] != "tracked":
+                continue
+            fr = rec[f["index"]]
+            R, T, e = np.asarray(f["R"]), np.asarray(f["T"]), np.asarray(f["e"], np.float32)
+            prior = render_prior(model, bs, R, T, e, cam)
+            if prior.roi is None:
+                continue
+            box = expand_roi(prior.roi, cfg.depth_filter.margin_px, fr.depth_m.shape)
+            filt = recover_depth(fr.depth_m, fr.color, prior.depth_m, box, cfg.depth_filter)
+            raw_mask = head_mask(prior, fr.depth_m, cfg.fusion)
+            mask = head_mask(prior, filt, cfg.fusion)
+            t0 = time.perf_counter()
+            neut = neutralise_depth(filt, mask, expression_offset_cam(prior, bs, R, e), cam)
+            neut_ms.append((time.perf_counter() - t0) * 1e3)
+            inputs = {
+                "tsdf_raw": np.where(raw_mask, fr.depth_m, 0.0),
+                "tsdf_drwfp": np.where(mask, filt, 0.0),
+                "tsdf_drwfp_neutralised": neut,
+            }
+            for m, dm in inputs.items():
+                t0 = time.perf_counter()
+                vols[m].integrate(dm.astype(np.float32), fr.color, R, T)
+                if m == "tsdf_drwfp_neutralised":
+                    fuse_ms.append((time.perf_counter() - t0) * 1e3)
+        true_V = true_model.shape(gt.identity, np.zeros(true_model.n_exp, np.float32))
+        d = f"{gt.meta['distance_m']:g}"
+        a = acc.setdefault(d, {m: [] for m in RECON_METHODS})
+        meshes = {m: clean_mesh(v.extract(), cfg.mesh) for m, v in vols.items()}
+        for m in RECON_METHODS:
+            if m == "bs_surface":
+                V, F = bs.B0.astype(np.float64), model.render_triangles
+            else:
+                V, F = meshes[m].vertices, meshes[m].triangles
+            err = metrics.face_surface_error(
+                V, F, true_V, true_model.render_triangles, true_model.sets.face
+            )
+            a[m].append(err)
+    table: dict = {}
+    for d, a in acc.items():
+        for m, errs in a.items():
+            table.setdefault(d, {})[m] = {
+                "mean_mm": float(np.nanmean([x.distance.mean_mm for x in errs])),
+                "median_mm": float(np.nanmean([x.distance.median_mm for x in errs])),
+                "p95_mm": float(np.nanmean([x.distance.p95_mm for x in errs])),
+                "complete_pct": float(np.mean([x.distance.complete_pct for x in errs])),
+                "align_mm": float(np.nanmean([x.align_mm for x in errs])),
+            }
+    return {
+        "recon": table,
+        "speed": {
+            "fuse_ms": float(np.median(fuse_ms)) if fuse_ms else float("nan"),
+            "neutralise_ms": float(np.median(neut_ms)) if neut_ms else float("nan"),
+        },
+        "recordings": len(runs),
+    }
+
+
+def md_depth(r: dict) -> str:
+    lines = [
+        "## Depth recovery (synthetic, Table 4)",
+        "",
+        f"Depth MAE (mm) over face pixels with raw depth and prior, {r['recordings']} recordings.",
+        "",
+        "| distance | " + " | ".join(DEPTH_METHODS) + " |",
+        "| --- |" + " --- |" * len(DEPTH_METHODS),
+    ]
+    for d, row in r["depth"].items():
+        lines.append(f"| {d} m | " + " | ".join(f"{row[m]:.2f}" for m in DEPTH_METHODS) + " |")
+    lines += ["", f"Face-prior filter: {r['speed']['filter_ms']:.2f} ms per frame.", ""]
+    return "\n".join(lines)
+
+
+def md_recon(r: dict) -> str:
+    lines = [
+        "## Fused face surface (synthetic)",
+        "",
+        "Against the true neutral face over the face area, after a rigid alignment "
+        f"(align = RMS move of that alignment); {r['recordings']} recordings.",
+        "",
+    ]
+    for key, label, fmt in (
+        ("mean_mm", "Mean distance (mm)", "{:.2f}"),
+        ("median_mm", "Median distance (mm)", "{:.2f}"),
+        ("p95_mm", "95th percentile (mm)", "{:.2f}"),
+        ("complete_pct", "Completeness (% of the true face within 2 mm)", "{:.1f}"),
+        ("align_mm", "Alignment move (mm)", "{:.2f}"),
+    ):
+        lines += [
+            f"### {label}",
+            "",
+            "| distance | " + " | ".join(RECON_METHODS) + " |",
+            "| --- |" + " --- |" * len(RECON_METHODS),
+        ]
+        for d, row in r["recon"].items():
+            lines.append(
+                f"| {d} m | " + " | ".join(fmt.format(row[m][key]) for m in RECON_METHODS) + " |"
+            )
+        lines.append("")
+    s = r["speed"]
+    lines += [
+        f"TSDF integration {s['fuse_ms']:.2f} ms per frame; neutralisation "
+        f"{s['neutralise_ms']:.2f} ms per frame.",
+        "",
+    ]
+    return "\n".join(lines)

@@ -1,0 +1,212 @@
+"""The stages after tracking: face-prior depth recovery, TSDF fusion, mesh clean-up, rig export.
+
+``reconstruct(recording, out, cfg, model)`` reads ``OUT/track.json`` (the tracking stage's
+output) and, for every tracked frame:
+
+1. renders the tracked blendshape at the colour camera (V, the face prior);
+2. recovers the depth with the face prior (eq. 14-16) and writes it as a uint16 millimetre PNG
+   ``OUT/depth_filtered/NNNNNN.png`` (``depth_filter.enabled: false`` fuses the raw depth);
+3. integrates the head pixels of that depth, expression-neutralised by default, into a TSDF
+   volume in the head frame;
+
+then extracts the mesh once, cleans it with pymeshlab and writes ``OUT/mesh/face.{ply,obj,glb}``
+(and the uncleaned ``OUT/mesh/fused.ply``), the rig ``OUT/rig.glb`` and ``OUT/animation.csv``.
+``OUT/recon.json`` records what was made, with timings; it is written last, atomically, and a
+run whose ``recon.json`` matches the track and settings skips this stage. The per-frame work is
+cheap next to tracking (tens of ms), so an interrupted reconstruction is redone from its first
+frame rather than resumed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from pipeline.config import to_dict
+from pipeline.export import write_animation_csv, write_mesh_files, write_rig_glb
+from pipeline.io import depth_to_png, open_recording, write_png_atomic
+from recon import face_model as fm
+from recon.camera import PinholeCamera
+from recon.config import Config
+from recon.depth_filter import FacePrior, expand_roi, recover_depth, render_prior
+from recon.fusion import FaceFusion, FusedMesh, expression_offset_cam, head_mask, neutralise_depth
+from recon.mesh import clean_mesh
+
+log = logging.getLogger(__name__)
+
+RECON_STAGES = ("depth_filter", "fusion", "mesh", "export")
+
+
+@dataclass(frozen=True)
+class FrameDepth:
+    """One frame after the depth stages.
+
+    Attributes:
+        prior: the tracked face rendered at the colour camera (V).
+        filtered_m: (H, W) float32 recovered depth, metres (the raw depth when the filter is off).
+        fuse_m: (H, W) float32 the depth that goes into the TSDF: head pixels only, neutralised
+            when ``fusion.neutralise``; metres, 0 elsewhere.
+        timing_ms: prior, filter, neutralise.
+    """
+
+    prior: FacePrior
+    filtered_m: np.ndarray
+    fuse_m: np.ndarray
+    timing_ms: dict
+
+
+def frame_depth(
+    model: fm.FaceModel,
+    bs: fm.Blendshapes,
+    frame_rec: dict,
+    color: np.ndarray,
+    depth_m: np.ndarray,
+    cam: PinholeCamera,
+    cfg: Config,
+    lambda_f: float | None = None,
+    use_filter: bool | None = None,
+    neutralise: bool | None = None,
+) -> FrameDepth:
+    """Prior, recovered depth and the depth to fuse for one tracked frame record."""
+    R, T = np.asarray(frame_rec["R"]), np.asarray(frame_rec["T"])
+    e = np.asarray(frame_rec["e"], np.float32)
+    t0 = time.perf_counter()
+    prior = render_prior(model, bs, R, T, e, cam)
+    t1 = time.perf_counter()
+    use_filter = cfg.depth_filter.enabled if use_filter is None else use_filter
+    roi = prior.roi
+    if use_filter and roi is not None:
+        box = expand_roi(roi, cfg.depth_filter.margin_px, depth_m.shape)
+        filtered = recover_depth(depth_m, color, prior.depth_m, box, cfg.depth_filter, lambda_f)
+    else:
+        filtered = np.asarray(depth_m, np.float32)
+    t2 = time.perf_counter()
+    mask = head_mask(prior, filtered, cfg.fusion)
+    if cfg.fusion.neutralise if neutralise is None else neutralise:
+        off = expression_offset_cam(prior, bs, R, e)
+        fuse = neutralise_depth(filtered, mask, off, cam)
+    else:
+        fuse = np.where(mask, filtered, 0.0).astype(np.float32)
+    t3 = time.perf_counter()
+    ms = {"prior": (t1 - t0) * 1e3, "filter": (t2 - t1) * 1e3, "neutralise": (t3 - t2) * 1e3}
+    return FrameDepth(prior, filtered, fuse, ms)
+
+
+def _fingerprint(track: dict, cfg: Config) -> str:
+    c = to_dict(cfg)
+    blob = {"track": track["run"]["fingerprint"], **{k: c[k] for k in RECON_STAGES}}
+    return hashlib.sha1(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def rig_arrays(model: fm.FaceModel, identity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The subject's neutral (N, 3) and expression deltas (N_e, N, 3) for the rig."""
+    bs = model.blendshapes(np.asarray(identity, np.float32))
+    return bs.B0, bs.dB
+
+
+def reconstruct(
+    recording: str | Path, out: str | Path, cfg: Config, model: fm.FaceModel, progress: bool = True
+) -> dict:
+    """Run the stages after tracking (see the module docstring); returns ``recon.json``'s dict."""
+    recording, out = Path(recording), Path(out)
+    track_path = out / "track.json"
+    if not track_path.is_file():
+        raise FileNotFoundError(f"{track_path} is missing: the tracking stage has not finished")
+    track = json.loads(track_path.read_text())
+    if list(track["expressions"]) != list(model.expression_names):
+        raise ValueError(f"{track_path} was made with another face model; track again")
+    fp = _fingerprint(track, cfg)
+    summary_path = out / "recon.json"
+    if summary_path.is_file():
+        try:
+            done = json.loads(summary_path.read_text())
+            if done.get("fingerprint") == fp:
+                log.info("%s is already complete for these settings", summary_path)
+                return done
+        except json.JSONDecodeError:
+            pass
+    rec = open_recording(recording, cfg.recording)
+    frames = track["frames"]
+    identity = np.asarray(track["identity"], np.float32)
+    bs = model.blendshapes(identity)
+    tracked = [f for f in frames if f["status"] == "tracked"]
+    fusion = FaceFusion(rec[0].camera, cfg.fusion) if cfg.fusion.enabled and tracked else None
+    times: dict[str, list[float]] = {"prior": [], "filter": [], "neutralise": [], "fuse": []}
+    depth_dir = out / "depth_filtered"
+    if cfg.export.depth_png and cfg.depth_filter.enabled:
+        depth_dir.mkdir(parents=True, exist_ok=True)
+    for f in tqdm(tracked, desc="depth + fusion", unit="frame", disable=not progress):
+        fr = rec[f["index"]]
+        if not np.any(fr.depth_m > 0):
+            continue
+        fd = frame_depth(model, bs, f, fr.color, fr.depth_m, fr.camera, cfg)
+        for k, v in fd.timing_ms.items():
+            times[k].append(v)
+        if cfg.export.depth_png and cfg.depth_filter.enabled:
+            write_png_atomic(
+                depth_dir / f"{f['index']:06d}.png", depth_to_png(fd.filtered_m, 1000.0)
+            )
+        if fusion is not None:
+            t0 = time.perf_counter()
+            fusion.integrate(fd.fuse_m, fr.color, np.asarray(f["R"]), np.asarray(f["T"]))
+            times["fuse"].append((time.perf_counter() - t0) * 1e3)
+    summary: dict = {
+        "fingerprint": fp,
+        "frames_used": len(times["prior"]),
+        "timing_ms": {k: float(np.median(v)) if v else 0.0 for k, v in times.items()},
+        "outputs": {},
+    }
+    if fusion is not None:
+        t0 = time.perf_counter()
+        raw = fusion.extract()
+        mesh_dir = out / "mesh"
+        mesh_dir.mkdir(parents=True, exist_ok=True)
+        if len(raw.triangles):
+            write_mesh_files(mesh_dir, raw, stem="fused")
+            clean = clean_mesh(raw, cfg.mesh)
+            paths = write_mesh_files(mesh_dir, clean, stem="face")
+            summary["outputs"]["mesh"] = [str(p.relative_to(out)) for p in paths]
+            summary["mesh"] = {
+                "fused_vertices": len(raw.vertices),
+                "fused_triangles": len(raw.triangles),
+                "vertices": len(clean.vertices),
+                "triangles": len(clean.triangles),
+            }
+        else:
+            log.warning("the fused volume holds no surface (too few frames with depth?)")
+        summary["timing_ms"]["extract_and_clean"] = (time.perf_counter() - t0) * 1e3
+    if cfg.export.rig:
+        times_s = _frame_times(frames, cfg.export.fps)
+        B0, dB = rig_arrays(model, identity)
+        write_rig_glb(
+            out / "rig.glb", B0, model.render_triangles, dB, model.expression_names, frames, times_s
+        )
+        write_animation_csv(out / "animation.csv", frames, times_s, model.expression_names)
+        summary["outputs"]["rig"] = ["rig.glb", "animation.csv"]
+    tmp = summary_path.with_name(f".recon.{os.getpid()}.json.tmp")
+    tmp.write_text(json.dumps(summary, indent=1))
+    os.replace(tmp, summary_path)
+    return summary
+
+
+def _frame_times(frames: list[dict], fps: float) -> np.ndarray:
+    """Recording timestamps from 0 when they increase, else frame index / fps."""
+    t = np.asarray([f.get("time_s", np.nan) for f in frames], np.float64)
+    if len(t) and np.all(np.isfinite(t)) and np.all(np.diff(t) > 0):
+        return t - t[0]
+    return np.arange(len(frames)) / fps
+
+
+def fused_mesh_only(fusion: FaceFusion, cfg: Config) -> tuple[FusedMesh, FusedMesh]:
+    """(extracted, cleaned) meshes of a volume (the benchmark's path to the same meshes)."""
+    raw = fusion.extract()
+    return raw, clean_mesh(raw, dataclasses.replace(cfg.mesh))

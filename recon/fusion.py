@@ -1,0 +1,204 @@
+"""TSDF fusion of a face's depth maps in the head frame (Open3D ``t.geometry.VoxelBlockGrid``).
+
+The camera is static and the head moves, which is the same as a camera moving around a static
+head: the world of the volume is the head (model) frame, and each frame's camera pose in it is
+the inverse of the tracked head pose. Open3D's ``extrinsic`` is the world-to-camera transform,
+so it is the head pose itself, ``[R | T]`` (``S = R V + T``).
+
+Faces deform, so by default the depth is *neutralised* before it is fused: each pixel of the
+depth is located on the tracked mesh through the prior's render (triangle id and barycentrics),
+the tracked expression displacement there, ``R sum_j e_j (B_j - B_0)``, is taken off the
+back-projected point, and the moved points are splatted back into a depth image of the same
+camera (nearest pixel, nearest point wins; single-pixel gaps the move opens are filled from
+their neighbours). With ``neutralise`` off, the depth is fused as measured (rigid fusion).
+
+Only pixels on the rendered head (dilated by ``head_margin_px``) whose depth lies within
+``max_gap_m`` of it are fused: the background, static in the camera, would smear across the
+head frame. The mesh is extracted once, at the end (repeated extraction leaks memory in Open3D
+0.20).
+
+Convention: depth in metres, colour camera (depth registered to colour), OpenCV camera frame;
+the volume and its mesh are in the head (model) frame, metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+import open3d as o3d
+
+from recon import face_model as fm
+from recon.camera import PinholeCamera
+from recon.config import FusionConfig
+from recon.depth_filter import FacePrior
+
+
+@dataclass(frozen=True)
+class FusedMesh:
+    """A triangle mesh in the head frame.
+
+    Attributes:
+        vertices: (N, 3) float64, metres, head (model) frame.
+        triangles: (F, 3) int32.
+        colors: (N, 3) float64 RGB in [0, 1], or None.
+    """
+
+    vertices: np.ndarray
+    triangles: np.ndarray
+    colors: np.ndarray | None = None
+
+
+def head_mask(prior: FacePrior, depth_m: np.ndarray, cfg: FusionConfig) -> np.ndarray:
+    """(H, W) bool: pixels to fuse (on the dilated rendered head, depth near it)."""
+    import cv2
+
+    m = prior.render.mask.astype(np.uint8)
+    if cfg.head_margin_px > 0:
+        k = 2 * cfg.head_margin_px + 1
+        m = cv2.dilate(m, np.ones((k, k), np.uint8))
+    V = prior.depth_m
+    # Dilated pixels have no rendered depth: compare them to the nearest rendered depth.
+    Vd = (
+        cv2.dilate(V, np.ones((2 * cfg.head_margin_px + 1,) * 2, np.uint8))
+        if cfg.head_margin_px
+        else V
+    )
+    ref = np.where(V > 0, V, Vd)
+    return (m > 0) & (depth_m > 0) & (np.abs(depth_m - ref) <= cfg.max_gap_m)
+
+
+def expression_offset_cam(
+    prior: FacePrior, blendshapes: fm.Blendshapes, R: np.ndarray, e: np.ndarray
+) -> np.ndarray:
+    """(H, W, 3) camera-frame expression displacement ``R sum_j e_j dB_j`` at each pixel of
+    the render (0 where the mesh is not hit)."""
+    disp = np.tensordot(np.asarray(e, np.float32), blendshapes.dB, axes=1)  # (N_v, 3)
+    d_img = prior.render.interpolate(disp)  # (H, W, 3) model frame
+    return d_img @ np.asarray(R, np.float32).T
+
+
+def neutralise_depth(
+    depth_m: np.ndarray, mask: np.ndarray, offset_cam: np.ndarray, cam: PinholeCamera
+) -> np.ndarray:
+    """Move the masked depth points by ``-offset_cam`` and splat them back into a depth map."""
+    rows, cols = np.nonzero(mask)
+    z = depth_m[rows, cols].astype(np.float64)
+    pts = np.stack([(cols - cam.cx) / cam.fx * z, (rows - cam.cy) / cam.fy * z, z], 1)
+    pts -= offset_cam[rows, cols]
+    return _splat(pts, cam.fx, cam.fy, cam.cx, cam.cy, cam.height, cam.width)
+
+
+@numba.njit(cache=True)
+def _splat(pts, fx, fy, cx, cy, H, W):  # pragma: no cover
+    out = np.zeros((H, W), np.float32)
+    hit = np.zeros((H, W), np.bool_)
+    for k in range(len(pts)):
+        z = pts[k, 2]
+        if z <= 0:
+            continue
+        c = int(np.rint(fx * pts[k, 0] / z + cx))
+        r = int(np.rint(fy * pts[k, 1] / z + cy))
+        if 0 <= r < H and 0 <= c < W and (out[r, c] == 0 or z < out[r, c]):
+            out[r, c] = z
+            hit[r, c] = True
+    # Fill single-pixel gaps: an empty pixel with at least 5 of 8 filled neighbours takes their
+    # mean (the points moved apart there; wider gaps are left empty).
+    filled = out.copy()
+    for r in range(1, H - 1):
+        for c in range(1, W - 1):
+            if hit[r, c]:
+                continue
+            s, n = 0.0, 0
+            for a in range(-1, 2):
+                for b in range(-1, 2):
+                    if hit[r + a, c + b]:
+                        s += out[r + a, c + b]
+                        n += 1
+            if n >= 5:
+                filled[r, c] = s / n
+    return filled
+
+
+class FaceFusion:
+    """A TSDF volume in the head frame that frames are integrated into one by one.
+
+    The volume is mutable state by nature (Open3D's hash map); :meth:`integrate` adds a frame,
+    :meth:`extract` makes the mesh once at the end.
+    """
+
+    def __init__(self, cam: PinholeCamera, cfg: FusionConfig):
+        self.cam, self.cfg = cam, cfg
+        names, dtypes, chans = ["tsdf", "weight"], [o3d.core.float32] * 2, [[1], [1]]
+        if cfg.use_color:
+            names.append("color")
+            dtypes.append(o3d.core.float32)
+            chans.append([3])
+        self.vbg = o3d.t.geometry.VoxelBlockGrid(
+            attr_names=names,
+            attr_dtypes=dtypes,
+            attr_channels=chans,
+            voxel_size=cfg.voxel_size_m,
+            block_resolution=cfg.block_resolution,
+            block_count=cfg.block_count,
+        )
+        self.frames = 0
+
+    def integrate(
+        self, depth_m: np.ndarray, color: np.ndarray | None, R: np.ndarray, T: np.ndarray
+    ) -> None:
+        """Fuse one frame's depth (metres, 0 = skip; already masked and neutralised as wanted)
+        seen with the head at pose (R, T)."""
+        if depth_m.shape != (self.cam.height, self.cam.width):
+            raise ValueError(
+                f"depth {depth_m.shape} does not match the camera "
+                f"{(self.cam.height, self.cam.width)}"
+            )
+        if not np.any(depth_m > 0):
+            return
+        ext = np.eye(4)
+        ext[:3, :3], ext[:3, 3] = R, np.asarray(T).reshape(3)
+        ext_t = o3d.core.Tensor(ext, o3d.core.float64)
+        # Integrate only the box that holds depth: the same rays, with the principal point
+        # moved into the crop (Open3D walks every pixel of the image it is given).
+        rows = np.flatnonzero(np.any(depth_m > 0, axis=1))
+        cols = np.flatnonzero(np.any(depth_m > 0, axis=0))
+        r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+        K = self.cam.K.astype(np.float64).copy()
+        K[0, 2] -= c0
+        K[1, 2] -= r0
+        K_t = o3d.core.Tensor(K, o3d.core.float64)
+        depth = o3d.t.geometry.Image(np.ascontiguousarray(depth_m[r0:r1, c0:c1], np.float32))
+        cfg = self.cfg
+        blocks = self.vbg.compute_unique_block_coordinates(
+            depth, K_t, ext_t, 1.0, cfg.depth_max_m, cfg.trunc_voxels
+        )
+        if cfg.use_color and color is not None:
+            col = np.ascontiguousarray(color[r0:r1, c0:c1], np.float32) / 255.0
+            self.vbg.integrate(
+                blocks,
+                depth,
+                o3d.t.geometry.Image(col),
+                K_t,
+                K_t,
+                ext_t,
+                1.0,
+                cfg.depth_max_m,
+                cfg.trunc_voxels,
+            )
+        else:
+            self.vbg.integrate(blocks, depth, K_t, ext_t, 1.0, cfg.depth_max_m, cfg.trunc_voxels)
+        self.frames += 1
+
+    def extract(self) -> FusedMesh:
+        """The zero level set as a mesh (head frame); call once, after the last frame."""
+        if self.frames == 0:
+            return FusedMesh(np.zeros((0, 3)), np.zeros((0, 3), np.int32), None)
+        mesh = self.vbg.extract_triangle_mesh(weight_threshold=self.cfg.min_weight)
+        V = mesh.vertex.positions.numpy().astype(np.float64)
+        F = mesh.triangle.indices.numpy().astype(np.int32)
+        C = None
+        if "colors" in mesh.vertex:
+            C = np.clip(mesh.vertex.colors.numpy().astype(np.float64), 0.0, 1.0)
+        return FusedMesh(V, F, C)
