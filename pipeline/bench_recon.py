@@ -14,7 +14,12 @@ recon: per recording, TSDF meshes fused from all tracked frames and cleaned like
 does (``tsdf_raw``: raw depth, rigid; ``tsdf_drwfp``: filtered, rigid;
 ``tsdf_drwfp_neutralised``: filtered and expression-neutralised, the product's default) and the
 tracked subject's neutral blendshape (``bs_surface``), against the subject's true neutral
-surface over the face area, after a rigid alignment (:func:`recon.metrics.face_surface_error`).
+surface over the front of the face (the face area's vertices whose normal points forward,
+n_z > 0 in the model frame: under the chin and behind the jaw line no camera in front sees),
+after a rigid alignment (:func:`recon.metrics.face_surface_error`). Accuracy (mean, median,
+p95) is measured from the reconstruction to the truth, so it only covers what was
+reconstructed; completeness and the chamfer distance (the mean of both directions) count what
+is missing too.
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ import numpy as np
 from recon import face_model as fm
 from recon import metrics
 from recon.config import Config
+from recon.geometry import vertex_normals
 
 log = logging.getLogger(__name__)
 
@@ -148,6 +154,9 @@ def bench_recon(cfg: Config, quick: bool = False, progress: bool = True, out: Pa
                 if m == "tsdf_drwfp_neutralised":
                     fuse_ms.append((time.perf_counter() - t0) * 1e3)
         true_V = true_model.shape(gt.identity, np.zeros(true_model.n_exp, np.float32))
+        face = true_model.sets.face
+        n_true = vertex_normals(true_V, true_model.render_triangles)
+        front = face[n_true[face, 2] > 0]
         d = f"{gt.meta['distance_m']:g}"
         a = acc.setdefault(d, {m: [] for m in RECON_METHODS})
         meshes = {m: clean_mesh(v.extract(), cfg.mesh) for m, v in vols.items()}
@@ -156,9 +165,7 @@ def bench_recon(cfg: Config, quick: bool = False, progress: bool = True, out: Pa
                 V, F = bs.B0.astype(np.float64), model.render_triangles
             else:
                 V, F = meshes[m].vertices, meshes[m].triangles
-            err = metrics.face_surface_error(
-                V, F, true_V, true_model.render_triangles, true_model.sets.face
-            )
+            err = metrics.face_surface_error(V, F, true_V, true_model.render_triangles, front)
             a[m].append(err)
     table: dict = {}
     for d, a in acc.items():
@@ -168,6 +175,7 @@ def bench_recon(cfg: Config, quick: bool = False, progress: bool = True, out: Pa
                 "median_mm": float(np.nanmean([x.distance.median_mm for x in errs])),
                 "p95_mm": float(np.nanmean([x.distance.p95_mm for x in errs])),
                 "complete_pct": float(np.mean([x.distance.complete_pct for x in errs])),
+                "chamfer_mm": float(np.nanmean([x.distance.chamfer_mm for x in errs])),
                 "align_mm": float(np.nanmean([x.align_mm for x in errs])),
             }
     return {
@@ -199,7 +207,8 @@ def md_recon(r: dict) -> str:
     lines = [
         "## Fused face surface (synthetic)",
         "",
-        "Against the true neutral face over the face area, after a rigid alignment "
+        "Against the true neutral face over the front of the face area, after a rigid "
+        "alignment "
         f"(align = RMS move of that alignment); {r['recordings']} recordings.",
         "",
     ]
@@ -208,6 +217,7 @@ def md_recon(r: dict) -> str:
         ("median_mm", "Median distance (mm)", "{:.2f}"),
         ("p95_mm", "95th percentile (mm)", "{:.2f}"),
         ("complete_pct", "Completeness (% of the true face within 2 mm)", "{:.1f}"),
+        ("chamfer_mm", "Chamfer distance (mm, mean of both directions)", "{:.2f}"),
         ("align_mm", "Alignment move (mm)", "{:.2f}"),
     ):
         lines += [

@@ -98,6 +98,8 @@ class SurfaceDistance:
         complete_pct: percentage of reference points within ``complete_mm`` of the other
             surface (only when the reverse distances were computed; else NaN).
         n: number of points measured.
+        chamfer_mm: mean of the two directions' mean distances (sample points to the reference,
+            reference points to the samples' surface): counts holes as well as errors.
     """
 
     mean_mm: float
@@ -105,6 +107,7 @@ class SurfaceDistance:
     p95_mm: float
     complete_pct: float
     n: int
+    chamfer_mm: float = float("nan")
 
 
 def point_to_surface_m(
@@ -151,6 +154,7 @@ def surface_distance(
         p95_mm=float(np.percentile(d, 95)),
         complete_pct=float(100.0 * np.mean(back <= complete_mm)),
         n=int(d.size),
+        chamfer_mm=float(0.5 * (d.mean() + back.mean())),
     )
 
 
