@@ -1,4 +1,4 @@
-# Quick start:  make demo   (set up, synthesise a recording at 2 m, track it)
+# Quick start:  make demo   (set up, synthesise a recording at 2 m, track it, fuse the face, export)
 #               make test   (set up, then run the tests)
 SHELL := /bin/bash
 VENV  := .venv
@@ -21,7 +21,8 @@ setup:
 demo: setup
 	$(BIN)/facerecon synth --config demo --out $(OUT)/recording --preview $(OUT)/contact_sheet.png
 	$(BIN)/facerecon run $(OUT)/recording --out $(OUT)/run
-	@echo "demo: recording $(OUT)/recording (contact sheet $(OUT)/contact_sheet.png), track $(OUT)/run/track.json"
+	@echo "demo: recording $(OUT)/recording (contact sheet $(OUT)/contact_sheet.png); in $(OUT)/run:"
+	@echo "  track.json, depth_filtered/, mesh/face.{ply,obj,glb}, rig.glb, animation.csv"
 
 test: setup
 	$(BIN)/python -m pytest

@@ -129,6 +129,23 @@ def test_cli_run(recording, tmp_path, tiny_regressor_file):
         ]
     )
     assert rc == 0 and (tmp_path / "c" / "track.json").is_file()
+    # The stages after tracking: filtered depth, the fused and cleaned mesh, the rig.
+    out = tmp_path / "c"
+    track = json.loads((out / "track.json").read_text())
+    tracked = [f["index"] for f in track["frames"] if f["status"] == "tracked"]
+    pngs = sorted(p.name for p in (out / "depth_filtered").glob("*.png"))
+    assert pngs == [f"{i:06d}.png" for i in tracked]
+    for name in ("face.ply", "face.obj", "face.glb", "fused.ply"):
+        assert (out / "mesh" / name).stat().st_size > 0
+    assert (out / "rig.glb").is_file()
+    assert len((out / "animation.csv").read_text().splitlines()) == 1 + len(track["frames"])
+    recon = json.loads((out / "recon.json").read_text())
+    assert recon["frames_used"] == len(tracked) and recon["mesh"]["triangles"] > 100
+    import cv2
+
+    d = cv2.imread(str(out / "depth_filtered" / pngs[0]), cv2.IMREAD_UNCHANGED)
+    T_mm = 1000 * track["frames"][tracked[0]]["T"][2]
+    assert d.dtype == np.uint16 and abs(int(d[d > 0].min()) - T_mm) < 150  # the face, in mm
     assert (
         main(
             [

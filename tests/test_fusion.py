@@ -1,0 +1,112 @@
+import numpy as np
+import open3d as o3d
+import pytest
+
+from recon.config import FusionConfig, MeshConfig
+from recon.depth_filter import render_prior
+from recon.fusion import (
+    FaceFusion,
+    FusedMesh,
+    expression_offset_cam,
+    head_mask,
+    neutralise_depth,
+)
+from recon.geometry import head_rotation
+from recon.mesh import clean_mesh, largest_component_faces
+from recon.metrics import point_to_surface_m
+from recon.render import render_mesh
+
+RADIUS = 0.08
+
+
+def _sphere(radius=RADIUS, res=40, center=(0.0, 0.0, 0.0)):
+    s = o3d.geometry.TriangleMesh.create_sphere(radius, resolution=res)
+    s.translate(center)
+    return np.asarray(s.vertices), np.asarray(s.triangles).astype(np.int32)
+
+
+def test_a_sphere_seen_from_several_head_poses_fuses_in_the_head_frame(cam_asym):
+    """The head moves, the camera does not: the volume must hold one sphere around the head
+    origin (an extrinsic taken the wrong way round smears it over several places)."""
+    V, F = _sphere(center=(0.02, 0.0, 0.0))  # off the head origin, so rotations matter
+    fusion = FaceFusion(cam_asym, FusionConfig(voxel_size_m=0.002, use_color=False))
+    for yaw in np.radians([-40, -20, 0, 20, 40]):
+        R = head_rotation(yaw, 0.1, 0.0)
+        T = np.array([0.01, -0.02, 0.9])
+        depth = render_mesh(V @ R.T + T, F, cam_asym).depth_m
+        fusion.integrate(depth, None, R, T)
+    mesh = fusion.extract()
+    assert len(mesh.triangles) > 500 and mesh.colors is None
+    r = np.linalg.norm(mesh.vertices - [0.02, 0.0, 0.0], axis=1)
+    assert np.median(np.abs(r - RADIUS)) < 0.001
+    assert np.percentile(np.abs(r - RADIUS), 95) < 0.0025
+
+
+def test_integrate_checks_the_depth_size(cam_asym):
+    fusion = FaceFusion(cam_asym, FusionConfig())
+    with pytest.raises(ValueError, match="does not match the camera"):
+        fusion.integrate(np.ones((10, 10), np.float32), None, np.eye(3), np.zeros(3))
+    assert len(fusion.extract().triangles) == 0  # nothing fused
+
+
+def test_neutralising_moves_the_observed_face_back_to_its_neutral_shape(proc_model):
+    from recon.camera import PinholeCamera
+
+    cam = PinholeCamera.from_fov(320, 240, 300.0)
+    bs = proc_model.blendshapes()
+    e = np.zeros(proc_model.n_exp, np.float32)
+    e[list(proc_model.expression_names).index("jawOpen")] = 1.0
+    R, T = head_rotation(0.15, 0.05, 0.0), np.array([0.0, 0.0, 0.7])
+    prior = render_prior(proc_model, bs, R, T, e, cam)
+    depth = prior.depth_m.copy()  # the camera sees exactly the expressed face
+    mask = head_mask(prior, depth, FusionConfig())
+    assert mask.sum() > 500
+    off = expression_offset_cam(prior, bs, R, e)
+    neut = neutralise_depth(depth, mask, off, cam)
+
+    def to_head(d):
+        rows, cols = np.nonzero(d > 0)
+        z = d[rows, cols]
+        pts = np.stack([(cols - cam.cx) / cam.fx * z, (rows - cam.cy) / cam.fy * z, z], 1)
+        return (pts - T) @ R  # R^T (x - T)
+
+    tris = proc_model.render_triangles
+    before = point_to_surface_m(to_head(np.where(mask, depth, 0)), bs.B0, tris)
+    after = point_to_surface_m(to_head(neut), bs.B0, tris)
+    assert before.max() > 0.006  # the open jaw is off the neutral face
+    assert np.median(after) < 0.0005 and np.percentile(after, 95) < 0.002
+    assert after.mean() < 0.3 * before.mean()
+
+
+def test_head_mask_keeps_the_background_out(proc_model, cam_asym):
+    bs = proc_model.blendshapes()
+    R, T = head_rotation(0.0, 0.0, 0.0), np.array([0.0, 0.0, 1.0])
+    prior = render_prior(proc_model, bs, R, T, np.zeros(proc_model.n_exp), cam_asym)
+    depth = np.where(prior.render.mask, prior.depth_m, 2.5).astype(np.float32)
+    m = head_mask(prior, depth, FusionConfig(head_margin_px=2, max_gap_m=0.02))
+    assert m[prior.render.mask].all() and not m[depth > 2.0].any()
+
+
+def test_clean_mesh_keeps_the_main_component_and_its_shape():
+    V1, F1 = _sphere(res=30)
+    V2, F2 = _sphere(radius=0.01, res=6, center=(0.3, 0, 0))
+    V = np.r_[V1, V2]
+    F = np.r_[F1, F2 + len(V1)]
+    C = np.tile([0.2, 0.5, 0.8], (len(V), 1))
+    assert largest_component_faces(F) == len(F1)
+    out = clean_mesh(FusedMesh(V, F, C), MeshConfig(taubin_steps=10))
+    assert len(out.triangles) == len(F1)
+    r = np.linalg.norm(out.vertices, axis=1)
+    assert np.abs(r - RADIUS).max() < 0.002  # Taubin does not shrink it
+    np.testing.assert_allclose(out.colors, np.tile([0.2, 0.5, 0.8], (len(r), 1)), atol=0.01)
+    small = clean_mesh(FusedMesh(V, F, C), MeshConfig(target_faces=400))
+    assert 380 <= len(small.triangles) <= 400
+
+
+def test_clean_mesh_closes_a_small_hole():
+    V, F = _sphere(res=30)
+    holed = FusedMesh(V, F[1:], None)  # one triangle missing
+    out = clean_mesh(holed, MeshConfig(taubin_steps=0, max_hole_edges=10))
+    assert len(out.triangles) == len(F)
+    open_ = clean_mesh(holed, MeshConfig(taubin_steps=0, max_hole_edges=0))
+    assert len(open_.triangles) == len(F) - 1
