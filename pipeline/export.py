@@ -37,9 +37,14 @@ def arkit_name(name: str) -> str:
 
 
 def _atomic_path(path: Path) -> tuple[Path, Path]:
+    """A temporary file beside ``path`` (renamed over it when complete), with the permissions
+    a plain new file would get."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
     os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
     return Path(tmp), path
 
 
@@ -104,8 +109,13 @@ def write_mesh_glb(path: Path, mesh: FusedMesh) -> None:
     b.save(path)
 
 
-def write_mesh_files(out_dir: Path, mesh: FusedMesh, stem: str = "face") -> list[Path]:
-    """PLY and OBJ (pymeshlab, with vertex colours) and GLB of ``mesh`` under ``out_dir``."""
+def write_mesh_files(
+    out_dir: Path,
+    mesh: FusedMesh,
+    stem: str = "face",
+    formats: tuple[str, ...] = ("ply", "obj", "glb"),
+) -> list[Path]:
+    """``mesh`` as ``out_dir/stem.{ply,obj}`` (pymeshlab, with vertex colours) and ``.glb``."""
     import pymeshlab
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -116,14 +126,15 @@ def write_mesh_files(out_dir: Path, mesh: FusedMesh, stem: str = "face") -> list
     else:
         ms.add_mesh(pymeshlab.Mesh(mesh.vertices, mesh.triangles))
     paths = []
-    for ext in ("ply", "obj"):
+    for ext in [f for f in formats if f in ("ply", "obj")]:
         final = out_dir / f"{stem}.{ext}"
         tmp = out_dir / f".{stem}.tmp.{ext}"
         ms.save_current_mesh(str(tmp), save_vertex_color=mesh.colors is not None)
         os.replace(tmp, final)
         paths.append(final)
-    write_mesh_glb(out_dir / f"{stem}.glb", mesh)
-    paths.append(out_dir / f"{stem}.glb")
+    if "glb" in formats:
+        write_mesh_glb(out_dir / f"{stem}.glb", mesh)
+        paths.append(out_dir / f"{stem}.glb")
     return paths
 
 

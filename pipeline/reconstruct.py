@@ -171,7 +171,7 @@ def reconstruct(
         mesh_dir = out / "mesh"
         mesh_dir.mkdir(parents=True, exist_ok=True)
         if len(raw.triangles):
-            write_mesh_files(mesh_dir, raw, stem="fused")
+            write_mesh_files(mesh_dir, raw, stem="fused", formats=("ply",))
             clean = clean_mesh(raw, cfg.mesh)
             paths = write_mesh_files(mesh_dir, clean, stem="face")
             summary["outputs"]["mesh"] = [str(p.relative_to(out)) for p in paths]
