@@ -113,7 +113,7 @@ def bench_recon(cfg: Config, quick: bool = False, progress: bool = True, out: Pa
 
     from pipeline.io import open_recording
     from recon.depth_filter import expand_roi, recover_depth, render_prior
-    from recon.fusion import FaceFusion, expression_offset_cam, head_mask, neutralise_depth
+    from recon.fusion import FaceFusion, head_mask, neutralise_depth
     from recon.mesh import clean_mesh
 
     out = Path(out or "out/bench")
@@ -141,7 +141,7 @@ def bench_recon(cfg: Config, quick: bool = False, progress: bool = True, out: Pa
             raw_mask = head_mask(prior, fr.depth_m, cfg.fusion)
             mask = head_mask(prior, filt, cfg.fusion)
             t0 = time.perf_counter()
-            neut = neutralise_depth(filt, mask, expression_offset_cam(prior, bs, R, e), cam)
+            neut = neutralise_depth(filt, mask, prior, bs, R, e, cam)
             neut_ms.append((time.perf_counter() - t0) * 1e3)
             inputs = {
                 "tsdf_raw": np.where(raw_mask, fr.depth_m, 0.0),

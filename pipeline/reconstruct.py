@@ -38,7 +38,7 @@ from recon import face_model as fm
 from recon.camera import PinholeCamera
 from recon.config import Config
 from recon.depth_filter import FacePrior, expand_roi, recover_depth, render_prior
-from recon.fusion import FaceFusion, FusedMesh, expression_offset_cam, head_mask, neutralise_depth
+from recon.fusion import FaceFusion, FusedMesh, head_mask, neutralise_depth
 from recon.mesh import clean_mesh
 
 log = logging.getLogger(__name__)
@@ -92,8 +92,7 @@ def frame_depth(
     t2 = time.perf_counter()
     mask = head_mask(prior, filtered, cfg.fusion)
     if cfg.fusion.neutralise if neutralise is None else neutralise:
-        off = expression_offset_cam(prior, bs, R, e)
-        fuse = neutralise_depth(filtered, mask, off, cam)
+        fuse = neutralise_depth(filtered, mask, prior, bs, R, e, cam)
     else:
         fuse = np.where(mask, filtered, 0.0).astype(np.float32)
     t3 = time.perf_counter()

@@ -54,39 +54,67 @@ def head_mask(prior: FacePrior, depth_m: np.ndarray, cfg: FusionConfig) -> np.nd
     """(H, W) bool: pixels to fuse (on the dilated rendered head, depth near it)."""
     import cv2
 
-    m = prior.render.mask.astype(np.uint8)
-    if cfg.head_margin_px > 0:
-        k = 2 * cfg.head_margin_px + 1
-        m = cv2.dilate(m, np.ones((k, k), np.uint8))
-    V = prior.depth_m
-    # Dilated pixels have no rendered depth: compare them to the nearest rendered depth.
-    Vd = (
-        cv2.dilate(V, np.ones((2 * cfg.head_margin_px + 1,) * 2, np.uint8))
-        if cfg.head_margin_px
-        else V
-    )
-    ref = np.where(V > 0, V, Vd)
-    return (m > 0) & (depth_m > 0) & (np.abs(depth_m - ref) <= cfg.max_gap_m)
+    out = np.zeros(depth_m.shape, bool)
+    hit = prior.render.mask
+    rows = np.flatnonzero(hit.any(axis=1))
+    cols = np.flatnonzero(hit.any(axis=0))
+    if len(rows) == 0:
+        return out
+    g = cfg.head_margin_px
+    H, W = depth_m.shape
+    r0, r1 = max(rows[0] - g, 0), min(rows[-1] + g + 1, H)
+    c0, c1 = max(cols[0] - g, 0), min(cols[-1] + g + 1, W)
+    V = prior.depth_m[r0:r1, c0:c1]
+    m = hit[r0:r1, c0:c1]
+    if g > 0:
+        k = np.ones((2 * g + 1, 2 * g + 1), np.uint8)
+        m = cv2.dilate(m.astype(np.uint8), k) > 0
+        # Dilated pixels have no rendered depth: compare them to the nearest rendered depth.
+        V = np.where(V > 0, V, cv2.dilate(V, k))
+    d = depth_m[r0:r1, c0:c1]
+    out[r0:r1, c0:c1] = m & (d > 0) & (np.abs(d - V) <= cfg.max_gap_m)
+    return out
 
 
 def expression_offset_cam(
-    prior: FacePrior, blendshapes: fm.Blendshapes, R: np.ndarray, e: np.ndarray
+    prior: FacePrior,
+    blendshapes: fm.Blendshapes,
+    R: np.ndarray,
+    e: np.ndarray,
+    rows: np.ndarray,
+    cols: np.ndarray,
 ) -> np.ndarray:
-    """(H, W, 3) camera-frame expression displacement ``R sum_j e_j dB_j`` at each pixel of
-    the render (0 where the mesh is not hit)."""
-    disp = np.tensordot(np.asarray(e, np.float32), blendshapes.dB, axes=1)  # (N_v, 3)
-    d_img = prior.render.interpolate(disp)  # (H, W, 3) model frame
-    return d_img @ np.asarray(R, np.float32).T
+    """(n, 3) camera-frame expression displacement ``R sum_j e_j dB_j`` of the rendered mesh at
+    pixels (rows, cols), interpolated with the render's barycentrics; 0 off the mesh."""
+    out = np.zeros((len(rows), 3), np.float32)
+    tri_id = prior.render.tri_id[rows, cols]
+    on = tri_id >= 0
+    if not on.any():
+        return out
+    tri = prior.render.triangles[tri_id[on]]  # (m, 3)
+    verts, inv = np.unique(tri, return_inverse=True)
+    disp = blendshapes.dB_rows[verts] @ np.asarray(e, np.float32)  # (k, 3), only these
+    bary = prior.render.bary[rows[on], cols[on]]  # (m, 3)
+    d = np.einsum("mk,mkc->mc", bary, disp[inv.reshape(tri.shape)])
+    out[on] = d @ np.asarray(R, np.float32).T
+    return out
 
 
 def neutralise_depth(
-    depth_m: np.ndarray, mask: np.ndarray, offset_cam: np.ndarray, cam: PinholeCamera
+    depth_m: np.ndarray,
+    mask: np.ndarray,
+    prior: FacePrior,
+    blendshapes: fm.Blendshapes,
+    R: np.ndarray,
+    e: np.ndarray,
+    cam: PinholeCamera,
 ) -> np.ndarray:
-    """Move the masked depth points by ``-offset_cam`` and splat them back into a depth map."""
+    """Move the masked depth points by minus the tracked expression displacement and splat
+    them back into a depth map of the same camera."""
     rows, cols = np.nonzero(mask)
     z = depth_m[rows, cols].astype(np.float64)
     pts = np.stack([(cols - cam.cx) / cam.fx * z, (rows - cam.cy) / cam.fy * z, z], 1)
-    pts -= offset_cam[rows, cols]
+    pts -= expression_offset_cam(prior, blendshapes, R, e, rows, cols)
     return _splat(pts, cam.fx, cam.fy, cam.cx, cam.cy, cam.height, cam.width)
 
 
@@ -94,6 +122,7 @@ def neutralise_depth(
 def _splat(pts, fx, fy, cx, cy, H, W):  # pragma: no cover
     out = np.zeros((H, W), np.float32)
     hit = np.zeros((H, W), np.bool_)
+    r_lo, r_hi, c_lo, c_hi = H, -1, W, -1
     for k in range(len(pts)):
         z = pts[k, 2]
         if z <= 0:
@@ -103,11 +132,13 @@ def _splat(pts, fx, fy, cx, cy, H, W):  # pragma: no cover
         if 0 <= r < H and 0 <= c < W and (out[r, c] == 0 or z < out[r, c]):
             out[r, c] = z
             hit[r, c] = True
+            r_lo, r_hi = min(r_lo, r), max(r_hi, r)
+            c_lo, c_hi = min(c_lo, c), max(c_hi, c)
     # Fill single-pixel gaps: an empty pixel with at least 5 of 8 filled neighbours takes their
     # mean (the points moved apart there; wider gaps are left empty).
     filled = out.copy()
-    for r in range(1, H - 1):
-        for c in range(1, W - 1):
+    for r in range(max(r_lo, 1), min(r_hi + 1, H - 1)):
+        for c in range(max(c_lo, 1), min(c_hi + 1, W - 1)):
             if hit[r, c]:
                 continue
             s, n = 0.0, 0

@@ -7,7 +7,6 @@ from recon.depth_filter import render_prior
 from recon.fusion import (
     FaceFusion,
     FusedMesh,
-    expression_offset_cam,
     head_mask,
     neutralise_depth,
 )
@@ -61,8 +60,7 @@ def test_neutralising_moves_the_observed_face_back_to_its_neutral_shape(proc_mod
     depth = prior.depth_m.copy()  # the camera sees exactly the expressed face
     mask = head_mask(prior, depth, FusionConfig())
     assert mask.sum() > 500
-    off = expression_offset_cam(prior, bs, R, e)
-    neut = neutralise_depth(depth, mask, off, cam)
+    neut = neutralise_depth(depth, mask, prior, bs, R, e, cam)
 
     def to_head(d):
         rows, cols = np.nonzero(d > 0)
