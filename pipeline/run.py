@@ -34,6 +34,7 @@ from pipeline.train import ensure_regressor, regressor_key
 from recon import face_model as fm
 from recon.config import Config
 from recon.fitting import FaceParams, SubjectRig
+from recon.identity import IdentityEnergy
 from recon.tracker import NO_FACE, TRACKED, TrackState, track_frame
 
 log = logging.getLogger(__name__)
@@ -101,10 +102,17 @@ def _frame_record(
     elif res.tracked_2d is not None:
         rec["landmarks_2d"] = np.round(res.tracked_2d, 3).tolist()
     rec["state"] = {
-        "identity": [round(float(x), 6) for x in rig.w_id],
+        "identity": [float(x) for x in rig.w_id],
         "identity_frames": state.identity_frames,
         "identity_done": state.identity_done,
     }
+    en = state.identity_energy
+    if en is not None:  # only while the identity adapts; exact floats, for a faithful resume
+        rec["state"]["identity_energy"] = {
+            "H": en.H.tolist(),
+            "b": en.b.tolist(),
+            "frames": en.frames,
+        }
     return rec
 
 
@@ -124,8 +132,17 @@ def _restore_state(model: fm.FaceModel, recs: list[dict]) -> TrackState:
         last_p = FaceParams(
             np.asarray(last["R"]), np.asarray(last["T"]), np.asarray(last["e"], np.float32), D
         )
+    en = last["state"].get("identity_energy")
+    energy = (
+        IdentityEnergy(np.asarray(en["H"]), np.asarray(en["b"]), int(en["frames"])) if en else None
+    )
     return TrackState(
-        rig, tuple(hist), last_p, last["state"]["identity_frames"], last["state"]["identity_done"]
+        rig,
+        tuple(hist),
+        last_p,
+        last["state"]["identity_frames"],
+        last["state"]["identity_done"],
+        energy,
     )
 
 

@@ -198,17 +198,23 @@ class IdentityConfig:
     """False: keep the mean identity."""
     w3d: float = 0.5
     """omega_3D of the point-to-point term."""
-    prior: float = 5.0
-    """Ridge on w_id towards 0 (the identity modes are N(0, 1)); the paper is silent. Weaker
-    priors let 2D landmark noise drive the identity off (measured: 0.05 loses the track)."""
-    max_frames: int = 10
+    prior: float = 1.0
+    """Ridge on w_id towards 0 (the identity modes are N(0, 1)), added once to the energy
+    summed over frames; the paper is silent. Measured on 2 benchmark subjects, median
+    translation error at 1.5 / 2.0 m: 3.3 / 4.9 mm with 1, 3.6 / 5.0 with 2."""
+    max_frames: int = 30
     """Identity updates stop after this many frames..."""
-    min_frames: int = 3
-    """... but not before this many,"""
+    min_frames: int = 10
+    """... but not before this many (3 stopped too early: 3.8 against 3.4 mm at 1.5 m),"""
     tol: float = 0.02
-    """... or once a sweep changes w_id by less than this (L2)."""
+    """... or once a frame changes w_id by less than this (L2)."""
     n_points: int = 600
     """Model vertices sampled for the point-to-point pairs."""
+    sweeps: int = 5
+    """Coordinate-descent sweeps per frame on the accumulated energy (the paper: one sweep on
+    the frame's own energy; five cost ~1 ms more)."""
+    marginalise_pose: bool = True
+    """Project each frame's rigid-pose directions out of its identity terms."""
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,7 @@ from recon.camera import PinholeCamera
 from recon.config import Config
 from recon.detect import detect_face, params_from_box
 from recon.fitting import FaceParams, SubjectRig
-from recon.identity import update_identity
+from recon.identity import IdentityEnergy, update_identity
 from recon.refine import Energies, prepare_cloud, refine
 from recon.regressor import ShapeRegressor
 
@@ -52,6 +52,7 @@ class TrackState:
         last_p: the last frame's P (with D) to start the regressor from; None: no track.
         identity_frames: identity updates done so far.
         identity_done: identity fixed (converged or the frame budget spent).
+        identity_energy: eq. 12 summed over the updates so far (None before the first).
     """
 
     rig: SubjectRig
@@ -59,6 +60,7 @@ class TrackState:
     last_p: FaceParams | None = None
     identity_frames: int = 0
     identity_done: bool = False
+    identity_energy: IdentityEnergy | None = None
 
 
 @dataclass(frozen=True)
@@ -212,10 +214,11 @@ def track_frame(
     t0 = time.perf_counter()
     delta = 0.0
     id_frames, id_done = state.identity_frames, state.identity_done
+    id_energy = state.identity_energy
     ic = cfg.identity
     if ic.enabled and not id_done:
-        upd = update_identity(rig, p, l_px, cloud, cam, ic, cfg.refine, rng)
-        rig, delta = upd.rig, upd.delta
+        upd = update_identity(rig, p, l_px, cloud, cam, ic, cfg.refine, rng, id_energy)
+        rig, delta, id_energy = upd.rig, upd.delta, upd.energy
         id_frames += 1
         id_done = id_frames >= ic.max_frames or (id_frames >= ic.min_frames and delta < ic.tol)
     timing["identity"] = (time.perf_counter() - t0) * 1000
@@ -223,7 +226,12 @@ def track_frame(
     # Next frame starts from the refined pose with the regressor's displacements.
     nxt = FaceParams(p.R, p.T, p.e, p_star.D)
     state = TrackState(
-        rig, (FaceParams(p.R, p.T, p.e), *state.history[:1]), nxt, id_frames, id_done
+        rig,
+        (FaceParams(p.R, p.T, p.e), *state.history[:1]),
+        nxt,
+        id_frames,
+        id_done,
+        None if id_done else id_energy,
     )
     out = fit  # the refined model's landmarks (the paper's Fig. 1a); D only steers the regressor
     return state, FrameResult(

@@ -35,3 +35,49 @@ def test_identity_sweeps_move_towards_the_subject(proc_model):
         deltas.append(upd.delta)
     assert np.linalg.norm(rig.w_id - w_true) < 0.5 * err0
     assert deltas[-1] < deltas[0]  # converging
+
+
+def test_marginalising_the_pose_keeps_a_pose_error_out_of_the_identity(proc_model):
+    """The subject has the mean face and the pose is off by a small rigid motion: the depth
+    then says "move the head", not "change the face". With the pose directions projected out
+    the identity stays nearer the mean; without, it takes up more of the pose error (the
+    nearest-neighbour pairs of a displaced model are not a purely rigid residual, so neither
+    stays exactly at the mean)."""
+    from recon.geometry import head_rotation
+
+    cfg = SynthConfig(
+        frames=1,
+        distance_m=1.0,
+        seed=8,
+        identity_sigma=0.0,
+        noise=dataclasses.replace(SynthConfig().noise, enabled=False),
+    )
+    scene, _, it = synth.synthesize(proc_model, cfg)
+    f = next(it)
+    assert np.allclose(scene.subject.w_id, 0)
+    R_off = f.R @ head_rotation(0.03, 0.0, 0.0)
+    p_off = FaceParams(R_off, f.T + np.array([0.004, 0.0, 0.004]), f.e)
+    rcfg = RefineConfig()
+    rig = SubjectRig(proc_model)
+    l_off = rig.landmarks_2d(p_off, scene.camera)  # 2D agrees with the offset pose
+    cloud = prepare_cloud(f.depth_m, scene.camera, rig, p_off, rcfg)
+    moved = {}
+    for marg in (True, False):
+        icfg = IdentityConfig(sweeps=20, marginalise_pose=marg)
+        rig_k, energy = SubjectRig(proc_model), None
+        for k in range(3):
+            upd = update_identity(
+                rig_k,
+                p_off,
+                l_off,
+                cloud,
+                scene.camera,
+                icfg,
+                rcfg,
+                np.random.default_rng(k),
+                energy,
+            )
+            rig_k, energy = upd.rig, upd.energy
+        assert energy.frames == 3
+        moved[marg] = np.linalg.norm(rig_k.w_id)
+    assert moved[True] < 0.75 * moved[False]  # measured 1.09 against 1.75
