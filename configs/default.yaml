@@ -7,3 +7,25 @@ synth:
   frames: 100
   distance_m: 2.0
   seed: 0
+tracker:
+  landmarks: regressor # or mediapipe (real faces unlike the training renders)
+depth_filter:
+  enabled: true        # face-prior depth recovery (eq. 14-16); false fuses the raw depth
+  lambda_d: 1.0        # weight of the raw depth
+  lambda_f: 10.0       # weight of the face prior V
+  iterations: 10
+  prior_correction_sigma_px: 2.0   # 0: the paper's plain V
+fusion:
+  enabled: true
+  neutralise: true     # fuse expression-neutralised depth (false: rigid fusion)
+  voxel_size_m: 0.002
+  trunc_voxels: 4.0
+mesh:
+  enabled: true
+  taubin_steps: 10
+  target_faces: 0      # quadric decimation target (0: keep all)
+  max_hole_edges: 30
+export:
+  depth_png: true      # OUT/depth_filtered/*.png, uint16 mm
+  rig: true            # OUT/rig.glb + OUT/animation.csv
+  report: true         # OUT/report.html

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import time
 from pathlib import Path
 
 import cv2
@@ -90,6 +91,8 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="NPZ",
         help="trained regressor (default: the cached one, trained on first use)",
     )
+    r.add_argument("--no-rrd", action="store_true", help="do not write OUT/run.rrd")
+    r.add_argument("--spawn", action="store_true", help="also open the rerun viewer")
     _common(r)
 
     b = sub.add_parser("bench", help="run a benchmark suite (bench.json + bench.md)")
@@ -186,12 +189,23 @@ def cmd_run(args: argparse.Namespace) -> int:
     from pipeline.run import run_recording
 
     cfg = load_config(args.config, args.overrides, _extra(args))
+    observer = None
+    if not args.no_rrd or args.spawn:
+        from pipeline.viz import RerunObserver
+
+        observer = RerunObserver(
+            None if args.no_rrd else Path(args.out) / "run.rrd",
+            spawn=args.spawn,
+            recording_name=Path(args.recording).name,
+        )
+    t_run = time.perf_counter()
     s = run_recording(
         args.recording,
         args.out,
         cfg,
         regressor_path=str(args.regressor) if args.regressor else "",
         progress=not args.quiet,
+        observer=observer,
     )
     fps = s.processed / s.seconds if s.seconds > 0 else float("nan")
     log.info(
@@ -207,19 +221,39 @@ def cmd_run(args: argparse.Namespace) -> int:
     )
     if s.tracked == 0:
         log.warning("no frame was tracked: is there a face in the recording?")
+        _close_observer(observer, time.perf_counter() - t_run)
         return 0
     from pipeline.reconstruct import reconstruct
     from recon import face_model as fm
 
     model = fm.load_face_model(cfg.model, progress=False)
-    r = reconstruct(args.recording, args.out, cfg, model, progress=not args.quiet)
+    r = reconstruct(
+        args.recording, args.out, cfg, model, progress=not args.quiet, observer=observer
+    )
     outs = [p for v in r.get("outputs", {}).values() for p in v]
     log.info(
         "reconstruction: %d frames fused; wrote %s",
         r["frames_used"],
         ", ".join(f"{args.out}/{p}" for p in outs) or "nothing (all stages off)",
     )
+    if cfg.export.report:
+        from pipeline.report import write_report
+
+        log.info("report: %s", write_report(args.recording, args.out))
+    _close_observer(observer, time.perf_counter() - t_run)
     return 0
+
+
+def _close_observer(observer, run_s: float) -> None:
+    if observer is None:
+        return
+    observer.close()
+    log.info(
+        "rerun: %s (logging took %.1f s of the run's %.1f s)",
+        observer.path or "viewer",
+        observer.seconds,
+        run_s,
+    )
 
 
 def cmd_bench(args: argparse.Namespace) -> int:

@@ -113,9 +113,18 @@ def rig_arrays(model: fm.FaceModel, identity: np.ndarray) -> tuple[np.ndarray, n
 
 
 def reconstruct(
-    recording: str | Path, out: str | Path, cfg: Config, model: fm.FaceModel, progress: bool = True
+    recording: str | Path,
+    out: str | Path,
+    cfg: Config,
+    model: fm.FaceModel,
+    progress: bool = True,
+    observer=None,
 ) -> dict:
-    """Run the stages after tracking (see the module docstring); returns ``recon.json``'s dict."""
+    """Run the stages after tracking (see the module docstring); returns ``recon.json``'s dict.
+
+    ``observer`` (a :class:`pipeline.viz.RerunObserver`) gets each frame's prior and filtered
+    depth and the meshes; with one, a finished reconstruction is redone so that it is logged.
+    """
     recording, out = Path(recording), Path(out)
     track_path = out / "track.json"
     if not track_path.is_file():
@@ -125,7 +134,7 @@ def reconstruct(
         raise ValueError(f"{track_path} was made with another face model; track again")
     fp = _fingerprint(track, cfg)
     summary_path = out / "recon.json"
-    if summary_path.is_file():
+    if summary_path.is_file() and observer is None:
         try:
             done = json.loads(summary_path.read_text())
             if done.get("fingerprint") == fp:
@@ -150,6 +159,8 @@ def reconstruct(
         fd = frame_depth(model, bs, f, fr.color, fr.depth_m, fr.camera, cfg)
         for k, v in fd.timing_ms.items():
             times[k].append(v)
+        if observer is not None:
+            observer.depth(f["index"], f.get("time_s", np.nan), fd.prior.depth_m, fd.filtered_m)
         if cfg.export.depth_png and cfg.depth_filter.enabled:
             write_png_atomic(
                 depth_dir / f"{f['index']:06d}.png", depth_to_png(fd.filtered_m, 1000.0)
@@ -172,6 +183,8 @@ def reconstruct(
         if len(raw.triangles):
             write_mesh_files(mesh_dir, raw, stem="fused", formats=("ply",))
             clean = clean_mesh(raw, cfg.mesh)
+            if observer is not None:
+                observer.meshes(raw, clean)
             paths = write_mesh_files(mesh_dir, clean, stem="face")
             summary["outputs"]["mesh"] = [str(p.relative_to(out)) for p in paths]
             summary["mesh"] = {

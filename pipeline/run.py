@@ -116,6 +116,10 @@ def _frame_record(
     return rec
 
 
+def _tracked_2d(res) -> list | None:
+    return None if res.tracked_2d is None else np.asarray(res.tracked_2d).tolist()
+
+
 def _restore_state(model: fm.FaceModel, recs: list[dict]) -> TrackState:
     last = recs[-1]
     rig = SubjectRig(model, np.asarray(last["state"]["identity"], np.float32))
@@ -172,14 +176,36 @@ def _read_partial(path: Path, fingerprint: str) -> list[dict]:
     return out
 
 
+def _observe(observer, fr, r: dict, res, rig: SubjectRig) -> None:
+    """Feed the observer a frame: its inputs, then the tracking result (with the fitted mesh,
+    the cloud and the ICP pairs when the result is at hand, not when re-logged from a record)."""
+    observer.frame_inputs(r["index"], r["time_s"], fr.color, fr.depth_m)
+    verts = cloud = icp = None
+    if r["status"] == TRACKED:
+        e = np.asarray(r["e"], np.float32)
+        verts = rig.model.blendshapes(rig.w_id).blend(e)
+        if res is not None and res.cloud is not None and not res.cloud.empty:
+            cloud = (res.cloud.points, res.cloud.normals)
+            if res.pairs is not None and len(res.pairs.rows):
+                R, T = np.asarray(r["R"]), np.asarray(r["T"])
+                model_pts = rig.fit.blend_rows(e, res.pairs.rows) @ R.T + T
+                icp = (model_pts, res.pairs.d)
+    observer.tracked(r["index"], r["time_s"], r, verts, cloud, icp)
+
+
 def run_recording(
     recording: str | Path,
     out: str | Path,
     cfg: Config,
     regressor_path: str = "",
     progress: bool = True,
+    observer=None,
 ) -> RunSummary:
-    """Track a recording into ``out`` (see the module docstring), resuming when possible."""
+    """Track a recording into ``out`` (see the module docstring), resuming when possible.
+
+    ``observer`` (a :class:`pipeline.viz.RerunObserver`) is fed every frame; frames finished
+    by an earlier run are fed again from their records, so its recording covers them all.
+    """
     recording, out = Path(recording), Path(out)
     rec = open_recording(recording, cfg.recording)
     n = len(rec)
@@ -209,6 +235,11 @@ def run_recording(
             done = json.loads(final.read_text())
             if done.get("run", {}).get("fingerprint") == fp:
                 log.info("%s is already complete for these settings", final)
+                if observer is not None:
+                    observer.static(rec[0].camera, model.expression_names, model.render_triangles)
+                    rig = SubjectRig(model, np.asarray(done["identity"], np.float32))
+                    for r in done["frames"]:
+                        _observe(observer, rec[r["index"]], r, None, rig)
                 r = done["run"]
                 return RunSummary(out, n, r["tracked"], r["lost"], r["no_face"], 0, 0.0)
         except json.JSONDecodeError:
@@ -219,6 +250,16 @@ def run_recording(
     state = _restore_state(model, recs) if recs else TrackState(SubjectRig(model))
     if recs:
         log.info("resuming %s after frame %d of %d", out, len(recs) - 1, n)
+    if observer is not None:
+        observer.static(rec[0].camera, model.expression_names, model.render_triangles)
+        for r in recs:
+            _observe(
+                observer,
+                rec[r["index"]],
+                r,
+                None,
+                SubjectRig(model, np.asarray(r["state"]["identity"], np.float32)),
+            )
     tmp = partial.with_name(f".track.{os.getpid()}.tmp")
     tmp.write_text(
         "".join(
@@ -252,6 +293,8 @@ def run_recording(
             f.write(json.dumps(r) + "\n")
             f.flush()
             processed += 1
+            if observer is not None:
+                _observe(observer, fr, {**r, "tracked_2d": _tracked_2d(res)}, res, state.rig)
     seconds = time.perf_counter() - t0
 
     counts = {s: sum(1 for r in recs if r["status"] == s) for s in (TRACKED, "lost", NO_FACE)}

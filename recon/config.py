@@ -379,6 +379,8 @@ class ExportConfig:
     """Write the personalised rig with its animation (OUT/rig.glb) and OUT/animation.csv."""
     fps: float = 30.0
     """Frame rate for the animation when the recording has no timestamps."""
+    report: bool = True
+    """Write OUT/report.html (pose, expression, energy and timing curves; depth before/after)."""
 
 
 @dataclass(frozen=True)

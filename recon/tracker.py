@@ -32,7 +32,7 @@ from recon.config import Config
 from recon.detect import detect_face, params_from_box
 from recon.fitting import FaceParams, SubjectRig
 from recon.identity import IdentityEnergy, update_identity
-from recon.refine import Energies, prepare_cloud, refine
+from recon.refine import DepthCloud, Energies, IcpPairs, prepare_cloud, refine
 from recon.regressor import ShapeRegressor
 
 TRACKED, LOST, NO_FACE = "tracked", "lost", "no_face"
@@ -82,6 +82,8 @@ class FrameResult:
         restarted: the track (re)started from a detection in this frame.
         timing_ms: time per stage.
         message: why a frame was not tracked.
+        cloud: the cropped depth cloud the refinement used (None without depth).
+        pairs: the last ICP pairs (rows into ``rig.fit`` and their cloud points), or None.
     """
 
     status: str
@@ -97,6 +99,8 @@ class FrameResult:
     restarted: bool = False
     timing_ms: dict = field(default_factory=dict)
     message: str = ""
+    cloud: DepthCloud | None = None
+    pairs: IcpPairs | None = None
 
 
 def _gray(color: np.ndarray) -> np.ndarray:
@@ -207,6 +211,7 @@ def track_frame(
                 restarted=restarted,
                 timing_ms=timing,
                 message="; ".join(reasons),
+                cloud=cloud,
             ),
         )
 
@@ -247,4 +252,6 @@ def track_frame(
         identity_delta=delta,
         restarted=restarted,
         timing_ms=timing,
+        cloud=cloud,
+        pairs=res.pairs,
     )

@@ -114,6 +114,22 @@ def test_no_face_and_missing_depth(tmp_path, tiny_regressor_file):
     assert all(f["message"] for f in frames)
 
 
+def _rrd_frames(path) -> dict:
+    """Entity path -> set of ``frame`` values logged to it; "static" -> static entity paths."""
+    import rerun.chunk as rrc
+
+    out: dict = {"static": set()}
+    for ch in rrc.RrdReader(str(path)).store().stream():
+        if ch.is_static:
+            out["static"].add(str(ch.entity_path))
+            continue
+        rb = ch.to_record_batch()
+        if "frame" in rb.schema.names:
+            vals = rb.column("frame").to_pylist()
+            out.setdefault(str(ch.entity_path), set()).update(int(v) for v in vals if v is not None)
+    return out
+
+
 def test_cli_run(recording, tmp_path, tiny_regressor_file):
     rc = main(
         [
@@ -144,6 +160,23 @@ def test_cli_run(recording, tmp_path, tiny_regressor_file):
     import cv2
 
     d = cv2.imread(str(out / "depth_filtered" / pngs[0]), cv2.IMREAD_UNCHANGED)
+    # The rerun recording, read back with rerun's own reader.
+    frames_of = _rrd_frames(out / "run.rrd")
+    all_frames = set(range(len(track["frames"])))
+    assert frames_of["/world/camera/image/rgb"] == all_frames
+    assert frames_of["/world/camera/image/depth"] == all_frames
+    assert frames_of["/world/head"] >= set(tracked)
+    assert frames_of["/world/camera/image/landmarks/model"] >= set(tracked)
+    assert frames_of["/world/camera/image/filtered"] == set(tracked)
+    assert frames_of["/world/cloud"] and frames_of["/world/icp"]
+    name = track["expressions"][0]
+    assert frames_of[f"/plots/expression/{name}"] == set(tracked)
+    assert frames_of["/plots/energy/e3d_after"] == set(tracked)
+    assert {"/world/camera", "/world/camera/image/landmarks", "/reconstruction/mesh"} <= set(
+        frames_of["static"]
+    )
+    page = (out / "report.html").read_text()
+    assert page.count("<svg") == 5 and "data:image/png;base64," in page
     T_mm = 1000 * track["frames"][tracked[0]]["T"][2]
     assert d.dtype == np.uint16 and abs(int(d[d > 0].min()) - T_mm) < 150  # the face, in mm
     assert (

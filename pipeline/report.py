@@ -1,0 +1,243 @@
+"""``OUT/report.html``: a self-contained page to look at a run without installing a viewer.
+
+Curves of the head pose (yaw, pitch, roll in degrees and the translation in millimetres), the
+most active expression weights, the per-frame energies and the time per stage over the frames,
+with lost / no-face frames shaded; and raw against filtered depth for a few frames. Plots are
+inline SVG and images inline PNG, so the file opens anywhere on its own.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from pipeline.io import open_recording, read_depth
+from recon.geometry import FRONTAL_R
+
+_COLORS = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf"]
+
+
+def _ypr_deg(R: np.ndarray) -> tuple[float, float, float]:
+    """Yaw, pitch, roll (degrees) of the head relative to frontal (model-frame Euler angles)."""
+    M = FRONTAL_R.T @ np.asarray(R)  # the head's own rotation, model frame
+    yaw = np.degrees(np.arctan2(M[0, 2], M[2, 2]))
+    pitch = np.degrees(np.arcsin(np.clip(-M[1, 2], -1.0, 1.0)))
+    roll = np.degrees(np.arctan2(M[1, 0], M[1, 1]))
+    return float(yaw), float(pitch), float(roll)
+
+
+def svg_plot(
+    x: np.ndarray,
+    series: dict[str, np.ndarray],
+    title: str,
+    unit: str,
+    bad: np.ndarray | None = None,
+    width: int = 900,
+    height: int = 220,
+) -> str:
+    """A line chart as an SVG string; NaN breaks a line; ``bad`` frames are shaded."""
+    pad_l, pad_r, pad_t, pad_b = 55, 150, 24, 28
+    w, h = width - pad_l - pad_r, height - pad_t - pad_b
+    vals = (
+        np.concatenate([np.asarray(v, float) for v in series.values()]) if series else np.zeros(1)
+    )
+    vals = vals[np.isfinite(vals)]
+    lo, hi = (float(vals.min()), float(vals.max())) if len(vals) else (0.0, 1.0)
+    if hi - lo < 1e-9:
+        lo, hi = lo - 1.0, hi + 1.0
+    x0, x1 = float(x[0]), float(x[-1]) if len(x) > 1 else float(x[0]) + 1
+
+    def px(xv):
+        return pad_l + (xv - x0) / max(x1 - x0, 1e-9) * w
+
+    def py(yv):
+        return pad_t + (1 - (yv - lo) / (hi - lo)) * h
+
+    out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}">']
+    out.append(
+        f'<text x="{pad_l}" y="16" font-size="13" font-weight="bold">{html.escape(title)}</text>'
+    )
+    if bad is not None:
+        dx = w / max(len(x) - 1, 1)
+        for xv in np.asarray(x)[np.asarray(bad, bool)]:
+            out.append(
+                f'<rect x="{px(xv) - dx / 2:.1f}" y="{pad_t}" width="{max(dx, 1):.1f}" '
+                f'height="{h}" fill="#f4b6b6" opacity="0.6"/>'
+            )
+    out.append(
+        f'<rect x="{pad_l}" y="{pad_t}" width="{w}" height="{h}" fill="none" stroke="#999"/>'
+    )
+    for frac in (0.0, 0.5, 1.0):
+        yv = lo + frac * (hi - lo)
+        out.append(
+            f'<text x="{pad_l - 4}" y="{py(yv) + 4:.1f}" font-size="10" text-anchor="end">'
+            f"{yv:.3g}</text>"
+        )
+    out.append(f'<text x="4" y="{pad_t + h / 2:.0f}" font-size="10">{html.escape(unit)}</text>')
+    out.append(
+        f'<text x="{pad_l}" y="{height - 8}" font-size="10">frame {x0:g}</text>'
+        f'<text x="{pad_l + w}" y="{height - 8}" font-size="10" text-anchor="end">{x1:g}</text>'
+    )
+    for k, (name, v) in enumerate(series.items()):
+        col = _COLORS[k % len(_COLORS)]
+        v = np.asarray(v, float)
+        line = f'<polyline fill="none" stroke="{col}" stroke-width="1.4" points="{{}}"/>'
+        seg: list[str] = []
+        for xv, yv in zip(x, v, strict=True):
+            if np.isfinite(yv):
+                seg.append(f"{px(xv):.1f},{py(yv):.1f}")
+            elif seg:
+                out.append(line.format(" ".join(seg)))
+                seg = []
+        if seg:
+            out.append(line.format(" ".join(seg)))
+        out.append(
+            f'<text x="{pad_l + w + 8}" y="{pad_t + 12 + 14 * k}" font-size="11" fill="{col}">'
+            f"{html.escape(name)}</text>"
+        )
+    out.append("</svg>")
+    return "".join(out)
+
+
+def _png_b64(img: np.ndarray) -> str:
+    ok, buf = cv2.imencode(".png", img)
+    return base64.b64encode(buf.tobytes()).decode() if ok else ""
+
+
+def _depth_vis(depth_m: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    d = np.clip((depth_m - lo) / max(hi - lo, 1e-6), 0, 1)
+    img = cv2.applyColorMap((255 * (1 - d)).astype(np.uint8), cv2.COLORMAP_TURBO)
+    img[depth_m <= 0] = 0
+    return img
+
+
+def write_report(recording: str | Path, out: str | Path, n_depth_frames: int = 3) -> Path:
+    """Write ``OUT/report.html`` from ``OUT/track.json`` (and the filtered depth, if any)."""
+    out = Path(out)
+    track = json.loads((out / "track.json").read_text())
+    frames = track["frames"]
+    idx = np.array([f["index"] for f in frames], float)
+    ok = np.array([f["status"] == "tracked" for f in frames])
+
+    def col(fn):
+        return np.array([fn(f) if f["status"] == "tracked" else np.nan for f in frames], float)
+
+    ypr = np.array(
+        [_ypr_deg(f["R"]) if f["status"] == "tracked" else (np.nan,) * 3 for f in frames]
+    )
+    T = np.array([f["T"] if f["status"] == "tracked" else (np.nan,) * 3 for f in frames]) * 1000.0
+    E = np.array(
+        [
+            f["e"] if f["status"] == "tracked" else [np.nan] * len(track["expressions"])
+            for f in frames
+        ]
+    )
+    active = np.argsort(-np.nan_to_num(np.nanmax(E, axis=0) if ok.any() else np.zeros(E.shape[1])))[
+        :8
+    ]
+    stages = sorted({k for f in frames for k in f.get("timing_ms", {})})
+    parts = [
+        svg_plot(
+            idx,
+            {"yaw": ypr[:, 0], "pitch": ypr[:, 1], "roll": ypr[:, 2]},
+            "Head rotation",
+            "deg",
+            ~ok,
+        ),
+        svg_plot(
+            idx,
+            {"x": T[:, 0], "y": T[:, 1], "z": T[:, 2]},
+            "Head translation (colour camera)",
+            "mm",
+            ~ok,
+        ),
+        svg_plot(
+            idx,
+            {track["expressions"][j]: E[:, j] for j in active},
+            "Expression weights (the 8 most active)",
+            "weight",
+            ~ok,
+        ),
+        svg_plot(
+            idx,
+            {
+                "E2D after (px^2)": col(lambda f: f["energies"]["after"]["e2d"]),
+                "E3D after (mm^2)": col(lambda f: f["energies"]["after"]["e3d"]),
+                "landmark fit RMSE (px)": col(lambda f: f.get("fit_rmse_px", np.nan)),
+            },
+            "Energies per frame",
+            "",
+            ~ok,
+        ),
+        svg_plot(
+            idx,
+            {s: np.array([f.get("timing_ms", {}).get(s, np.nan) for f in frames]) for s in stages},
+            "Time per stage",
+            "ms",
+            ~ok,
+        ),
+    ]
+    run = track["run"]
+    lost = [f["index"] for f in frames if f["status"] != "tracked"]
+    summary = (
+        f"<p>{run['frames']} frames: {run['tracked']} tracked, {run['lost']} lost, "
+        f"{run['no_face']} without a face. Shaded: frames not tracked"
+        + (f" ({', '.join(map(str, lost[:20]))}{' ...' if len(lost) > 20 else ''})" if lost else "")
+        + ".</p>"
+    )
+    depth_html = []
+    fdir = out / "depth_filtered"
+    tracked = [f["index"] for f in frames if f["status"] == "tracked"]
+    if fdir.is_dir() and tracked:
+        rec = open_recording(recording)
+        picks = [
+            tracked[int(k)]
+            for k in np.linspace(0, len(tracked) - 1, min(n_depth_frames, len(tracked)))
+        ]
+        for i in sorted(set(picks)):
+            p = fdir / f"{i:06d}.png"
+            if not p.is_file():
+                continue
+            filt = read_depth(p, 1000.0)
+            raw = rec[i].depth_m
+            m = filt > 0
+            rows, cols = np.nonzero(np.abs(filt - raw) > 1e-4)
+            if len(rows) == 0:
+                continue
+            r0, r1 = max(rows.min() - 10, 0), min(rows.max() + 10, raw.shape[0])
+            c0, c1 = max(cols.min() - 10, 0), min(cols.max() + 10, raw.shape[1])
+            lo, hi = np.percentile(filt[r0:r1, c0:c1][m[r0:r1, c0:c1]], [2, 98])
+            crop = (slice(r0, r1), slice(c0, c1))
+            pair = np.hstack([_depth_vis(raw[crop], lo, hi), _depth_vis(filt[crop], lo, hi)])
+            scale = max(1, int(240 / max(pair.shape[0], 1)))
+            pair = cv2.resize(pair, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+            depth_html.append(
+                f'<figure><img src="data:image/png;base64,{_png_b64(pair)}"/>'
+                f"<figcaption>frame {i}: raw depth (left), face-prior filtered (right)"
+                "</figcaption></figure>"
+            )
+    body = "\n".join(
+        [
+            f"<h1>facerecon run: {html.escape(str(run['recording']))}</h1>",
+            summary,
+            *[f"<div>{p}</div>" for p in parts],
+            "<h2>Depth before and after the face-prior filter</h2>" if depth_html else "",
+            *depth_html,
+        ]
+    )
+    page = (
+        "<!doctype html><html><head><meta charset='utf-8'><title>facerecon report</title>"
+        "<style>body{font-family:sans-serif;margin:20px;max-width:960px}figure{display:inline-block;"
+        "margin:6px}figcaption{font-size:12px}</style></head><body>" + body + "</body></html>"
+    )
+    path = out / "report.html"
+    tmp = path.with_name(f".report.{os.getpid()}.html.tmp")
+    tmp.write_text(page)
+    os.replace(tmp, path)
+    return path
