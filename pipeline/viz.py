@@ -4,7 +4,7 @@ The runner feeds it each frame's state after each stage; ``recon/`` knows nothin
 Entity paths follow the scene graph (the world is the colour camera's frame, OpenCV axes):
 
     world/camera                    pinhole (static), RDF view coordinates
-    world/camera/image/rgb          colour image (PNG-encoded)
+    world/camera/image/rgb          colour image (JPEG-encoded)
     world/camera/image/depth        raw depth; .../prior (the face prior V); .../filtered
     world/camera/image/landmarks/{tracked,model}   68 points, iBUG connections (static context)
     world/head                      head pose (S = R V + T) with axes; world/head/mesh: the
@@ -136,7 +136,15 @@ class RerunObserver:
             keypoint_connections=LANDMARK_CONNECTIONS,
         )
         r.log("world/camera/image/landmarks", rr.AnnotationContext([info]), static=True)
-        self._triangles = np.asarray(triangles, np.uint32)
+        # The fitted mesh's topology once; each frame then logs only its vertex positions.
+        r.log(
+            "world/head/mesh",
+            rr.Mesh3D.from_fields(
+                triangle_indices=np.asarray(triangles, np.uint32),
+                albedo_factor=[200, 170, 150, 255],
+            ),
+            static=True,
+        )
         self._expr_names = tuple(expression_names)
         self._static_done = True
         self.seconds += time.perf_counter() - t0
@@ -149,18 +157,27 @@ class RerunObserver:
     # -- tracking ------------------------------------------------------------------------------
 
     def frame_inputs(self, i: int, t_s: float, color: np.ndarray, depth_m: np.ndarray) -> None:
-        """The frame as recorded: colour (PNG-encoded) and raw depth (millimetres)."""
+        """The frame as recorded: colour (JPEG, quality 90) and raw depth (millimetres)."""
         t0 = time.perf_counter()
         self._time(i, t_s)
-        ok, png = cv2.imencode(".png", cv2.cvtColor(color, cv2.COLOR_RGB2BGR))
+        bgr = cv2.cvtColor(color, cv2.COLOR_RGB2BGR)
+        ok, jpg = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 90])
         if ok:
             self.rec.log(
                 "world/camera/image/rgb",
-                rr.EncodedImage(contents=png.tobytes(), media_type="image/png"),
+                rr.EncodedImage(contents=jpg.tobytes(), media_type="image/jpeg"),
             )
-        mm = np.clip(np.nan_to_num(depth_m) * 1000.0, 0, 65535).astype(np.uint16)
-        self.rec.log("world/camera/image/depth", rr.DepthImage(mm, meter=1000.0))
+        self._depth("world/camera/image/depth", depth_m)
         self.seconds += time.perf_counter() - t0
+
+    def _depth(self, entity: str, depth_m: np.ndarray) -> None:
+        """A depth map as a 16-bit PNG in millimetres (a fifth of the raw size)."""
+        mm = np.clip(np.nan_to_num(depth_m) * 1000.0, 0, 65535).astype(np.uint16)
+        ok, png = cv2.imencode(".png", mm)
+        if ok:
+            self.rec.log(
+                entity, rr.EncodedDepthImage(png.tobytes(), media_type="image/png", meter=1000.0)
+            )
 
     def tracked(
         self,
@@ -206,14 +223,7 @@ class RerunObserver:
         R, T = np.asarray(rec["R"]), np.asarray(rec["T"])
         r.log("world/head", rr.Transform3D(translation=T, mat3x3=R), rr.TransformAxes3D(0.08))
         if vertices_model is not None:
-            r.log(
-                "world/head/mesh",
-                rr.Mesh3D(
-                    vertex_positions=vertices_model,
-                    triangle_indices=self._triangles,
-                    albedo_factor=[200, 170, 150, 255],
-                ),
-            )
+            r.log("world/head/mesh", rr.Mesh3D.from_fields(vertex_positions=vertices_model))
         lm = np.asarray(rec["landmarks_2d"])
         r.log(
             "world/camera/image/landmarks/model",
@@ -260,8 +270,7 @@ class RerunObserver:
         t0 = time.perf_counter()
         self._time(i, t_s)
         for name, d in (("prior", prior_m), ("filtered", filtered_m)):
-            mm = np.clip(np.nan_to_num(d) * 1000.0, 0, 65535).astype(np.uint16)
-            self.rec.log(f"world/camera/image/{name}", rr.DepthImage(mm, meter=1000.0))
+            self._depth(f"world/camera/image/{name}", d)
         self.seconds += time.perf_counter() - t0
 
     def meshes(self, fused, cleaned) -> None:
