@@ -12,6 +12,7 @@ Suites:
                 depth on the same recordings (pipeline.bench_recon).
     recon       fused-surface error of TSDF meshes (raw, filtered rigid, filtered neutralised)
                 and of the blendshape against the true neutral face (pipeline.bench_recon).
+    viz         the cost of the rerun recording: one recording run with and without it.
 
 Each suite adds its own top-level key to ``bench.json`` and leaves the others in place, so
 suites can be run one at a time into the same folder. Timings are medians over repeats on
@@ -441,17 +442,18 @@ def _md_tracking(r: dict) -> str:
 
 
 def _suites() -> dict:
-    from pipeline.bench_recon import bench_depth, bench_recon, md_depth, md_recon
+    from pipeline.bench_recon import bench_depth, bench_recon, bench_viz, md_depth, md_recon, md_viz
 
     return {
         "foundation": (bench_foundation, _md_foundation),
         "tracking": (bench_tracking, _md_tracking),
         "depth": (bench_depth, md_depth),
         "recon": (bench_recon, md_recon),
+        "viz": (bench_viz, md_viz),
     }
 
 
-SUITE_NAMES = ("foundation", "tracking", "depth", "recon")
+SUITE_NAMES = ("foundation", "tracking", "depth", "recon", "viz")
 
 
 def run_bench(

@@ -238,3 +238,55 @@ def md_recon(r: dict) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def bench_viz(cfg: Config, quick: bool = False, progress: bool = True, out: Path | None = None):
+    """What logging to rerun costs: one benchmark recording at 2 m tracked and reconstructed
+    from scratch twice, without and with the observer (the same work ``facerecon run`` does)."""
+    import shutil
+
+    from pipeline.bench import _bench_recordings
+    from pipeline.reconstruct import reconstruct
+    from pipeline.run import run_recording
+    from pipeline.viz import RerunObserver
+
+    out = Path(out or "out/bench")
+    model = fm.load_face_model(cfg.model, progress=progress)
+    path = next(p for p in _bench_recordings(cfg, out, quick, progress) if p.name.startswith("d2_"))
+    res = {}
+    for mode in ("plain", "logged"):
+        d = out / "viz" / mode
+        shutil.rmtree(d, ignore_errors=True)
+        obs = RerunObserver(d / "run.rrd", recording_name=path.name) if mode == "logged" else None
+        t0 = time.perf_counter()
+        s = run_recording(path, d, cfg, progress=False, observer=obs)
+        reconstruct(path, d, cfg, model, progress=False, observer=obs)
+        if obs is not None:
+            obs.close()
+        res[mode] = {"seconds": time.perf_counter() - t0, "frames": s.frames}
+        if obs is not None:
+            res[mode]["logging_s"] = obs.seconds
+            res[mode]["rrd_mb"] = (d / "run.rrd").stat().st_size / 1e6
+    return {
+        "recording": path.name,
+        "frames": res["plain"]["frames"],
+        "run_s": res["plain"]["seconds"],
+        "run_logged_s": res["logged"]["seconds"],
+        "logging_s": res["logged"]["logging_s"],
+        "ratio": res["logged"]["seconds"] / res["plain"]["seconds"],
+        "rrd_mb": res["logged"]["rrd_mb"],
+    }
+
+
+def md_viz(r: dict) -> str:
+    return "\n".join(
+        [
+            "## Rerun logging overhead",
+            "",
+            f"{r['recording']} ({r['frames']} frames), tracked and reconstructed from scratch: "
+            f"{r['run_s']:.1f} s without logging, {r['run_logged_s']:.1f} s with it "
+            f"({r['ratio']:.2f}x; the observer's own time {r['logging_s']:.1f} s); "
+            f"run.rrd {r['rrd_mb']:.0f} MB.",
+            "",
+        ]
+    )

@@ -97,7 +97,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bench", help="run a benchmark suite (bench.json + bench.md)")
     b.add_argument(
-        "suite", choices=["foundation", "tracking", "depth", "recon"], help="which measurements"
+        "suite",
+        choices=["foundation", "tracking", "depth", "recon", "viz"],
+        help="which measurements",
     )
     b.add_argument("--out", required=True, type=Path, help="folder for bench.json and bench.md")
     b.add_argument("--quick", action="store_true", help="fewer repeats, for a smoke run")
