@@ -118,11 +118,12 @@ def _rrd_frames(path) -> dict:
     """Entity path -> set of ``frame`` values logged to it; "static" -> static entity paths."""
     import rerun.chunk as rrc
 
-    out: dict = {"static": set()}
+    out: dict = {"static": set(), "timelines": set()}
     for ch in rrc.RrdReader(str(path)).store().stream():
         if ch.is_static:
             out["static"].add(str(ch.entity_path))
             continue
+        out["timelines"].update(ch.timeline_names)
         rb = ch.to_record_batch()
         if "frame" in rb.schema.names:
             vals = rb.column("frame").to_pylist()
@@ -163,6 +164,7 @@ def test_cli_run(recording, tmp_path, tiny_regressor_file):
     # The rerun recording, read back with rerun's own reader.
     frames_of = _rrd_frames(out / "run.rrd")
     all_frames = set(range(len(track["frames"])))
+    assert {"frame", "time"} <= frames_of["timelines"]
     assert frames_of["/world/camera/image/rgb"] == all_frames
     assert frames_of["/world/camera/image/depth"] == all_frames
     assert frames_of["/world/head"] >= set(tracked)
