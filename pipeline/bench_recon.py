@@ -43,7 +43,7 @@ DEPTH_METHODS = ("raw", "color_guided", "bs_surface", "drwfp", "drwfp_plain")
 RECON_METHODS = ("tsdf_raw", "tsdf_drwfp", "tsdf_drwfp_neutralised", "bs_surface")
 
 
-def _tracked_runs(cfg: Config, out: Path, quick: bool, progress: bool):
+def _tracked_runs(cfg: Config, out: Path, quick: bool, progress: bool, regressor_path: str = ""):
     """Bench recordings with their tracks: [(path, track dict, gt)]."""
     from pipeline.bench import _bench_recordings
     from pipeline.io import load_ground_truth
@@ -52,12 +52,18 @@ def _tracked_runs(cfg: Config, out: Path, quick: bool, progress: bool):
     runs = []
     for p in _bench_recordings(cfg, out, quick, progress):
         run_dir = out / "runs" / p.name
-        run_recording(p, run_dir, cfg, progress=False)
+        run_recording(p, run_dir, cfg, regressor_path=regressor_path, progress=False)
         runs.append((p, json.loads((run_dir / "track.json").read_text()), load_ground_truth(p)))
     return runs
 
 
-def bench_depth(cfg: Config, quick: bool = False, progress: bool = True, out: Path | None = None):
+def bench_depth(
+    cfg: Config,
+    quick: bool = False,
+    progress: bool = True,
+    out: Path | None = None,
+    regressor_path: str = "",
+):
     """Depth MAE per distance and method (Table 4), and the filter's time per frame."""
     from tqdm import tqdm
 
@@ -66,7 +72,7 @@ def bench_depth(cfg: Config, quick: bool = False, progress: bool = True, out: Pa
 
     out = Path(out or "out/bench")
     model = fm.load_face_model(cfg.model, progress=progress)
-    runs = _tracked_runs(cfg, out, quick, progress)
+    runs = _tracked_runs(cfg, out, quick, progress, regressor_path)
     acc: dict = {}
     filter_ms = []
     step = 2 if quick else 1
@@ -107,7 +113,13 @@ def bench_depth(cfg: Config, quick: bool = False, progress: bool = True, out: Pa
     }
 
 
-def bench_recon(cfg: Config, quick: bool = False, progress: bool = True, out: Path | None = None):
+def bench_recon(
+    cfg: Config,
+    quick: bool = False,
+    progress: bool = True,
+    out: Path | None = None,
+    regressor_path: str = "",
+):
     """Fused-surface error per distance and method, and TSDF integration time per frame."""
     from tqdm import tqdm
 
@@ -119,7 +131,7 @@ def bench_recon(cfg: Config, quick: bool = False, progress: bool = True, out: Pa
     out = Path(out or "out/bench")
     model = fm.load_face_model(cfg.model, progress=progress)
     true_model = fm.load_face_model(cfg.model, n_identity=cfg.synth.n_identity, progress=False)
-    runs = _tracked_runs(cfg, out, quick, progress)
+    runs = _tracked_runs(cfg, out, quick, progress, regressor_path)
     acc: dict = {}
     fuse_ms, neut_ms = [], []
     for path, track, gt in tqdm(runs, desc="bench recon", disable=not progress):

@@ -50,3 +50,34 @@ def test_foundation_bench_writes_json_and_markdown(tmp_path):
         assert abs(f["depth_noise"][z]["tilted_ratio"] - 1.0) < 0.05
     md = (tmp_path / "bench.md").read_text()
     assert "## Foundation" in md and "eq. 3" in md
+
+
+def test_depth_and_recon_suites(proc_model, tiny_regressor_file, tmp_path, monkeypatch):
+    """Both suites on one small recording (the suites' recordings are chosen by
+    ``_bench_recordings``; here it hands over this one)."""
+    import pipeline.bench as bench_mod
+    from pipeline.bench_recon import DEPTH_METHODS, RECON_METHODS, bench_depth, bench_recon
+
+    cfg = load_config(
+        overrides=[
+            "synth.frames=6",
+            "synth.distance_m=1.2",
+            "synth.seed=34",
+            "synth.max_yaw_deg=20",
+            "synth.n_identity=5",
+            "model.n_identity=5",
+        ]
+    )
+    rec = tmp_path / "data" / "d1.2_s34"
+    write_synthetic_recording(rec, proc_model, cfg, progress=False)
+    monkeypatch.setattr(bench_mod, "_bench_recordings", lambda *a, **k: [rec])
+    d = bench_depth(cfg, progress=False, out=tmp_path, regressor_path=str(tiny_regressor_file))
+    row = d["depth"]["1.2"]
+    assert set(row) == set(DEPTH_METHODS) and all(np.isfinite(v) for v in row.values())
+    assert row["drwfp"] < row["raw"] and d["speed"]["filter_ms"] > 0
+    r = bench_recon(cfg, progress=False, out=tmp_path, regressor_path=str(tiny_regressor_file))
+    rows = r["recon"]["1.2"]
+    assert set(rows) == set(RECON_METHODS)
+    assert 0 < rows["tsdf_drwfp_neutralised"]["mean_mm"] < 5
+    assert rows["tsdf_drwfp_neutralised"]["complete_pct"] > 20
+    assert r["speed"]["fuse_ms"] > 0
