@@ -345,6 +345,7 @@ def bench_tracking(
     times: dict = {"regress": [], "refine": [], "identity": [], "track": []}
     methods = _methods()
     bar = tqdm(total=len(paths) * len(methods), desc="bench tracking", disable=not progress)
+    per_subject: dict = {}
     for path in paths:
         rec, gt = open_recording(path), load_ground_truth(path)
         d = f"{gt.meta['distance_m']:g}"
@@ -356,6 +357,7 @@ def bench_tracking(
             a = acc.setdefault(d, {}).setdefault(
                 m, {"rmse": [], "rot": [], "trans": [], "expr": []}
             )
+            n_rot, n_trans = len(a["rot"]), len(a["trans"])
             for i, r in enumerate(res):
                 if r is None:
                     a["rmse"].append(np.nan)
@@ -367,6 +369,11 @@ def bench_tracking(
                 a["rot"].append(metrics.rotation_error_deg(R, gt.R[i]))
                 a["trans"].append(metrics.translation_error_mm(T, gt.T[i]))
                 a["expr"].append(float(np.mean(np.abs(np.asarray(e) - gt.e[i]))))
+            if m == "ours" and len(a["rot"]) > n_rot:
+                per_subject.setdefault(d, {})[f"seed {gt.meta['seed']}"] = {
+                    "rot_err_deg": float(np.median(a["rot"][n_rot:])),
+                    "trans_err_mm": float(np.median(a["trans"][n_trans:])),
+                }
             bar.update()
     bar.close()
     table: dict = {}
@@ -395,6 +402,7 @@ def bench_tracking(
         "tracking": table,
         "speed": speed,
         "lost_pct_all": float(np.mean(all_lost)),
+        "per_subject_ours": per_subject,
         "recordings": len(paths),
         "frames_per_recording": len(open_recording(paths[0])),
         "regressor": reg.meta.get("stages", []),
@@ -428,6 +436,19 @@ def _md_tracking(r: dict) -> str:
             lines.append(
                 f"| {d} m | " + " | ".join(fmt.format(row[m][metric]) for m in methods) + " |"
             )
+        lines.append("")
+    if r.get("per_subject_ours"):
+        lines += [
+            "### Per recording (ours): median rotation (deg) / translation (mm) error",
+            "",
+            "| distance | " + " | ".join(sorted(next(iter(r["per_subject_ours"].values())))) + " |",
+            "| --- |" + " --- |" * len(next(iter(r["per_subject_ours"].values()))),
+        ]
+        for d, row in r["per_subject_ours"].items():
+            cells = [
+                f"{row[k]['rot_err_deg']:.2f} / {row[k]['trans_err_mm']:.1f}" for k in sorted(row)
+            ]
+            lines.append(f"| {d} m | " + " | ".join(cells) + " |")
         lines.append("")
     s = r["speed"]
     lines += [
