@@ -79,6 +79,39 @@ class _Builder:
         self.gltf.accessors.append(acc)
         return len(self.gltf.accessors) - 1
 
+    def add_sparse_vec3(self, arr: np.ndarray) -> int:
+        """A float32 VEC3 accessor of ``arr`` (n, 3) stored sparsely: only its non-zero rows
+        (morph-target deltas move a third of the face on average)."""
+        a = np.ascontiguousarray(arr, np.float32)
+        rows = np.flatnonzero(np.any(a != 0, axis=1)).astype(np.uint32)
+        if len(rows) == 0 or 16 * len(rows) >= 12 * len(a):  # dense is no larger
+            return self.add(a, gl.VEC3, gl.ARRAY_BUFFER, True)
+        views = []
+        for block in (rows, a[rows]):
+            while len(self.blob) % 4:
+                self.blob.append(0)
+            self.gltf.bufferViews.append(
+                gl.BufferView(buffer=0, byteOffset=len(self.blob), byteLength=block.nbytes)
+            )
+            self.blob += np.ascontiguousarray(block).tobytes()
+            views.append(len(self.gltf.bufferViews) - 1)
+        acc = gl.Accessor(
+            componentType=gl.FLOAT,
+            count=len(a),
+            type=gl.VEC3,
+            min=[float(x) for x in a.min(0)],
+            max=[float(x) for x in a.max(0)],
+            sparse=gl.Sparse(
+                count=len(rows),
+                indices=gl.AccessorSparseIndices(
+                    bufferView=views[0], componentType=gl.UNSIGNED_INT
+                ),
+                values=gl.AccessorSparseValues(bufferView=views[1]),
+            ),
+        )
+        self.gltf.accessors.append(acc)
+        return len(self.gltf.accessors) - 1
+
     def save(self, path: Path) -> None:
         self.gltf.buffers[0].byteLength = len(self.blob)
         self.gltf.set_binary_blob(bytes(self.blob))
@@ -172,7 +205,7 @@ def write_rig_glb(
     Args:
         vertices: (N, 3) the subject's neutral shape B_0, model frame, metres.
         triangles: (F, 3) the triangles to draw.
-        deltas: (N_e, N, 3) ``B_j - B_0``.
+        deltas: (N_e, N, 3) ``B_j - B_0`` (stored as sparse accessors: the rows that move).
         expression_names: the N_e names (written in ARKit spelling).
         frames: the track's frame records (status, R, T, e).
         times_s: (len(frames),) time of each frame, seconds, increasing.
@@ -181,10 +214,7 @@ def write_rig_glb(
         raise ValueError(f"{len(frames)} frames but {len(times_s)} times")
     b = _Builder()
     prim = _mesh_primitive(b, vertices, triangles, None)
-    prim.targets = [
-        gl.Attributes(POSITION=b.add(d.astype(np.float32), gl.VEC3, gl.ARRAY_BUFFER, True))
-        for d in deltas
-    ]
+    prim.targets = [gl.Attributes(POSITION=b.add_sparse_vec3(d)) for d in deltas]
     names = [arkit_name(n) for n in expression_names]
     b.gltf.meshes = [
         gl.Mesh(

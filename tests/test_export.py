@@ -36,13 +36,27 @@ def _frames(n, n_exp):
 
 
 def _accessor(g: pygltflib.GLTF2, k: int) -> np.ndarray:
+    """Decode an accessor as the glTF spec says, sparse accessors included."""
     acc = g.accessors[k]
-    view = g.bufferViews[acc.bufferView]
     blob = g.binary_blob()
-    dtype = {pygltflib.FLOAT: np.float32, pygltflib.UNSIGNED_INT: np.uint32}[acc.componentType]
+    types = {pygltflib.FLOAT: np.float32, pygltflib.UNSIGNED_INT: np.uint32}
+    dtype = types[acc.componentType]
     width = {"SCALAR": 1, "VEC3": 3, "VEC4": 4}[acc.type]
-    a = np.frombuffer(blob, dtype, acc.count * width, view.byteOffset + (acc.byteOffset or 0))
-    return a.reshape(acc.count, width) if width > 1 else a
+
+    def read(view_k, dt, n, offset=0):
+        view = g.bufferViews[view_k]
+        return np.frombuffer(blob, dt, n, view.byteOffset + offset)
+
+    if acc.bufferView is None:
+        a = np.zeros(acc.count * width, dtype)
+    else:
+        a = read(acc.bufferView, dtype, acc.count * width, acc.byteOffset or 0).copy()
+    a = a.reshape(acc.count, width)
+    if acc.sparse is not None:
+        sp = acc.sparse
+        idx = read(sp.indices.bufferView, types[sp.indices.componentType], sp.count)
+        a[idx] = read(sp.values.bufferView, dtype, sp.count * width).reshape(sp.count, width)
+    return a if width > 1 else a[:, 0]
 
 
 def test_arkit_names():
@@ -65,7 +79,11 @@ def test_rig_glb_round_trip(proc_model, tmp_path):
     names = g.meshes[0].extras["targetNames"]
     assert names == [arkit_name(n) for n in proc_model.expression_names]
     np.testing.assert_allclose(_accessor(g, prim.attributes.POSITION), bs.B0, atol=1e-7)
-    np.testing.assert_allclose(_accessor(g, prim.targets[3]["POSITION"]), bs.dB[3], atol=1e-7)
+    for j in range(proc_model.n_exp):
+        np.testing.assert_allclose(_accessor(g, prim.targets[j]["POSITION"]), bs.dB[j], atol=1e-7)
+    assert any(g.accessors[t["POSITION"]].sparse is not None for t in prim.targets)
+    dense = bs.dB.nbytes + bs.B0.nbytes + proc_model.render_triangles.astype(np.uint32).nbytes
+    assert path.stat().st_size < dense  # the deltas that do not move are not stored
     tri = _accessor(g, prim.indices).reshape(-1, 3)
     np.testing.assert_array_equal(tri, proc_model.render_triangles)
     # A second reader (Open3D's glTF loader) sees the same mesh.
