@@ -409,6 +409,14 @@ def bench_tracking(
     }
 
 
+def md_table(columns, by_distance: dict, cell) -> list[str]:
+    """Markdown table lines: one row per distance, ``cell(row, column)`` formats a cell."""
+    lines = ["| distance | " + " | ".join(columns) + " |", "| --- |" + " --- |" * len(columns)]
+    for d, row in by_distance.items():
+        lines.append(f"| {d} m | " + " | ".join(cell(row, c) for c in columns) + " |")
+    return lines
+
+
 def _md_tracking(r: dict) -> str:
     lines = [
         "## Tracking (synthetic, Tables 1 and 3)",
@@ -426,29 +434,19 @@ def _md_tracking(r: dict) -> str:
         ("detect_pct", "Frames with output (%)", "{:.1f}"),
     ):
         methods = list(next(iter(r["tracking"].values())).keys())
-        lines += [
-            f"### {label}",
-            "",
-            "| distance | " + " | ".join(methods) + " |",
-            "| --- |" + " --- |" * len(methods),
-        ]
-        for d, row in r["tracking"].items():
-            lines.append(
-                f"| {d} m | " + " | ".join(fmt.format(row[m][metric]) for m in methods) + " |"
-            )
+        lines += [f"### {label}", ""]
+        lines += md_table(
+            methods, r["tracking"], lambda row, m, k=metric, f=fmt: f.format(row[m][k])
+        )
         lines.append("")
-    if r.get("per_subject_ours"):
-        lines += [
-            "### Per recording (ours): median rotation (deg) / translation (mm) error",
-            "",
-            "| distance | " + " | ".join(sorted(next(iter(r["per_subject_ours"].values())))) + " |",
-            "| --- |" + " --- |" * len(next(iter(r["per_subject_ours"].values()))),
-        ]
-        for d, row in r["per_subject_ours"].items():
-            cells = [
-                f"{row[k]['rot_err_deg']:.2f} / {row[k]['trans_err_mm']:.1f}" for k in sorted(row)
-            ]
-            lines.append(f"| {d} m | " + " | ".join(cells) + " |")
+    per = r.get("per_subject_ours")
+    if per:
+        lines += ["### Per recording (ours): median rotation (deg) / translation (mm) error", ""]
+        lines += md_table(
+            sorted(next(iter(per.values()))),
+            per,
+            lambda row, k: f"{row[k]['rot_err_deg']:.2f} / {row[k]['trans_err_mm']:.1f}",
+        )
         lines.append("")
     s = r["speed"]
     lines += [

@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.bench import md_table
 from recon import face_model as fm
 from recon import metrics
 from recon.config import Config
@@ -57,6 +58,20 @@ def _tracked_runs(cfg: Config, out: Path, quick: bool, progress: bool, regressor
     return runs
 
 
+def _tracked_frames(model, bs, track: dict, rec, cfg: Config, step: int = 1, neutralise=False):
+    """Each tracked frame with its depth stages through the product's own path
+    (:func:`pipeline.reconstruct.frame_depth`): (frame record, frame, FrameDepth)."""
+    from pipeline.reconstruct import frame_depth
+
+    for f in track["frames"][::step]:
+        if f["status"] != "tracked":
+            continue
+        fr = rec[f["index"]]
+        fd = frame_depth(model, bs, f, fr.color, fr.depth_m, fr.camera, cfg, neutralise=neutralise)
+        if fd.prior.roi is not None:
+            yield f, fr, fd
+
+
 def bench_depth(
     cfg: Config,
     quick: bool = False,
@@ -68,7 +83,7 @@ def bench_depth(
     from tqdm import tqdm
 
     from pipeline.io import open_recording
-    from recon.depth_filter import color_guided_depth, expand_roi, recover_depth, render_prior
+    from recon.depth_filter import color_guided_depth, expand_roi, recover_depth
 
     out = Path(out or "out/bench")
     model = fm.load_face_model(cfg.model, progress=progress)
@@ -81,19 +96,11 @@ def bench_depth(
         bs = model.blendshapes(np.asarray(track["identity"], np.float32))
         d = f"{gt.meta['distance_m']:g}"
         a = acc.setdefault(d, {m: [] for m in DEPTH_METHODS})
-        for f in track["frames"][::step]:
-            if f["status"] != "tracked":
-                continue
-            i = f["index"]
-            fr = rec[i]
-            R, T, e = np.asarray(f["R"]), np.asarray(f["T"]), np.asarray(f["e"], np.float32)
-            prior = render_prior(model, bs, R, T, e, fr.camera)
-            if prior.roi is None:
-                continue
+        for f, fr, fd in _tracked_frames(model, bs, track, rec, cfg, step):
+            i, prior = f["index"], fd.prior
             box = expand_roi(prior.roi, cfg.depth_filter.margin_px, fr.depth_m.shape)
-            t0 = time.perf_counter()
-            drwfp = recover_depth(fr.depth_m, fr.color, prior.depth_m, box, cfg.depth_filter)
-            filter_ms.append((time.perf_counter() - t0) * 1e3)
+            drwfp = fd.filtered_m
+            filter_ms.append(fd.timing_ms["filter"])
             cg = color_guided_depth(fr.depth_m, fr.color, box, cfg.depth_filter)
             plain_cfg = dataclasses.replace(cfg.depth_filter, prior_correction_sigma_px=0.0)
             plain = recover_depth(fr.depth_m, fr.color, prior.depth_m, box, plain_cfg, 1.0)
@@ -124,8 +131,7 @@ def bench_recon(
     from tqdm import tqdm
 
     from pipeline.io import open_recording
-    from recon.depth_filter import expand_roi, recover_depth, render_prior
-    from recon.fusion import FaceFusion, head_mask, neutralise_depth
+    from recon.fusion import FaceFusion, head_mask
     from recon.mesh import clean_mesh
 
     out = Path(out or "out/bench")
@@ -140,25 +146,15 @@ def bench_recon(
         bs = model.blendshapes(w_id)
         cam = rec[0].camera
         vols = {m: FaceFusion(cam, cfg.fusion) for m in RECON_METHODS[:3]}
-        for f in track["frames"]:
-            if f["status"] != "tracked":
-                continue
-            fr = rec[f["index"]]
-            R, T, e = np.asarray(f["R"]), np.asarray(f["T"]), np.asarray(f["e"], np.float32)
-            prior = render_prior(model, bs, R, T, e, cam)
-            if prior.roi is None:
-                continue
-            box = expand_roi(prior.roi, cfg.depth_filter.margin_px, fr.depth_m.shape)
-            filt = recover_depth(fr.depth_m, fr.color, prior.depth_m, box, cfg.depth_filter)
-            raw_mask = head_mask(prior, fr.depth_m, cfg.fusion)
-            mask = head_mask(prior, filt, cfg.fusion)
-            t0 = time.perf_counter()
-            neut = neutralise_depth(filt, mask, prior, bs, R, e, cam)
-            neut_ms.append((time.perf_counter() - t0) * 1e3)
+        for f, fr, fd in _tracked_frames(model, bs, track, rec, cfg, neutralise=True):
+            R, T = np.asarray(f["R"]), np.asarray(f["T"])
+            neut_ms.append(fd.timing_ms["neutralise"])
             inputs = {
-                "tsdf_raw": np.where(raw_mask, fr.depth_m, 0.0),
-                "tsdf_drwfp": np.where(mask, filt, 0.0),
-                "tsdf_drwfp_neutralised": neut,
+                "tsdf_raw": np.where(head_mask(fd.prior, fr.depth_m, cfg.fusion), fr.depth_m, 0.0),
+                "tsdf_drwfp": np.where(
+                    head_mask(fd.prior, fd.filtered_m, cfg.fusion), fd.filtered_m, 0.0
+                ),
+                "tsdf_drwfp_neutralised": fd.fuse_m,
             }
             for m, dm in inputs.items():
                 t0 = time.perf_counter()
@@ -206,11 +202,8 @@ def md_depth(r: dict) -> str:
         "",
         f"Depth MAE (mm) over face pixels with raw depth and prior, {r['recordings']} recordings.",
         "",
-        "| distance | " + " | ".join(DEPTH_METHODS) + " |",
-        "| --- |" + " --- |" * len(DEPTH_METHODS),
+        *md_table(DEPTH_METHODS, r["depth"], lambda row, m: f"{row[m]:.2f}"),
     ]
-    for d, row in r["depth"].items():
-        lines.append(f"| {d} m | " + " | ".join(f"{row[m]:.2f}" for m in DEPTH_METHODS) + " |")
     lines += ["", f"Face-prior filter: {r['speed']['filter_ms']:.2f} ms per frame.", ""]
     return "\n".join(lines)
 
@@ -232,20 +225,14 @@ def md_recon(r: dict) -> str:
         ("chamfer_mm", "Chamfer distance (mm, mean of both directions)", "{:.2f}"),
         ("align_mm", "Alignment move (mm)", "{:.2f}"),
     ):
-        lines += [
-            f"### {label}",
-            "",
-            "| distance | " + " | ".join(RECON_METHODS) + " |",
-            "| --- |" + " --- |" * len(RECON_METHODS),
-        ]
-        for d, row in r["recon"].items():
-            lines.append(
-                f"| {d} m | " + " | ".join(fmt.format(row[m][key]) for m in RECON_METHODS) + " |"
-            )
+        lines += [f"### {label}", ""]
+        lines += md_table(
+            RECON_METHODS, r["recon"], lambda row, m, k=key, f=fmt: f.format(row[m][k])
+        )
         lines.append("")
     s = r["speed"]
     lines += [
-        f"TSDF integration {s['fuse_ms']:.2f} ms per frame; neutralisation "
+        f"TSDF integration {s['fuse_ms']:.2f} ms per frame; head mask and neutralisation "
         f"{s['neutralise_ms']:.2f} ms per frame.",
         "",
     ]

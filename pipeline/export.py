@@ -14,7 +14,6 @@ GLB; in the CSV their values are empty and ``status`` says why.
 from __future__ import annotations
 
 import csv
-import logging
 import os
 import re
 import tempfile
@@ -25,8 +24,6 @@ import pygltflib as gl
 from scipy.spatial.transform import Rotation
 
 from recon.fusion import FusedMesh
-
-log = logging.getLogger(__name__)
 
 _CV_TO_GLTF = [1.0, 0.0, 0.0, 0.0]  # quaternion (x, y, z, w): half turn about x
 

@@ -19,7 +19,6 @@ frame rather than resumed.
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import logging
@@ -38,7 +37,7 @@ from recon import face_model as fm
 from recon.camera import PinholeCamera
 from recon.config import Config
 from recon.depth_filter import FacePrior, expand_roi, recover_depth, render_prior
-from recon.fusion import FaceFusion, FusedMesh, head_mask, neutralise_depth
+from recon.fusion import FaceFusion, head_mask, neutralise_depth
 from recon.mesh import clean_mesh
 
 log = logging.getLogger(__name__)
@@ -104,12 +103,6 @@ def _fingerprint(track: dict, cfg: Config) -> str:
     c = to_dict(cfg)
     blob = {"track": track["run"]["fingerprint"], **{k: c[k] for k in RECON_STAGES}}
     return hashlib.sha1(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:16]
-
-
-def rig_arrays(model: fm.FaceModel, identity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The subject's neutral (N, 3) and expression deltas (N_e, N, 3) for the rig."""
-    bs = model.blendshapes(np.asarray(identity, np.float32))
-    return bs.B0, bs.dB
 
 
 def reconstruct(
@@ -198,9 +191,14 @@ def reconstruct(
         summary["timing_ms"]["extract_and_clean"] = (time.perf_counter() - t0) * 1e3
     if cfg.export.rig:
         times_s = _frame_times(frames, cfg.export.fps)
-        B0, dB = rig_arrays(model, identity)
         write_rig_glb(
-            out / "rig.glb", B0, model.render_triangles, dB, model.expression_names, frames, times_s
+            out / "rig.glb",
+            bs.B0,
+            model.render_triangles,
+            bs.dB,
+            model.expression_names,
+            frames,
+            times_s,
         )
         write_animation_csv(out / "animation.csv", frames, times_s, model.expression_names)
         summary["outputs"]["rig"] = ["rig.glb", "animation.csv"]
@@ -216,9 +214,3 @@ def _frame_times(frames: list[dict], fps: float) -> np.ndarray:
     if len(t) and np.all(np.isfinite(t)) and np.all(np.diff(t) > 0):
         return t - t[0]
     return np.arange(len(frames)) / fps
-
-
-def fused_mesh_only(fusion: FaceFusion, cfg: Config) -> tuple[FusedMesh, FusedMesh]:
-    """(extracted, cleaned) meshes of a volume (the benchmark's path to the same meshes)."""
-    raw = fusion.extract()
-    return raw, clean_mesh(raw, dataclasses.replace(cfg.mesh))

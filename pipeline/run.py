@@ -176,21 +176,34 @@ def _read_partial(path: Path, fingerprint: str) -> list[dict]:
     return out
 
 
-def _observe(observer, fr, r: dict, res, rig: SubjectRig) -> None:
-    """Feed the observer a frame: its inputs, then the tracking result (with the fitted mesh,
-    the cloud and the ICP pairs when the result is at hand, not when re-logged from a record)."""
+def _observe(observer, fr, r: dict, res, B: fm.Blendshapes, fit: fm.Blendshapes | None) -> None:
+    """Feed the observer a frame: its inputs, then the tracking result (with the fitted mesh
+    from the subject's blendshapes ``B``, and the cloud and ICP pairs when the result is at
+    hand, not when re-logged from a record)."""
     observer.frame_inputs(r["index"], r["time_s"], fr.color, fr.depth_m)
     verts = cloud = icp = None
     if r["status"] == TRACKED:
         e = np.asarray(r["e"], np.float32)
-        verts = rig.model.blendshapes(rig.w_id).blend(e)
+        verts = B.blend(e)
         if res is not None and res.cloud is not None and not res.cloud.empty:
             cloud = (res.cloud.points, res.cloud.normals)
-            if res.pairs is not None and len(res.pairs.rows):
+            if fit is not None and res.pairs is not None and len(res.pairs.rows):
                 R, T = np.asarray(r["R"]), np.asarray(r["T"])
-                model_pts = rig.fit.blend_rows(e, res.pairs.rows) @ R.T + T
+                model_pts = fit.blend_rows(e, res.pairs.rows) @ R.T + T
                 icp = (model_pts, res.pairs.d)
     observer.tracked(r["index"], r["time_s"], r, verts, cloud, icp)
+
+
+def _relog(observer, rec, model: fm.FaceModel, records: list[dict], identity=None) -> None:
+    """Feed the observer frames finished by an earlier run, from their records (the identity
+    of each record's state, or ``identity`` for a finished track's records)."""
+    observer.static(rec[0].camera, model.expression_names, model.render_triangles)
+    key, B = None, None
+    for r in records:
+        w = identity if identity is not None else r["state"]["identity"]
+        if w != key:  # the identity changes only while it adapts
+            key, B = w, model.blendshapes(np.asarray(w, np.float32))
+        _observe(observer, rec[r["index"]], r, None, B, None)
 
 
 def run_recording(
@@ -236,10 +249,7 @@ def run_recording(
             if done.get("run", {}).get("fingerprint") == fp:
                 log.info("%s is already complete for these settings", final)
                 if observer is not None:
-                    observer.static(rec[0].camera, model.expression_names, model.render_triangles)
-                    rig = SubjectRig(model, np.asarray(done["identity"], np.float32))
-                    for r in done["frames"]:
-                        _observe(observer, rec[r["index"]], r, None, rig)
+                    _relog(observer, rec, model, done["frames"], done["identity"])
                 r = done["run"]
                 return RunSummary(out, n, r["tracked"], r["lost"], r["no_face"], 0, 0.0)
         except json.JSONDecodeError:
@@ -251,15 +261,7 @@ def run_recording(
     if recs:
         log.info("resuming %s after frame %d of %d", out, len(recs) - 1, n)
     if observer is not None:
-        observer.static(rec[0].camera, model.expression_names, model.render_triangles)
-        for r in recs:
-            _observe(
-                observer,
-                rec[r["index"]],
-                r,
-                None,
-                SubjectRig(model, np.asarray(r["state"]["identity"], np.float32)),
-            )
+        _relog(observer, rec, model, recs)
     tmp = partial.with_name(f".track.{os.getpid()}.tmp")
     tmp.write_text(
         "".join(
@@ -294,7 +296,8 @@ def run_recording(
             f.flush()
             processed += 1
             if observer is not None:
-                _observe(observer, fr, {**r, "tracked_2d": _tracked_2d(res)}, res, state.rig)
+                r_obs = {**r, "tracked_2d": _tracked_2d(res)}
+                _observe(observer, fr, r_obs, res, state.rig.B, state.rig.fit)
     seconds = time.perf_counter() - t0
 
     counts = {s: sum(1 for r in recs if r["status"] == s) for s in (TRACKED, "lost", NO_FACE)}

@@ -208,40 +208,16 @@ class RerunObserver:
                 rr.TextLog(f"frame {i}: {status}: {rec.get('message', '')}", level="WARN"),
             )
             if rec.get("landmarks_2d") is not None:
-                r.log(
-                    "world/camera/image/landmarks/tracked",
-                    rr.Points2D(
-                        np.asarray(rec["landmarks_2d"]),
-                        class_ids=0,
-                        keypoint_ids=np.arange(68),
-                        colors=[255, 80, 80],
-                        radii=1.0,
-                    ),
-                )
+                self._landmarks("tracked", rec["landmarks_2d"], [255, 80, 80])
             self.seconds += time.perf_counter() - t0
             return
         R, T = np.asarray(rec["R"]), np.asarray(rec["T"])
         r.log("world/head", rr.Transform3D(translation=T, mat3x3=R), rr.TransformAxes3D(0.08))
         if vertices_model is not None:
             r.log("world/head/mesh", rr.Mesh3D.from_fields(vertex_positions=vertices_model))
-        lm = np.asarray(rec["landmarks_2d"])
-        r.log(
-            "world/camera/image/landmarks/model",
-            rr.Points2D(
-                lm, class_ids=0, keypoint_ids=np.arange(68), colors=[80, 220, 80], radii=1.0
-            ),
-        )
+        self._landmarks("model", rec["landmarks_2d"], [80, 220, 80])
         if rec.get("tracked_2d") is not None:
-            r.log(
-                "world/camera/image/landmarks/tracked",
-                rr.Points2D(
-                    np.asarray(rec["tracked_2d"]),
-                    class_ids=0,
-                    keypoint_ids=np.arange(68),
-                    colors=[255, 200, 0],
-                    radii=1.0,
-                ),
-            )
+            self._landmarks("tracked", rec["tracked_2d"], [255, 200, 0])
         en = rec.get("energies") or {}
         for when in ("before", "after"):
             for k, v in (en.get(when) or {}).items():
@@ -263,6 +239,15 @@ class RerunObserver:
             strips = np.stack([icp[0], icp[1]], axis=1)
             r.log("world/icp", rr.LineStrips3D(strips, colors=[255, 120, 0], radii=0.0004))
         self.seconds += time.perf_counter() - t0
+
+    def _landmarks(self, name: str, pts, color) -> None:
+        """68 points as keypoints of the static annotation context (drawn with its outline)."""
+        self.rec.log(
+            f"world/camera/image/landmarks/{name}",
+            rr.Points2D(
+                np.asarray(pts), class_ids=0, keypoint_ids=np.arange(68), colors=color, radii=1.0
+            ),
+        )
 
     # -- depth and fusion ----------------------------------------------------------------------
 

@@ -182,7 +182,8 @@ class RefineConfig:
     ``normal_max_nn`` nearest neighbours only (Open3D's radius search is ~3x slower: 30 vs
     15 ms on a 5k-point cloud here, and measured no more accurate)."""
     normal_max_nn: int = 24
-    """Neighbours for Open3D normal estimation (24 measured better than 16 and 40 at 2.5 m)."""
+    """Neighbours for Open3D normal estimation (k-NN 24 measured 0.81 px at 2.5 m on two subjects,
+    k-NN 16 0.86, the radius search with 40 at most 1.38)."""
     normal_max_points: int = 2500
     """Clouds larger than this get their normals estimated on every k-th point (about this
     many), each point taking its nearest such point's normal (0: on every point)."""
@@ -201,11 +202,12 @@ class IdentityConfig:
     prior: float = 1.0
     """Ridge on w_id towards 0 (the identity modes are N(0, 1)), added once to the energy
     summed over frames; the paper is silent. Measured on 2 benchmark subjects, median
-    translation error at 1.5 / 2.0 m: 3.3 / 4.9 mm with 1, 3.6 / 5.0 with 2."""
+    translation error at 1.5 / 2.0 m: 3.4 / 4.9 mm with 1, 3.6 / 5.0 with 2 (5 sweeps)."""
     max_frames: int = 30
     """Identity updates stop after this many frames..."""
     min_frames: int = 10
-    """... but not before this many (3 stopped too early: 3.8 against 3.4 mm at 1.5 m),"""
+    """... but not before this many (10 / 30 were tuned together with the energy summed over
+    frames and the prior; not measured apart),"""
     tol: float = 0.02
     """... or once a frame changes w_id by less than this (L2)."""
     n_points: int = 600

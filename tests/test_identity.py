@@ -9,16 +9,21 @@ from recon.identity import update_identity
 from recon.refine import prepare_cloud
 
 
-def test_identity_sweeps_move_towards_the_subject(proc_model):
+def _noiseless_frame(model, identity_sigma: float):
+    """One noiseless synthetic frame at 1 m of a subject drawn with ``identity_sigma``."""
     cfg = SynthConfig(
         frames=1,
         distance_m=1.0,
         seed=8,
-        identity_sigma=1.5,
+        identity_sigma=identity_sigma,
         noise=dataclasses.replace(SynthConfig().noise, enabled=False),
     )
-    scene, _, it = synth.synthesize(proc_model, cfg)
-    f = next(it)
+    scene, _, it = synth.synthesize(model, cfg)
+    return scene, next(it)
+
+
+def test_identity_sweeps_move_towards_the_subject(proc_model):
+    scene, f = _noiseless_frame(proc_model, identity_sigma=1.5)
     w_true = scene.subject.w_id
     rig = SubjectRig(proc_model)
     p = FaceParams(f.R, f.T, f.e)
@@ -45,15 +50,7 @@ def test_marginalising_the_pose_keeps_a_pose_error_out_of_the_identity(proc_mode
     stays exactly at the mean)."""
     from recon.geometry import head_rotation
 
-    cfg = SynthConfig(
-        frames=1,
-        distance_m=1.0,
-        seed=8,
-        identity_sigma=0.0,
-        noise=dataclasses.replace(SynthConfig().noise, enabled=False),
-    )
-    scene, _, it = synth.synthesize(proc_model, cfg)
-    f = next(it)
+    scene, f = _noiseless_frame(proc_model, identity_sigma=0.0)
     assert np.allclose(scene.subject.w_id, 0)
     R_off = f.R @ head_rotation(0.03, 0.0, 0.0)
     p_off = FaceParams(R_off, f.T + np.array([0.004, 0.0, 0.004]), f.e)

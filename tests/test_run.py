@@ -177,6 +177,14 @@ def test_cli_run(recording, tmp_path, tiny_regressor_file):
     assert {"/world/camera", "/world/camera/image/landmarks", "/reconstruction/mesh"} <= set(
         frames_of["static"]
     )
+    # Run again: the finished track is not redone, but the new recording still holds every
+    # frame (re-logged from the track's records).
+    args = ["run", str(recording), "--out", str(out), "--regressor", str(tiny_regressor_file)]
+    assert main([*args, "--set", "model.n_identity=5", "-q"]) == 0
+    again = _rrd_frames(out / "run.rrd")
+    assert again["/world/camera/image/rgb"] == all_frames
+    assert again["/world/head"] >= set(tracked)
+    assert again["/world/camera/image/filtered"] == set(tracked)
     page = (out / "report.html").read_text()
     assert page.count("<svg") == 5 and "data:image/png;base64," in page
     T_mm = 1000 * track["frames"][tracked[0]]["T"][2]
