@@ -136,6 +136,11 @@ def _restore_state(model: fm.FaceModel, recs: list[dict]) -> TrackState:
         last_p = FaceParams(
             np.asarray(last["R"]), np.asarray(last["T"]), np.asarray(last["e"], np.float32), D
         )
+    run_length = 0
+    for r in reversed(recs):
+        if r["status"] != TRACKED:
+            break
+        run_length += 1
     en = last["state"].get("identity_energy")
     energy = (
         IdentityEnergy(np.asarray(en["H"]), np.asarray(en["b"]), int(en["frames"])) if en else None
@@ -147,6 +152,7 @@ def _restore_state(model: fm.FaceModel, recs: list[dict]) -> TrackState:
         last["state"]["identity_frames"],
         last["state"]["identity_done"],
         energy,
+        run_length,
     )
 
 

@@ -198,11 +198,10 @@ class IdentityConfig:
     enabled: bool = True
     """False: keep the mean identity."""
     w3d: float = 0.5
-    """omega_3D of the point-to-point term."""
+    """omega_3D of the depth term (the paper's 0.5), at ``noise_ref_m``."""
     prior: float = 1.0
     """Ridge on w_id towards 0 (the identity modes are N(0, 1)), added once to the energy
-    summed over frames; the paper is silent. Measured on 2 benchmark subjects, median
-    translation error at 1.5 / 2.0 m: 3.4 / 4.9 mm with 1, 3.6 / 5.0 with 2 (5 sweeps)."""
+    summed over frames; the paper is silent."""
     max_frames: int = 30
     """Identity updates stop after this many frames..."""
     min_frames: int = 10
@@ -210,13 +209,34 @@ class IdentityConfig:
     frames and the prior; not measured apart),"""
     tol: float = 0.02
     """... or once a frame changes w_id by less than this (L2)."""
+    settle_frames: int = 0
+    """Identity updates wait until the track has run this many frames since its (re)start.
+    Measured on the benchmark (25 recordings): 5 helped one subject whose first pose at 2.5 m
+    is 33 degrees off and cost the others 0.1 degree; left at 0."""
     n_points: int = 600
-    """Model vertices sampled for the point-to-point pairs."""
-    sweeps: int = 5
-    """Coordinate-descent sweeps per frame on the accumulated energy (the paper: one sweep on
-    the frame's own energy; five cost ~1 ms more)."""
+    """Model vertices sampled for the depth pairs."""
+    sweeps: int = 0
+    """Gauss-Seidel sweeps per frame on the accumulated energy (the paper: one sweep of
+    coordinate descent on the frame's own energy); 0 solves the accumulated N_id x N_id system
+    exactly (0.1 ms)."""
     marginalise_pose: bool = True
     """Project each frame's rigid-pose directions out of its identity terms."""
+    plane: bool = True
+    """Point-to-plane depth term (False: the paper's point-to-point). Depth says little about
+    where along the surface a point is, and the point-to-point residual's tangential part is
+    mostly pairing noise."""
+    pairs: str = "projective"
+    """Depth pairs: "projective" (each sampled vertex with the mean depth of a pixel window
+    on its camera ray) or "nearest" (nearest cloud neighbours, as the refinement). A nearest
+    neighbour in a noisy cloud is chosen for being close to the model, so it under-reads how
+    far the model is off and the identity summed over frames stays near its start."""
+    window_radius_px: int = 2
+    """Half size of the projective pairs' depth window, pixels."""
+    noise_ref_m: float = 2.5
+    """The depth term's weight is ``w3d (noise_ref_m / z)^4`` at head distance z, 1 / sigma^2
+    for depth noise growing as z^2 (0: constant). The benchmark's median rotation error at
+    1.5 / 2.0 / 2.5 m: 1.00 / 1.32 / 2.31 deg with 2.5, 1.12 / 1.42 / 2.42 with 2.0, 1.29 /
+    1.43 / 2.62 with constant weight (per-recording medians, before the restart search)."""
 
 
 @dataclass(frozen=True)
@@ -232,6 +252,11 @@ class TrackerConfig:
     """E2D targets l = Pi_p(S(P*)) + D, as the paper; False drops the regressor's D."""
     restart_passes: int = 2
     """Cascade passes from a detection when (re)starting a track."""
+    restart_search_deg: float = 20.0
+    """A (re)start also tries heads turned this much (yaw, pitch, each way) from frontal and
+    keeps the best-explained (0: frontal only)."""
+    restart_refine_rounds: int = 1
+    """On a (re)start, regress again from the refined pose and refine, this many more rounds."""
     lost_rmse_px: float = 6.0
     """A frame is lost when the refined model's landmarks sit farther than this (RMSE) from
     the tracked landmarks, in pixels at 2 m (scaled by 2 m / T_z)."""

@@ -17,7 +17,9 @@ residuals as stated.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -47,7 +49,12 @@ class FaceParams:
 
 
 class SubjectRig:
-    """A subject's blendshapes on the vertices the fits use; rebuilt when w_id changes."""
+    """A subject's blendshapes on the vertices the fits use; rebuilt when w_id changes.
+
+    ``B`` (every vertex) is made on first use: the fits only touch ``lm`` and ``fit``, and
+    :meth:`with_identity` rebuilds only those (for a linear model only their neutral rows; the
+    expression deltas do not depend on the identity).
+    """
 
     def __init__(self, model: fm.FaceModel, w_id: np.ndarray | None = None):
         self.model = model
@@ -56,29 +63,65 @@ class SubjectRig:
             if w_id is None
             else np.asarray(w_id, np.float32).copy()
         )
-        self.B = model.blendshapes(self.w_id)
         pool = np.unique(np.concatenate([model.landmark_idx, *model.contour_candidates]))
         self.pool_idx = pool
         self.rows = np.full(model.n_vertices, -1, np.int64)
         self.rows[pool] = np.arange(len(pool))
-        self.lm = self.B.subset(pool)
         self.fit_idx = model.sets.fit
-        self.fit = self.B.subset(self.fit_idx)
         self._lm_rows = self.rows[model.landmark_idx]
         cc = model.contour_candidates
         width = max(len(c) for c in cc)
         self._jaw_cand = np.stack(
             [np.pad(self.rows[c], (0, width - len(c)), mode="edge") for c in cc]
         )  # (17, C), padded with the last candidate
-        self._jaw_side = np.where(self.B.B0[model.landmark_idx[:17], 0] >= 0, 1.0, -1.0)
+        # The triangles around the fitting vertices (their normals need no others), with
+        # their vertices renumbered.
+        tri = model.triangles[np.isin(model.triangles, self.fit_idx).any(axis=1)]
+        self._nrm_verts, inv = np.unique(tri, return_inverse=True)
+        self._nrm_tri = inv.reshape(-1, 3)
+        self._nrm_rows = np.searchsorted(self._nrm_verts, self.fit_idx)
+        B = model.blendshapes(self.w_id)
+        self.__dict__["B"] = B
+        self._set_shapes(B.subset(pool), B.subset(self.fit_idx), B.B0[self._nrm_verts])
+
+    def _set_shapes(self, lm: fm.Blendshapes, fit: fm.Blendshapes, nrm_B0: np.ndarray) -> None:
+        self.lm, self.fit = lm, fit
+        lm_jaw = self.rows[self.model.landmark_idx[:17]]
+        self._jaw_side = np.where(lm.B0[lm_jaw, 0] >= 0, 1.0, -1.0)
         # Neutral normals at the fitting vertices (model frame): used for visibility and the
         # ICP normal test; expressions tilt them little.
-        self.fit_normals = vertex_normals(self.B.B0, model.triangles)[self.fit_idx].astype(
-            np.float32
-        )
+        self.fit_normals = vertex_normals(nrm_B0, self._nrm_tri)[self._nrm_rows].astype(np.float32)
+
+    @cached_property
+    def B(self) -> fm.Blendshapes:
+        """The subject's blendshapes on every vertex."""
+        return self.model.blendshapes(self.w_id)
 
     def with_identity(self, w_id: np.ndarray) -> SubjectRig:
-        return SubjectRig(self.model, w_id)
+        """The same subject with identity weights ``w_id``."""
+        basis = self.model.basis
+        if not isinstance(basis, fm.LinearBasis):
+            return SubjectRig(self.model, w_id)
+        if "_id_basis" not in self.__dict__:  # once per subject, shared by its copies
+            idx = np.concatenate([self.pool_idx, self._nrm_verts])
+            self._id_basis = (
+                basis.neutral[idx].reshape(-1),
+                np.ascontiguousarray(basis.id_deltas[:, idx].reshape(basis.n_id, -1)),
+            )
+        new = copy.copy(self)
+        new.__dict__.pop("B", None)
+        new.w_id = np.asarray(w_id, np.float32).copy()
+        mean, deltas = self._id_basis
+        V = (mean + new.w_id @ deltas).reshape(-1, 3)
+        n_pool = len(self.pool_idx)
+        V_nrm = V[n_pool:]
+        lm = fm.Blendshapes(V[:n_pool], self.lm.dB, self.lm.idx)
+        fit = fm.Blendshapes(V_nrm[self._nrm_rows], self.fit.dB, self.fit.idx)
+        for b, old in ((lm, self.lm), (fit, self.fit)):
+            if "dB_rows" in old.__dict__:  # share the per-vertex layout too
+                b.__dict__["dB_rows"] = old.__dict__["dB_rows"]
+        new._set_shapes(lm, fit, V_nrm)
+        return new
 
     def landmark_rows(
         self, e: np.ndarray, R: np.ndarray, T: np.ndarray, cam: PinholeCamera

@@ -12,19 +12,28 @@ not depend on gamma.
 
 Choices where the paper is silent:
 - the energy is accumulated over the frames seen so far (the sum of eq. 12 over frames, each
-  linearised at the w_id of its frame, kept as normal equations ``H w = b``), and each frame runs
-  ``sweeps`` Gauss-Seidel sweeps on it (each coordinate's 1D problem is a quadratic with a
-  closed-form minimum). Minimising one frame's energy alone, against the prior, left the
-  identity shrunk towards the mean face every frame: with it the tracker's median translation
-  error at 2 m was 7.3 mm, with the true identity 3.6 mm;
+  linearised at the w_id of its frame, kept as normal equations ``H w = b``). Minimising one
+  frame's energy alone, against the prior, left the identity shrunk towards the mean face
+  every frame: with it the tracker's median translation error at 2 m was 7.3 mm, with the true
+  identity 3.6 mm;
 - with ``marginalise_pose`` the frame's pose is left free: the directions a rigid motion of
   the head explains are projected out of the frame's identity Jacobian and residual (the Schur
   complement of the pose in the joint identity + pose problem), so the identity does not absorb
   the frame's pose error (nor the mean face's bias in the pose);
 - a ridge ``prior ||w_id||^2`` (once, not per frame) keeps w_id near the model's N(0, 1) prior,
-  since 2D landmarks and a noisy cloud do not pin every mode;
-- point-to-point pairs are nearest neighbours of sampled, camera-facing fitting vertices,
-  rejected beyond the refinement's pair distance.
+  since 2D landmarks and a noisy cloud do not pin every mode; the accumulated system is small
+  (N_id x N_id) and is solved exactly each frame (``sweeps`` > 0: Gauss-Seidel sweeps instead);
+- the depth term is point-to-plane along the model's normal (``plane``), with *projective*
+  pairs (``pairs``): each sampled, clearly camera-facing fitting vertex is paired with the
+  point on its camera ray at the mean depth of the pixel window around its projection. The
+  paper's nearest neighbours in a noisy cloud are chosen for being close to the model, so they
+  under-read how far it is off, and an energy summed over frames then stays near the mean face.
+  With the true pose and expression given, over 30 frames, the identity's shape error on the
+  face (RMS after removing the mean offset) went from 4.1-7.3 mm (mean face) to 4.1-4.8 mm
+  with nearest-neighbour point-to-point pairs and to 2.2-2.4 mm with projective point-to-plane
+  pairs (prior 0.1; the default 1.0 is 0.1-0.6 mm worse there but tracked better);
+- the depth term's weight follows the depth noise, ``w3d (noise_ref_m / z)^4`` (sigma ~ z^2):
+  near heads are trusted more, far ones less.
 """
 
 from __future__ import annotations
@@ -36,9 +45,9 @@ import numpy as np
 from recon import face_model as fm
 from recon.camera import PinholeCamera
 from recon.config import IdentityConfig, RefineConfig
-from recon.fitting import MM, FaceParams, SubjectRig, landmark_terms, point_terms
+from recon.fitting import MM, FaceParams, SubjectRig, landmark_terms, plane_terms, point_terms
 from recon.geometry import skew
-from recon.refine import DepthCloud, icp_pairs
+from recon.refine import DepthCloud, icp_pairs, projective_pairs
 
 
 @dataclass(frozen=True)
@@ -116,25 +125,39 @@ def update_identity(
     n2 = len(t2.r)
 
     if cloud is not None and not cloud.empty and cfg.w3d > 0:
-        pairs = icp_pairs(rig, p, cloud, refine_cfg, rng, n_samples=cfg.n_points)
+        if cfg.pairs == "projective":
+            pairs = projective_pairs(
+                rig, p, cloud, cam, refine_cfg, rng, cfg.n_points, cfg.window_radius_px
+            )
+        else:
+            pairs = icp_pairs(rig, p, cloud, refine_cfg, rng, n_samples=cfg.n_points)
         if len(pairs.rows):
             Vf = rig.fit.blend_rows(p.e, pairs.rows).astype(np.float64)
-            r3 = point_terms(Vf, p, pairs.d, cfg.w3d)
             D_f = model.basis.identity_jacobian(gamma, rig.fit_idx[pairs.rows])  # (N_id, K, 3)
-            s = np.sqrt(cfg.w3d / len(pairs.rows)) * MM
-            J3 = np.einsum("ij,nkj->kin", np.asarray(p.R, np.float64), D_f).reshape(-1, len(w))
-            blocks_J.append(J3 * s)
-            blocks_r.append(r3)
-            # d r / d(delta, T) for the right perturbation R exp([delta]x): -R [V]x and I.
-            R = np.asarray(p.R, np.float64)
-            Jp = np.concatenate(
-                [
-                    -np.einsum("ij,kjl->kil", R, skew(Vf)),
-                    np.broadcast_to(np.eye(3), (len(Vf), 3, 3)),
-                ],
-                axis=2,
-            ).reshape(-1, 6)
-            blocks_P.append(Jp * s)
+            w3d = cfg.w3d
+            if cfg.noise_ref_m > 0:  # depth noise grows as z^2: weight 1 / sigma^2
+                w3d *= (cfg.noise_ref_m / float(np.median(pairs.d[:, 2]))) ** 4
+            if cfg.plane:
+                t3 = plane_terms(Vf, D_f, p, pairs.d, pairs.n, w3d)
+                blocks_J.append(t3.J_e)
+                blocks_r.append(t3.r)
+                blocks_P.append(t3.J_pose)
+            else:
+                r3 = point_terms(Vf, p, pairs.d, w3d)
+                s = np.sqrt(w3d / len(pairs.rows)) * MM
+                R = np.asarray(p.R, np.float64)
+                J3 = np.einsum("ij,nkj->kin", R, D_f).reshape(-1, len(w))
+                blocks_J.append(J3 * s)
+                blocks_r.append(r3)
+                # d r / d(delta, T) for the right perturbation R exp([delta]x): -R [V]x and I.
+                Jp = np.concatenate(
+                    [
+                        -np.einsum("ij,kjl->kil", R, skew(Vf)),
+                        np.broadcast_to(np.eye(3), (len(Vf), 3, 3)),
+                    ],
+                    axis=2,
+                ).reshape(-1, 6)
+                blocks_P.append(Jp * s)
     J = np.concatenate(blocks_J)
     r = np.concatenate(blocks_r)
     if cfg.marginalise_pose:
@@ -154,6 +177,8 @@ def update_identity(
     w0 = w.copy()
     g = A @ w - acc.b  # gradient / 2, kept current through the sweeps
     diag = np.diag(A)
+    if cfg.sweeps == 0:
+        w = np.linalg.solve(A, acc.b)
     for _ in range(cfg.sweeps):
         for i in range(len(w)):
             step = -g[i] / diag[i]

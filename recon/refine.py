@@ -50,12 +50,15 @@ class DepthCloud:
         normals: (M, 3) float32 unit normals, oriented towards the camera.
         nns: Open3D ``NearestNeighborSearch`` over ``points`` (KNN index built), or None if empty.
         box: (r0, r1, c0, c1) image box the cloud was cut from.
+        depth: (r1 - r0, c1 - c0) float32 depth of the box, metres, 0 where missing or outside
+            the head's depth range (every pixel, not only the cloud's grid).
     """
 
     points: np.ndarray
     normals: np.ndarray
     nns: object | None
     box: tuple[int, int, int, int]
+    depth: np.ndarray | None = None
 
     @property
     def empty(self) -> bool:
@@ -89,20 +92,22 @@ def prepare_cloud(
     sub = depth_m[r0:r1, c0:c1]
     keep = (sub > z0 - cfg.crop_depth_margin_m) & (sub < z1 + cfg.crop_depth_margin_m)
     stride = int(np.ceil(np.sqrt(max(int(keep.sum()), 1) / max(cfg.max_cloud_points, 1))))
+    crop = np.where(keep, sub, 0).astype(np.float32)
     if stride > 1:  # near faces: a regular pixel grid keeps the cloud (and normals) cheap
         grid = np.zeros_like(keep)
         grid[::stride, ::stride] = True
         keep &= grid
     rows, cols = np.nonzero(keep)
     if len(rows) < 10:
-        return DepthCloud(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32), None, box)
+        empty = np.zeros((0, 3), np.float32)
+        return DepthCloud(empty, empty, None, box, crop)
     z = sub[rows, cols].astype(np.float64)
     u, v = cols + c0, rows + r0
     pts = np.stack([(u - cam.cx) / cam.fx * z, (v - cam.cy) / cam.fy * z, z], 1).astype(np.float32)
     n = _cloud_normals(pts, cfg)
     nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(pts))
     nns.knn_index()
-    return DepthCloud(pts, n, nns, box)
+    return DepthCloud(pts, n, nns, box, crop)
 
 
 def _cloud_normals(pts: np.ndarray, cfg: RefineConfig) -> np.ndarray:
@@ -172,6 +177,58 @@ def icp_pairs(
     return IcpPairs(
         rows[ok], cloud.points[j[ok]].astype(np.float64), cloud.normals[j[ok]].astype(np.float64)
     )
+
+
+def projective_pairs(
+    rig: SubjectRig,
+    p: FaceParams,
+    cloud: DepthCloud,
+    cam: PinholeCamera,
+    cfg: RefineConfig,
+    rng: np.random.Generator,
+    n_samples: int,
+    radius_px: int = 2,
+) -> IcpPairs:
+    """Pairs by projection: each sampled camera-facing fitting vertex with the point on its
+    camera ray at the mean depth of the (2 r + 1)^2 pixels around its projection, and the
+    model's normal.
+
+    Unlike a nearest neighbour in a noisy cloud, which is picked for being close to the model
+    and so pulls the residual towards zero, the window mean does not depend on the model: a fit
+    summed over many frames converges to the surface, not to its starting guess.
+    """
+    empty = IcpPairs(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)))
+    if cloud.depth is None or cloud.depth.size == 0:
+        return empty
+    import cv2
+
+    z = cloud.depth
+    k = 2 * radius_px + 1
+    valid = (z > 0).astype(np.float32)
+    zsum = cv2.boxFilter(z, -1, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
+    cnt = cv2.boxFilter(valid, -1, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
+    n_fit = len(rig.fit_idx)
+    cand = rng.choice(n_fit, size=min(3 * n_samples, n_fit), replace=False)
+    R = np.asarray(p.R, np.float64)
+    S = rig.fit.blend_rows(p.e, cand).astype(np.float64) @ R.T + np.asarray(p.T, np.float64)
+    n_model = rig.fit_normals[cand].astype(np.float64) @ R.T
+    # Clearly camera-facing only: near the silhouette the window mixes surfaces.
+    cos_view = np.einsum("ij,ij->i", n_model, S) / np.linalg.norm(S, axis=1)
+    facing = np.flatnonzero(cos_view < -0.3)[:n_samples]
+    rows, S, n_model = cand[facing], S[facing], n_model[facing]
+    r0, r1, c0, c1 = cloud.box
+    u = np.rint(cam.fx * S[:, 0] / S[:, 2] + cam.cx).astype(np.int64) - c0
+    v = np.rint(cam.fy * S[:, 1] / S[:, 2] + cam.cy).astype(np.int64) - r0
+    ok = (u >= 0) & (u < c1 - c0) & (v >= 0) & (v < r1 - r0)
+    zm = np.zeros(len(S))
+    c = np.zeros(len(S))
+    zm[ok] = zsum[v[ok], u[ok]]
+    c[ok] = cnt[v[ok], u[ok]]
+    ok &= c >= 0.6 * k * k
+    zm = zm / np.maximum(c, 1)
+    ok &= np.abs(zm - S[:, 2]) < cfg.max_pair_dist_m
+    d = S[ok] * (zm[ok] / S[ok, 2])[:, None]
+    return IcpPairs(rows[ok], d, n_model[ok])
 
 
 @dataclass(frozen=True)

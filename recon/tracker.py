@@ -3,13 +3,14 @@
 For each frame:
 
 1. the landmark source gives P* = (R, T, e, D): the shape regressor run from the previous
-   frame's P (or, when there is no track, from a face detection, with ``restart_passes``
-   passes of the cascade); the tracked landmarks are ``l = Pi_p(S(P*)) + D``;
+   frame's P (or, when there is no track, from a face detection: ``restart_passes`` passes of
+   the cascade from a frontal and eight turned starts, the best-explained kept, see
+   :func:`_restart`); the tracked landmarks are ``l = Pi_p(S(P*)) + D``;
 2. the depth map is cut around the predicted head into a point cloud with Open3D normals, and
    (R, T, e) are refined against l and the cloud (eq. 8-11), with theta* = P* and the two
    previous frames for the smoothness term;
-3. during the first frames the identity is updated by one coordinate-descent sweep (eq. 12-13)
-   until it converges or ``identity.max_frames`` have passed;
+3. during the first frames the identity is updated (eq. 12-13, recon.identity) until it
+   converges or ``identity.max_frames`` have passed;
 4. the frame is declared lost when the refined model and the tracked landmarks disagree
    (landmark RMSE, scaled to 2 m), when too few ICP pairs are found, or when the point-to-plane
    residual is too large; the next frame then restarts from the detector.
@@ -31,8 +32,9 @@ from recon.camera import PinholeCamera
 from recon.config import Config
 from recon.detect import detect_face, params_from_box
 from recon.fitting import FaceParams, SubjectRig
+from recon.geometry import head_rotation
 from recon.identity import IdentityEnergy, update_identity
-from recon.refine import DepthCloud, Energies, IcpPairs, prepare_cloud, refine
+from recon.refine import DepthCloud, Energies, IcpPairs, RefineResult, prepare_cloud, refine
 from recon.regressor import ShapeRegressor
 
 TRACKED, LOST, NO_FACE = "tracked", "lost", "no_face"
@@ -53,6 +55,7 @@ class TrackState:
         identity_frames: identity updates done so far.
         identity_done: identity fixed (converged or the frame budget spent).
         identity_energy: eq. 12 summed over the updates so far (None before the first).
+        run_length: frames tracked since the track last (re)started, this one included.
     """
 
     rig: SubjectRig
@@ -61,6 +64,7 @@ class TrackState:
     identity_frames: int = 0
     identity_done: bool = False
     identity_energy: IdentityEnergy | None = None
+    run_length: int = 0
 
 
 @dataclass(frozen=True)
@@ -131,6 +135,108 @@ def regress(
     return p
 
 
+Found = tuple[FaceParams, np.ndarray, DepthCloud | None, RefineResult]
+"""P*, the landmarks l it gives, the cropped cloud and the refinement from it."""
+
+
+def _refine_from(p_star, rig, depth_m, cam, cfg, prev, use_3d, rng, timing) -> Found:
+    t0 = time.perf_counter()
+    l_px = rig.landmarks_2d(p_star, cam, with_d=cfg.tracker.landmarks_with_d)
+    cloud = prepare_cloud(depth_m, cam, rig, p_star, cfg.refine) if use_3d else None
+    res = refine(
+        rig, cam, cloud, p_star, l_px, cfg.refine, star=p_star, prev=prev, use_3d=use_3d, rng=rng
+    )
+    timing["refine"] += (time.perf_counter() - t0) * 1000
+    return p_star, l_px, cloud, res
+
+
+def _regress_refine(
+    start, passes, rig, gray, depth_m, cam, regressor, cfg, prev, use_3d, rng, timing
+) -> Found:
+    t0 = time.perf_counter()
+    p_star = start
+    for _ in range(passes):
+        p_star = regressor.predict(rig, gray, cam, p_star)
+    timing["regress"] += (time.perf_counter() - t0) * 1000
+    return _refine_from(p_star, rig, depth_m, cam, cfg, prev, use_3d, rng, timing)
+
+
+def _score(res: RefineResult, cfg: Config, use_3d: bool) -> float:
+    """How well a refined start explains the frame: its E2D + w3D E3D, where E3D counts each
+    of the N_d sampled vertices that found no pair as ``lost_e3d_mm2`` (else a pose that sees
+    little of the cloud would look best)."""
+    if not use_3d:
+        return res.after.e2d
+    n_d = cfg.refine.n_icp
+    k = min(res.n_pairs_mean, n_d)
+    e3d = (res.after.e3d * k + cfg.tracker.lost_e3d_mm2 * (n_d - k)) / n_d
+    return res.after.e2d + cfg.refine.w3d_pose * e3d
+
+
+def _restart(rig, gray, depth_m, cam, regressor, cfg, use_3d, rng, timing) -> Found | None:
+    """Start a track from a face detection.
+
+    The detection gives a frontal pose, and from a head turned 20 degrees away the cascade and
+    the refinement can settle on a wrong pose that fits the landmarks about as well. So the
+    search also starts from heads turned by ``restart_search_deg`` each way (yaw, pitch and
+    both: 9 starts), keeps the start whose refinement explains the frame best
+    (:func:`_score`), then regresses again from the refined pose and refines,
+    ``restart_refine_rounds`` times. On the benchmark's first frames this took the rotation
+    error of, e.g., one subject at 2.0 m from 6.1 to 3.8 degrees and another at 2.5 m from 10.8
+    to 4.6; one first frame at 2.5 m stays ~30 degrees off from every start.
+    """
+    tc = cfg.tracker
+    t0 = time.perf_counter()
+    box = detect_face(gray, depth_m, cam)
+    timing["regress"] += (time.perf_counter() - t0) * 1000
+    if box is None or box.width < tc.min_face_px:
+        return None
+    p0 = params_from_box(rig, box, cam)
+    a = np.radians(tc.restart_search_deg)
+    steps = (0.0, a, -a) if a > 0 else (0.0,)
+    turns = [(yaw, pitch) for yaw in steps for pitch in steps]
+    c_model = rig.lm.B0[rig.rows[rig.model.landmark_idx]].mean(axis=0).astype(np.float64)
+    target = p0.R @ c_model + p0.T  # keep the landmark centroid where the detection put it
+    best, best_score = None, np.inf
+    for yaw, pitch in turns:
+        R = head_rotation(yaw, pitch, 0.0)
+        start = FaceParams(R, target - R @ c_model, p0.e, p0.D)
+        found = _regress_refine(
+            start,
+            tc.restart_passes,
+            rig,
+            gray,
+            depth_m,
+            cam,
+            regressor,
+            cfg,
+            None,
+            use_3d,
+            rng,
+            timing,
+        )
+        score = _score(found[3], cfg, use_3d)
+        if score < best_score:
+            best, best_score = found, score
+    for _ in range(tc.restart_refine_rounds):
+        p = best[3].params
+        best = _regress_refine(
+            FaceParams(p.R, p.T, p.e, best[0].D),
+            1,
+            rig,
+            gray,
+            depth_m,
+            cam,
+            regressor,
+            cfg,
+            None,
+            use_3d,
+            rng,
+            timing,
+        )
+    return best
+
+
 def track_frame(
     state: TrackState,
     color: np.ndarray,
@@ -148,31 +254,30 @@ def track_frame(
     rng = np.random.default_rng([frame_index, 7])
     gray = _gray(color)
 
-    # 1. P* from the landmark source.
-    t0 = time.perf_counter()
+    # 1.-2. P* from the landmark source, and the refinement against the landmarks and the cloud.
     restarted = state.last_p is None
-    p_star = None
+    use_3d = tc.use_3d and depth_m is not None
+    prev = (state.history[0], state.history[1]) if len(state.history) >= 2 else None
+    timing["regress"] = timing["refine"] = 0.0
+    found = None
     if landmark_source is not None:
+        t0 = time.perf_counter()
         p_star = landmark_source(color, depth_m, rig, cam, state.last_p)
+        timing["regress"] = (time.perf_counter() - t0) * 1000
+        if p_star is not None:
+            found = _refine_from(p_star, rig, depth_m, cam, cfg, prev, use_3d, rng, timing)
+    elif regressor is not None and not restarted:
+        found = _regress_refine(
+            state.last_p, 1, rig, gray, depth_m, cam, regressor, cfg, prev, use_3d, rng, timing
+        )
     elif regressor is not None:
-        p_star = regress(rig, gray, depth_m, cam, regressor, state.last_p, tc)
-    timing["regress"] = (time.perf_counter() - t0) * 1000
-    if p_star is None:
+        found = _restart(rig, gray, depth_m, cam, regressor, cfg, use_3d, rng, timing)
+    if found is None:
         return (
-            dataclasses.replace(state, last_p=None, history=()),
+            dataclasses.replace(state, last_p=None, history=(), run_length=0),
             FrameResult(NO_FACE, restarted=restarted, timing_ms=timing, message="no face found"),
         )
-    l_px = rig.landmarks_2d(p_star, cam, with_d=tc.landmarks_with_d)
-
-    # 2. Refinement against the landmarks and the depth cloud.
-    t0 = time.perf_counter()
-    use_3d = tc.use_3d and depth_m is not None
-    cloud = prepare_cloud(depth_m, cam, rig, p_star, cfg.refine) if use_3d else None
-    prev = (state.history[0], state.history[1]) if len(state.history) >= 2 else None
-    res = refine(
-        rig, cam, cloud, p_star, l_px, cfg.refine, star=p_star, prev=prev, use_3d=use_3d, rng=rng
-    )
-    timing["refine"] = (time.perf_counter() - t0) * 1000
+    p_star, l_px, cloud, res = found
     p = res.params
 
     # 4. Loss detection.
@@ -199,7 +304,7 @@ def track_frame(
         reasons.append("pose diverged")
     if reasons:
         return (
-            dataclasses.replace(state, last_p=None, history=()),
+            dataclasses.replace(state, last_p=None, history=(), run_length=0),
             FrameResult(
                 LOST,
                 raw=p_star,
@@ -221,7 +326,8 @@ def track_frame(
     id_frames, id_done = state.identity_frames, state.identity_done
     id_energy = state.identity_energy
     ic = cfg.identity
-    if ic.enabled and not id_done:
+    run_length = state.run_length + 1
+    if ic.enabled and not id_done and run_length > ic.settle_frames:
         upd = update_identity(rig, p, l_px, cloud, cam, ic, cfg.refine, rng, id_energy)
         rig, delta, id_energy = upd.rig, upd.delta, upd.energy
         id_frames += 1
@@ -237,6 +343,7 @@ def track_frame(
         id_frames,
         id_done,
         None if id_done else id_energy,
+        run_length,
     )
     out = fit  # the refined model's landmarks (the paper's Fig. 1a); D only steers the regressor
     return state, FrameResult(

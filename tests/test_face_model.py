@@ -263,3 +263,22 @@ def test_ict_git_clone_folder_loads_like_the_zip(ict_path, ict_model, tmp_path):
     np.testing.assert_array_equal(m.basis.id_deltas, ict_model.basis.id_deltas)
     np.testing.assert_array_equal(m.render_triangles, ict_model.render_triangles)
     assert m.expression_names == ict_model.expression_names
+
+
+def test_with_identity_equals_a_fresh_rig(ict_model):
+    """The fast identity update (neutral rows only, shared expression deltas) builds the same
+    rig as building it from scratch, twice in a row."""
+    from recon.fitting import SubjectRig
+
+    rig = SubjectRig(ict_model)
+    w = np.random.default_rng(5).standard_normal(ict_model.n_id).astype(np.float32)
+    for w_k in (w, -0.5 * w):
+        rig = rig.with_identity(w_k)
+        ref = SubjectRig(ict_model, w_k)
+        for a, b in ((rig.lm, ref.lm), (rig.fit, ref.fit)):
+            np.testing.assert_allclose(a.B0, b.B0, atol=1e-7)
+            np.testing.assert_array_equal(a.dB, b.dB)
+            np.testing.assert_array_equal(a.idx, b.idx)
+        np.testing.assert_allclose(rig.fit_normals, ref.fit_normals, atol=1e-5)
+        np.testing.assert_allclose(rig.B.B0, ref.B.B0, atol=1e-7)
+        np.testing.assert_array_equal(rig.w_id, w_k)

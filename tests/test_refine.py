@@ -9,7 +9,7 @@ from recon.camera import PinholeCamera
 from recon.config import RefineConfig, SynthConfig
 from recon.fitting import FaceParams, SubjectRig, landmark_terms, plane_terms
 from recon.geometry import head_rotation, rotation_angle_deg, so3_exp
-from recon.refine import box_qp, prepare_cloud, refine
+from recon.refine import box_qp, icp_pairs, prepare_cloud, projective_pairs, refine
 
 
 def _fd_check(fun, J, n, h=1e-7):
@@ -112,3 +112,53 @@ def test_expressions_stay_in_bounds(proc_model, clean_frame):
     res = refine(rig, scene.camera, None, init, lm, RefineConfig(outer_iters=4))
     assert np.all((res.params.e >= 0) & (res.params.e <= 1))
     assert res.after.e2d < res.before.e2d
+
+
+def test_projective_pairs_see_the_whole_offset_where_nearest_neighbours_shrink_it(
+    proc_model, clean_frame
+):
+    """The model sits 6 mm behind the true surface and the depth has 4 mm of noise. A nearest
+    neighbour is picked for being close to the model, so it under-reads the offset; the window
+    mean on the vertex's ray does not depend on the model and reads it whole."""
+    scene, f = clean_frame
+    rig = SubjectRig(proc_model, scene.subject.w_id)
+    off = np.array([0.0, 0.0, 0.006])
+    p = FaceParams(f.R, f.T + off, f.e)
+    noisy = f.depth_m + np.random.default_rng(3).normal(0, 0.004, f.depth_m.shape)
+    noisy[~np.isfinite(f.depth_m) | (f.depth_m <= 0)] = 0
+    cfg = RefineConfig(max_cloud_points=100000)
+    cloud = prepare_cloud(noisy.astype(np.float32), scene.camera, rig, p, cfg)
+
+    def along_view(pairs):
+        S = rig.fit.blend_rows(p.e, pairs.rows) @ np.asarray(p.R).T + p.T
+        view = S / np.linalg.norm(S, axis=1, keepdims=True)
+        return float(np.median(np.einsum("kc,kc->k", S - pairs.d, view)))
+
+    rng = np.random.default_rng(0)
+    proj = projective_pairs(rig, p, cloud, scene.camera, cfg, rng, 400, radius_px=2)
+    nn = icp_pairs(rig, p, cloud, cfg, np.random.default_rng(0), n_samples=400)
+    assert len(proj.rows) > 200 and len(nn.rows) > 200
+    assert np.allclose(np.linalg.norm(proj.n, axis=1), 1, atol=1e-5)
+    assert abs(along_view(proj) - 0.006) < 0.001
+    assert along_view(nn) < 0.6 * along_view(proj)
+
+
+def test_restart_score_counts_vertices_without_a_pair():
+    """A start that sees little of the cloud has a small mean E3D over its few pairs; the
+    restart score charges every unpaired sample vertex the lost-frame residual instead."""
+    from recon.config import Config
+    from recon.refine import Energies, RefineResult
+    from recon.tracker import _score
+
+    cfg = Config()
+    n_d = cfg.refine.n_icp
+
+    def result(e3d, pairs):
+        E = Energies(e2d=1.0, e3d=e3d, ereg=0.0)
+        return RefineResult(None, E, E, None, pairs)
+
+    full = result(25.0, n_d)
+    few = result(20.0, n_d // 8)
+    assert _score(full, cfg, True) == 1.0 + cfg.refine.w3d_pose * 25.0
+    assert _score(few, cfg, True) > _score(full, cfg, True)
+    assert _score(few, cfg, False) == _score(full, cfg, False) == 1.0
