@@ -375,7 +375,11 @@ class FusionConfig:
     min_weight: float = 3.0
     """Surfaces seen in fewer frames than this (TSDF weight) are left out of the mesh."""
     use_color: bool = True
-    """Fuse colour too (vertex colours of the mesh)."""
+    """Vertex colours on the mesh."""
+    color_frames: int = 16
+    """Colour the mesh from at most this many frames spread over the recording: each vertex
+    takes the view-weighted mean colour of the frames that see it (0: fuse colour in the TSDF,
+    which costs ~1.2 ms more per frame's integration)."""
 
 
 @dataclass(frozen=True)

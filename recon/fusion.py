@@ -17,6 +17,12 @@ Only pixels on the rendered head (dilated by ``head_margin_px``) whose depth lie
 head frame. The mesh is extracted once, at the end (repeated extraction leaks memory in Open3D
 0.20).
 
+Colour: by default the volume holds geometry only and the mesh is coloured at the end from up to
+``color_frames`` frames spread over the recording (each vertex projected into them, kept where
+the frame's depth agrees and the surface faces the camera, view-weighted mean). Fusing colour
+in the TSDF (``color_frames`` 0) made each integration ~1.2 ms (25-35 %) slower on the
+benchmark and gave the same geometry.
+
 Convention: depth in metres, colour camera (depth registered to colour), OpenCV camera frame;
 the volume and its mesh are in the head (model) frame, metres.
 """
@@ -162,7 +168,9 @@ class FaceFusion:
     def __init__(self, cam: PinholeCamera, cfg: FusionConfig):
         self.cam, self.cfg = cam, cfg
         names, dtypes, chans = ["tsdf", "weight"], [o3d.core.float32] * 2, [[1], [1]]
-        if cfg.use_color:
+        self._fuse_color = cfg.use_color and cfg.color_frames <= 0
+        self._keyframes: list[tuple] = []  # (frame number, depth crop, box, colour crop, R, T)
+        if self._fuse_color:
             names.append("color")
             dtypes.append(o3d.core.float32)
             chans.append([3])
@@ -205,7 +213,9 @@ class FaceFusion:
         blocks = self.vbg.compute_unique_block_coordinates(
             depth, K_t, ext_t, 1.0, cfg.depth_max_m, cfg.trunc_voxels
         )
-        if cfg.use_color and color is not None:
+        if cfg.use_color and not self._fuse_color and color is not None:
+            self._keep_keyframe(depth_m[r0:r1, c0:c1], (r0, c0), color[r0:r1, c0:c1], R, T)
+        if self._fuse_color and color is not None:
             col = np.ascontiguousarray(color[r0:r1, c0:c1], np.float32) / 255.0
             self.vbg.integrate(
                 blocks,
@@ -222,6 +232,53 @@ class FaceFusion:
             self.vbg.integrate(blocks, depth, K_t, ext_t, 1.0, cfg.depth_max_m, cfg.trunc_voxels)
         self.frames += 1
 
+    def _keep_keyframe(self, depth, corner, color, R, T) -> None:
+        """Keep every k-th frame for colouring, k doubling whenever ``color_frames`` are held
+        (so the kept frames stay spread over however long the recording is)."""
+        n = self.frames  # this frame's number (counted after integration)
+        step = getattr(self, "_key_step", 1)
+        if n % step:
+            return
+        self._keyframes.append(
+            (n, depth.copy(), corner, color.copy(), np.asarray(R, np.float64), np.asarray(T))
+        )
+        if len(self._keyframes) >= 2 * self.cfg.color_frames:
+            self._key_step = step * 2
+            self._keyframes = [k for k in self._keyframes if k[0] % self._key_step == 0]
+
+    def _vertex_colors(self, V: np.ndarray, F: np.ndarray) -> np.ndarray | None:
+        """(N, 3) in [0, 1]: each vertex's mean colour over the kept frames that see it (its
+        depth within ``max_gap_m`` / 4 of the frame's, facing the camera), weighted by the
+        cosine of the view angle; vertices no frame sees get the mean colour."""
+        from recon.geometry import vertex_normals
+
+        if not self._keyframes or len(V) == 0:
+            return None
+        frames = self._keyframes
+        if len(frames) > self.cfg.color_frames:  # spread the cut over the recording
+            pick = np.linspace(0, len(frames) - 1, self.cfg.color_frames).round().astype(int)
+            frames = [frames[i] for i in pick]
+        N = vertex_normals(V, F)
+        acc, wsum = np.zeros((len(V), 3)), np.zeros(len(V))
+        cam, tol = self.cam, self.cfg.max_gap_m / 4
+        for _, depth, (r0, c0), color, R, T in frames:
+            S = V @ R.T + T
+            cos = -np.einsum("ij,ij->i", N @ R.T, S) / np.linalg.norm(S, axis=1)
+            u = np.rint(cam.fx * S[:, 0] / S[:, 2] + cam.cx).astype(np.int64) - c0
+            v = np.rint(cam.fy * S[:, 1] / S[:, 2] + cam.cy).astype(np.int64) - r0
+            ok = (cos > 0.2) & (u >= 0) & (u < depth.shape[1]) & (v >= 0) & (v < depth.shape[0])
+            idx = np.flatnonzero(ok)
+            z = depth[v[idx], u[idx]]
+            idx = idx[(z > 0) & (np.abs(z - S[idx, 2]) < tol)]
+            w = cos[idx]
+            acc[idx] += w[:, None] * color[v[idx], u[idx]].astype(np.float64) / 255.0
+            wsum[idx] += w
+        seen = wsum > 0
+        out = np.empty((len(V), 3))
+        out[seen] = acc[seen] / wsum[seen, None]
+        out[~seen] = out[seen].mean(axis=0) if seen.any() else 0.5
+        return out
+
     def extract(self) -> FusedMesh:
         """The zero level set as a mesh (head frame); call once, after the last frame."""
         if self.frames == 0:
@@ -232,4 +289,6 @@ class FaceFusion:
         C = None
         if "colors" in mesh.vertex:
             C = np.clip(mesh.vertex.colors.numpy().astype(np.float64), 0.0, 1.0)
+        elif self.cfg.use_color:
+            C = self._vertex_colors(V, F)
         return FusedMesh(V, F, C)

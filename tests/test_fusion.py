@@ -41,6 +41,37 @@ def test_a_sphere_seen_from_several_head_poses_fuses_in_the_head_frame(cam_asym)
     assert np.percentile(np.abs(r - RADIUS), 95) < 0.0025
 
 
+@pytest.mark.parametrize("color_frames", [16, 0])
+def test_mesh_colours_follow_the_head_not_the_camera(cam_asym, color_frames):
+    """The sphere is red where x > 0.02 in the head frame and blue elsewhere, seen from five
+    head poses: the mesh's vertex colours (projected from the frames, or fused in the TSDF)
+    must be red on that side and blue on the other."""
+    centre = np.array([0.02, 0.0, 0.0])
+    V, F = _sphere(center=centre)
+    fusion = FaceFusion(
+        cam_asym, FusionConfig(voxel_size_m=0.002, use_color=True, color_frames=color_frames)
+    )
+    for yaw in np.radians([-40, -20, 0, 20, 40]):
+        R = head_rotation(yaw, 0.1, 0.0)
+        T = np.array([0.01, -0.02, 0.9])
+        depth = render_mesh(V @ R.T + T, F, cam_asym).depth_m
+        rows, cols = np.nonzero(depth > 0)
+        z = depth[rows, cols]
+        pts = np.stack(
+            [(cols - cam_asym.cx) / cam_asym.fx * z, (rows - cam_asym.cy) / cam_asym.fy * z, z], 1
+        )
+        x_head = ((pts - T) @ R)[:, 0]
+        color = np.zeros((cam_asym.height, cam_asym.width, 3), np.uint8)
+        color[rows, cols] = np.where((x_head > centre[0])[:, None], [255, 0, 0], [0, 0, 255])
+        fusion.integrate(depth, color, R, T)
+    mesh = fusion.extract()
+    assert mesh.colors is not None and mesh.colors.shape == mesh.vertices.shape
+    x = mesh.vertices[:, 0]
+    red = mesh.colors[:, 0] > mesh.colors[:, 2]
+    assert red[x > centre[0] + 0.01].mean() > 0.95
+    assert (~red[x < centre[0] - 0.01]).mean() > 0.95
+
+
 def test_integrate_checks_the_depth_size(cam_asym):
     fusion = FaceFusion(cam_asym, FusionConfig())
     with pytest.raises(ValueError, match="does not match the camera"):
