@@ -28,6 +28,7 @@ import dataclasses
 import json
 import logging
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +43,30 @@ log = logging.getLogger(__name__)
 
 DEPTH_METHODS = ("raw", "color_guided", "bs_surface", "drwfp", "drwfp_plain")
 RECON_METHODS = ("tsdf_raw", "tsdf_drwfp", "tsdf_drwfp_neutralised", "bs_surface")
+
+
+@dataclass(frozen=True)
+class _DepthBox:
+    """A depth map kept as the box that holds its non-zero pixels."""
+
+    crop: np.ndarray
+    corner: tuple[int, int]
+    shape: tuple[int, int]
+
+    @classmethod
+    def of(cls, depth: np.ndarray) -> _DepthBox:
+        rows = np.flatnonzero(np.any(depth > 0, axis=1))
+        cols = np.flatnonzero(np.any(depth > 0, axis=0))
+        if len(rows) == 0:
+            return cls(np.zeros((0, 0), np.float32), (0, 0), depth.shape)
+        r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+        return cls(depth[r0:r1, c0:c1].astype(np.float32), (r0, c0), depth.shape)
+
+    def full(self) -> np.ndarray:
+        out = np.zeros(self.shape, np.float32)
+        r0, c0 = self.corner
+        out[r0 : r0 + self.crop.shape[0], c0 : c0 + self.crop.shape[1]] = self.crop
+        return out
 
 
 def _tracked_runs(cfg: Config, out: Path, quick: bool, progress: bool, regressor_path: str = ""):
@@ -145,22 +170,27 @@ def bench_recon(
         w_id = np.asarray(track["identity"], np.float32)
         bs = model.blendshapes(w_id)
         cam = rec[0].camera
+        # The product's volume (neutralised) is integrated and timed alone, as `facerecon run`
+        # does; the two rigid baselines keep their depth boxes and are fused afterwards.
         vols = {m: FaceFusion(cam, cfg.fusion) for m in RECON_METHODS[:3]}
+        later: dict[str, list] = {m: [] for m in RECON_METHODS[:2]}
         for f, fr, fd in _tracked_frames(model, bs, track, rec, cfg, neutralise=True):
             R, T = np.asarray(f["R"]), np.asarray(f["T"])
             neut_ms.append(fd.timing_ms["neutralise"])
-            inputs = {
-                "tsdf_raw": np.where(head_mask(fd.prior, fr.depth_m, cfg.fusion), fr.depth_m, 0.0),
-                "tsdf_drwfp": np.where(
-                    head_mask(fd.prior, fd.filtered_m, cfg.fusion), fd.filtered_m, 0.0
+            t0 = time.perf_counter()
+            vols["tsdf_drwfp_neutralised"].integrate(fd.fuse_m, fr.color, R, T)
+            fuse_ms.append((time.perf_counter() - t0) * 1e3)
+            for m, dm in (
+                ("tsdf_raw", np.where(head_mask(fd.prior, fr.depth_m, cfg.fusion), fr.depth_m, 0)),
+                (
+                    "tsdf_drwfp",
+                    np.where(head_mask(fd.prior, fd.filtered_m, cfg.fusion), fd.filtered_m, 0),
                 ),
-                "tsdf_drwfp_neutralised": fd.fuse_m,
-            }
-            for m, dm in inputs.items():
-                t0 = time.perf_counter()
-                vols[m].integrate(dm.astype(np.float32), fr.color, R, T)
-                if m == "tsdf_drwfp_neutralised":
-                    fuse_ms.append((time.perf_counter() - t0) * 1e3)
+            ):
+                later[m].append((_DepthBox.of(dm), f["index"], R, T))
+        for m, frames in later.items():
+            for box, i, R, T in frames:
+                vols[m].integrate(box.full(), rec[i].color, R, T)
         true_V = true_model.shape(gt.identity, np.zeros(true_model.n_exp, np.float32))
         face = true_model.sets.face
         n_true = vertex_normals(true_V, true_model.render_triangles)
