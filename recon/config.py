@@ -212,7 +212,7 @@ class IdentityConfig:
     settle_frames: int = 0
     """Identity updates wait until the track has run this many frames since its (re)start.
     Measured on the benchmark (20 recordings): 5 helped one subject whose first pose at 2.5 m
-    is 33 degrees off and cost the others 0.1 degree; left at 0."""
+    is 33 degrees off and cost the others 0.1-0.5 degree; left at 0."""
     n_points: int = 600
     """Model vertices sampled for the depth pairs."""
     sweeps: int = 0

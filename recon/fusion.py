@@ -169,7 +169,8 @@ class FaceFusion:
         self.cam, self.cfg = cam, cfg
         names, dtypes, chans = ["tsdf", "weight"], [o3d.core.float32] * 2, [[1], [1]]
         self._fuse_color = cfg.use_color and cfg.color_frames <= 0
-        self._keyframes: list[tuple] = []  # (frame number, depth crop, box, colour crop, R, T)
+        self._keyframes: list[tuple] = []  # (frame number, depth crop, corner, colour crop, R, T)
+        self._key_step = 1  # keep every _key_step-th frame for colouring
         if self._fuse_color:
             names.append("color")
             dtypes.append(o3d.core.float32)
@@ -236,14 +237,13 @@ class FaceFusion:
         """Keep every k-th frame for colouring, k doubling whenever ``color_frames`` are held
         (so the kept frames stay spread over however long the recording is)."""
         n = self.frames  # this frame's number (counted after integration)
-        step = getattr(self, "_key_step", 1)
-        if n % step:
+        if n % self._key_step:
             return
         self._keyframes.append(
             (n, depth.copy(), corner, color.copy(), np.asarray(R, np.float64), np.asarray(T))
         )
         if len(self._keyframes) >= 2 * self.cfg.color_frames:
-            self._key_step = step * 2
+            self._key_step *= 2
             self._keyframes = [k for k in self._keyframes if k[0] % self._key_step == 0]
 
     def _vertex_colors(self, V: np.ndarray, F: np.ndarray) -> np.ndarray | None:
@@ -264,8 +264,8 @@ class FaceFusion:
         for _, depth, (r0, c0), color, R, T in frames:
             S = V @ R.T + T
             cos = -np.einsum("ij,ij->i", N @ R.T, S) / np.linalg.norm(S, axis=1)
-            u = np.rint(cam.fx * S[:, 0] / S[:, 2] + cam.cx).astype(np.int64) - c0
-            v = np.rint(cam.fy * S[:, 1] / S[:, 2] + cam.cy).astype(np.int64) - r0
+            uv = np.rint(cam.project(S)).astype(np.int64)
+            u, v = uv[:, 0] - c0, uv[:, 1] - r0
             ok = (cos > 0.2) & (u >= 0) & (u < depth.shape[1]) & (v >= 0) & (v < depth.shape[0])
             idx = np.flatnonzero(ok)
             z = depth[v[idx], u[idx]]

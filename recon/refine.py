@@ -217,8 +217,8 @@ def projective_pairs(
     facing = np.flatnonzero(cos_view < -0.3)[:n_samples]
     rows, S, n_model = cand[facing], S[facing], n_model[facing]
     r0, r1, c0, c1 = cloud.box
-    u = np.rint(cam.fx * S[:, 0] / S[:, 2] + cam.cx).astype(np.int64) - c0
-    v = np.rint(cam.fy * S[:, 1] / S[:, 2] + cam.cy).astype(np.int64) - r0
+    uv = np.rint(cam.project(S)).astype(np.int64)
+    u, v = uv[:, 0] - c0, uv[:, 1] - r0
     ok = (u >= 0) & (u < c1 - c0) & (v >= 0) & (v < r1 - r0)
     zm = np.zeros(len(S))
     c = np.zeros(len(S))

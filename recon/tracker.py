@@ -197,43 +197,22 @@ def _restart(rig, gray, depth_m, cam, regressor, cfg, use_3d, rng, timing) -> Fo
     turns = [(yaw, pitch) for yaw in steps for pitch in steps]
     c_model = rig.lm.B0[rig.rows[rig.model.landmark_idx]].mean(axis=0).astype(np.float64)
     target = p0.R @ c_model + p0.T  # keep the landmark centroid where the detection put it
+
+    def attempt(start: FaceParams, passes: int) -> Found:
+        return _regress_refine(
+            start, passes, rig, gray, depth_m, cam, regressor, cfg, None, use_3d, rng, timing
+        )
+
     best, best_score = None, np.inf
     for yaw, pitch in turns:
         R = head_rotation(yaw, pitch, 0.0)
-        start = FaceParams(R, target - R @ c_model, p0.e, p0.D)
-        found = _regress_refine(
-            start,
-            tc.restart_passes,
-            rig,
-            gray,
-            depth_m,
-            cam,
-            regressor,
-            cfg,
-            None,
-            use_3d,
-            rng,
-            timing,
-        )
+        found = attempt(FaceParams(R, target - R @ c_model, p0.e, p0.D), tc.restart_passes)
         score = _score(found[3], cfg, use_3d)
         if score < best_score:
             best, best_score = found, score
     for _ in range(tc.restart_refine_rounds):
         p = best[3].params
-        best = _regress_refine(
-            FaceParams(p.R, p.T, p.e, best[0].D),
-            1,
-            rig,
-            gray,
-            depth_m,
-            cam,
-            regressor,
-            cfg,
-            None,
-            use_3d,
-            rng,
-            timing,
-        )
+        best = attempt(FaceParams(p.R, p.T, p.e, best[0].D), 1)
     return best
 
 

@@ -56,10 +56,7 @@ def test_mesh_colours_follow_the_head_not_the_camera(cam_asym, color_frames):
         T = np.array([0.01, -0.02, 0.9])
         depth = render_mesh(V @ R.T + T, F, cam_asym).depth_m
         rows, cols = np.nonzero(depth > 0)
-        z = depth[rows, cols]
-        pts = np.stack(
-            [(cols - cam_asym.cx) / cam_asym.fx * z, (rows - cam_asym.cy) / cam_asym.fy * z, z], 1
-        )
+        pts = cam_asym.backproject(np.stack([cols, rows], 1), depth[rows, cols])
         x_head = ((pts - T) @ R)[:, 0]
         color = np.zeros((cam_asym.height, cam_asym.width, 3), np.uint8)
         color[rows, cols] = np.where((x_head > centre[0])[:, None], [255, 0, 0], [0, 0, 255])
