@@ -239,6 +239,10 @@ def run_recording(
         raise ValueError(
             f"tracker.landmarks must be 'regressor' or 'mediapipe', got {cfg.tracker.landmarks!r}"
         )
+    if cfg.identity.pairs not in ("projective", "nearest"):
+        raise ValueError(
+            f"identity.pairs must be 'projective' or 'nearest', got {cfg.identity.pairs!r}"
+        )
     reg, source = None, None
     if cfg.tracker.landmarks == "regressor":
         reg = ensure_regressor(cfg, model, regressor_path, progress)

@@ -175,15 +175,16 @@ def update_identity(
     acc = IdentityEnergy(acc.H + J.T @ J, acc.b + J.T @ (J @ w - r), acc.frames + 1)
     A = acc.H + cfg.prior * np.eye(len(w))
     w0 = w.copy()
-    g = A @ w - acc.b  # gradient / 2, kept current through the sweeps
-    diag = np.diag(A)
     if cfg.sweeps == 0:
         w = np.linalg.solve(A, acc.b)
-    for _ in range(cfg.sweeps):
-        for i in range(len(w)):
-            step = -g[i] / diag[i]
-            w[i] += step
-            g += A[:, i] * step
+    else:
+        g = A @ w - acc.b  # gradient / 2, kept current through the sweeps
+        diag = np.diag(A)
+        for _ in range(cfg.sweeps):
+            for i in range(len(w)):
+                step = -g[i] / diag[i]
+                w[i] += step
+                g += A[:, i] * step
     r_new = r + J @ (w - w0)
     new = rig.with_identity(w.astype(np.float32))
     return IdentityUpdate(

@@ -203,3 +203,20 @@ def test_cli_run(recording, tmp_path, tiny_regressor_file):
         )
         == 2
     )
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("tracker.landmarks=dlib", "tracker.landmarks must be"),
+        ("identity.pairs=icp", "identity.pairs must be"),
+    ],
+)
+def test_unknown_choices_are_refused_with_the_valid_ones(
+    recording, tmp_path, tiny_regressor_file, override, message
+):
+    cfg = load_config(overrides=["model.n_identity=5", override])
+    with pytest.raises(ValueError, match=message):
+        run_mod.run_recording(
+            recording, tmp_path / "o", cfg, str(tiny_regressor_file), progress=False
+        )
