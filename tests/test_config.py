@@ -53,3 +53,19 @@ def test_saved_config_reloads_identically(tmp_path):
     save_config(cfg, tmp_path / "c.yaml")
     assert yaml.safe_load((tmp_path / "c.yaml").read_text()) == to_dict(cfg)
     assert load_config(str(tmp_path / "c.yaml")) == cfg
+
+
+def test_openmp_threads_sleep_when_idle_unless_the_user_says_otherwise():
+    """Importing the project sets OMP_WAIT_POLICY before Open3D / numba load; a user's value
+    wins."""
+    import os
+    import subprocess
+    import sys
+
+    code = "import pipeline, open3d, os; print(os.environ['OMP_WAIT_POLICY'])"
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert out.stdout.strip() == "PASSIVE", out.stderr
+    env["OMP_WAIT_POLICY"] = "ACTIVE"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert out.stdout.strip() == "ACTIVE", out.stderr
