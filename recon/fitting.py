@@ -188,6 +188,15 @@ class Terms:
         return float(self.r @ self.r)
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of two (n, 3) arrays (a few times cheaper than ``np.cross``)."""
+    out = np.empty(a.shape)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
+
+
 def landmark_terms(
     V: np.ndarray,
     dB: np.ndarray,
@@ -228,8 +237,8 @@ def landmark_terms(
     if "p" in need:
         # w^T R (-[V]x) = (V x R^T w)^T for the right perturbation R exp([delta]x).
         J_pose = np.empty((len(V), 2, 6))
-        J_pose[:, 0, :3] = np.cross(V, Ra)
-        J_pose[:, 1, :3] = np.cross(V, Rb)
+        J_pose[:, 0, :3] = _cross(V, Ra)
+        J_pose[:, 1, :3] = _cross(V, Rb)
         J_pose[:, 0, 3:] = a
         J_pose[:, 1, 3:] = b
         J_pose = J_pose.reshape(-1, 6) * s
@@ -258,7 +267,7 @@ def plane_terms(
     J_e = np.zeros((len(V), 0))
     if "p" in need:
         # n^T R (-[V]x) = (V x R^T n)^T for the right perturbation R exp([delta]x).
-        J_pose = np.concatenate([np.cross(V, Rn), n], axis=1) * s
+        J_pose = np.concatenate([_cross(V, Rn), n], axis=1) * s
     if "e" in need:
         J_e = np.einsum("kc,ekc->ke", Rn, dB) * s
     return Terms(r, J_pose, J_e)

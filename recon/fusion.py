@@ -166,6 +166,11 @@ class FaceFusion:
     """
 
     def __init__(self, cam: PinholeCamera, cfg: FusionConfig):
+        if not (cfg.voxel_size_m > 0 and cfg.trunc_voxels > 0 and cfg.alloc_trunc_voxels > 0):
+            raise ValueError(
+                "fusion.voxel_size_m, fusion.trunc_voxels and fusion.alloc_trunc_voxels must be "
+                f"positive (got {cfg.voxel_size_m}, {cfg.trunc_voxels}, {cfg.alloc_trunc_voxels})"
+            )
         self.cam, self.cfg = cam, cfg
         names, dtypes, chans = ["tsdf", "weight"], [o3d.core.float32] * 2, [[1], [1]]
         self._fuse_color = cfg.use_color and cfg.color_frames <= 0
@@ -212,7 +217,7 @@ class FaceFusion:
         depth = o3d.t.geometry.Image(np.ascontiguousarray(depth_m[r0:r1, c0:c1], np.float32))
         cfg = self.cfg
         blocks = self.vbg.compute_unique_block_coordinates(
-            depth, K_t, ext_t, 1.0, cfg.depth_max_m, cfg.trunc_voxels
+            depth, K_t, ext_t, 1.0, cfg.depth_max_m, min(cfg.alloc_trunc_voxels, cfg.trunc_voxels)
         )
         if cfg.use_color and not self._fuse_color and color is not None:
             self._keep_keyframe(depth_m[r0:r1, c0:c1], (r0, c0), color[r0:r1, c0:c1], R, T)
