@@ -18,6 +18,7 @@ depth_filter:
 fusion:
   enabled: true
   neutralise: true     # fuse expression-neutralised depth (false: rigid fusion)
+  region: face         # face: the face area (forehead to chin, ear to ear); head: all of it
   voxel_size_m: 0.002
   trunc_voxels: 4.0
 mesh:

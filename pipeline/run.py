@@ -243,6 +243,8 @@ def run_recording(
         raise ValueError(
             f"identity.pairs must be 'projective' or 'nearest', got {cfg.identity.pairs!r}"
         )
+    if cfg.fusion.region not in ("face", "head"):  # checked before a long track, not after
+        raise ValueError(f"fusion.region must be 'face' or 'head', got {cfg.fusion.region!r}")
     reg, source = None, None
     if cfg.tracker.landmarks == "regressor":
         reg = ensure_regressor(cfg, model, regressor_path, progress)

@@ -362,19 +362,19 @@ class FusionConfig:
     """TSDF voxel edge, metres."""
     trunc_voxels: float = 4.0
     """Truncation distance, in voxels."""
-    alloc_trunc_voxels: float = 2.0
-    """Blocks are allocated for each depth pixel within this many voxels of it along its ray
-    (at most ``trunc_voxels``); the allocated blocks are then integrated with the full
-    truncation. The surface needs voxels on both sides of it, not the whole band: on three
-    benchmark recordings (1.5 / 2.0 / 2.5 m, true poses) 2 instead of 4 allocated 19-27 % fewer
-    blocks, integrated 4.72 -> 3.83, 3.42 -> 2.70 and 3.19 -> 2.38 ms, with completeness
-    -0.7 / -0.7 / +0.6 % and mean error within 0.015 mm (1.5: 3.60 ms, -0.9 % at 1.5 m)."""
     depth_max_m: float = 3.5
     """Depth beyond this is not fused, metres."""
     block_resolution: int = 8
     """Voxels per block edge."""
     block_count: int = 20000
     """Blocks the hash map is sized for (a head at 2 mm needs a few thousand)."""
+    region: str = "face"
+    """What is fused: "face", the rendered head inside the face area's image box (forehead to
+    chin, ear to ear, grown by ``head_margin_px``; the surface the benchmark measures), or
+    "head", all of the rendered head as far as it is seen (ears, neck). Measured on three
+    benchmark recordings (tracked poses): "face" allocates 10-15 % fewer blocks, integrates
+    4.75 -> 3.79, 3.26 -> 3.03 and 3.18 -> 2.70 ms at 1.5 / 2.0 / 2.5 m, with completeness
+    -0.8 / +0.3 / -1.0 % and mean error within 0.01 mm."""
     head_margin_px: int = 2
     """Only pixels on the rendered head (dilated by this, pixels) are fused..."""
     max_gap_m: float = 0.02

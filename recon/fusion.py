@@ -12,10 +12,10 @@ back-projected point, and the moved points are splatted back into a depth image 
 camera (nearest pixel, nearest point wins; single-pixel gaps the move opens are filled from
 their neighbours). With ``neutralise`` off, the depth is fused as measured (rigid fusion).
 
-Only pixels on the rendered head (dilated by ``head_margin_px``) whose depth lies within
-``max_gap_m`` of it are fused: the background, static in the camera, would smear across the
-head frame. The mesh is extracted once, at the end (repeated extraction leaks memory in Open3D
-0.20).
+Only pixels on the rendered head (dilated by ``head_margin_px``; by default only inside the
+face area's image box, ``region``) whose depth lies within ``max_gap_m`` of it are fused: the
+background, static in the camera, would smear across the head frame. The mesh is extracted
+once, at the end (repeated extraction leaks memory in Open3D 0.20).
 
 Colour: by default the volume holds geometry only and the mesh is coloured at the end from up to
 ``color_frames`` frames spread over the recording (each vertex projected into them, kept where
@@ -70,6 +70,16 @@ def head_mask(prior: FacePrior, depth_m: np.ndarray, cfg: FusionConfig) -> np.nd
     H, W = depth_m.shape
     r0, r1 = max(rows[0] - g, 0), min(rows[-1] + g + 1, H)
     c0, c1 = max(cols[0] - g, 0), min(cols[-1] + g + 1, W)
+    if cfg.region == "face":
+        if prior.roi is None:
+            return out
+        f0, f1, g0, g1 = prior.roi
+        r0, r1 = max(r0, f0 - g), min(r1, f1 + g)
+        c0, c1 = max(c0, g0 - g), min(c1, g1 + g)
+        if r1 <= r0 or c1 <= c0:
+            return out
+    elif cfg.region != "head":
+        raise ValueError(f"fusion.region must be 'face' or 'head', got {cfg.region!r}")
     V = prior.depth_m[r0:r1, c0:c1]
     m = hit[r0:r1, c0:c1]
     if g > 0:
@@ -166,11 +176,6 @@ class FaceFusion:
     """
 
     def __init__(self, cam: PinholeCamera, cfg: FusionConfig):
-        if not (cfg.voxel_size_m > 0 and cfg.trunc_voxels > 0 and cfg.alloc_trunc_voxels > 0):
-            raise ValueError(
-                "fusion.voxel_size_m, fusion.trunc_voxels and fusion.alloc_trunc_voxels must be "
-                f"positive (got {cfg.voxel_size_m}, {cfg.trunc_voxels}, {cfg.alloc_trunc_voxels})"
-            )
         self.cam, self.cfg = cam, cfg
         names, dtypes, chans = ["tsdf", "weight"], [o3d.core.float32] * 2, [[1], [1]]
         self._fuse_color = cfg.use_color and cfg.color_frames <= 0
@@ -217,7 +222,7 @@ class FaceFusion:
         depth = o3d.t.geometry.Image(np.ascontiguousarray(depth_m[r0:r1, c0:c1], np.float32))
         cfg = self.cfg
         blocks = self.vbg.compute_unique_block_coordinates(
-            depth, K_t, ext_t, 1.0, cfg.depth_max_m, min(cfg.alloc_trunc_voxels, cfg.trunc_voxels)
+            depth, K_t, ext_t, 1.0, cfg.depth_max_m, cfg.trunc_voxels
         )
         if cfg.use_color and not self._fuse_color and color is not None:
             self._keep_keyframe(depth_m[r0:r1, c0:c1], (r0, c0), color[r0:r1, c0:c1], R, T)

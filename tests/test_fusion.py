@@ -69,30 +69,6 @@ def test_mesh_colours_follow_the_head_not_the_camera(cam_asym, color_frames):
     assert (~red[x < centre[0] - 0.01]).mean() > 0.95
 
 
-def test_a_narrower_allocation_band_keeps_the_surface_with_fewer_blocks(cam_asym):
-    """Blocks allocated within 2 voxels of each depth pixel (not the full 4-voxel truncation)
-    are enough for the zero crossing: the same sphere, fewer blocks."""
-    V, F = _sphere()
-    out = {}
-    for alloc in (4.0, 2.0):
-        fusion = FaceFusion(
-            cam_asym, FusionConfig(voxel_size_m=0.002, alloc_trunc_voxels=alloc, use_color=False)
-        )
-        for yaw in np.radians([-40, -20, 0, 20, 40]):
-            R = head_rotation(yaw, 0.1, 0.0)
-            T = np.array([0.0, 0.0, 0.9])
-            fusion.integrate(render_mesh(V @ R.T + T, F, cam_asym).depth_m, None, R, T)
-        mesh = fusion.extract()
-        r = np.linalg.norm(mesh.vertices, axis=1)
-        out[alloc] = (fusion.vbg.hashmap().size(), len(mesh.vertices), np.abs(r - RADIUS))
-    (b4, n4, _), (b2, n2, err2) = out[4.0], out[2.0]
-    assert b2 < 0.9 * b4
-    assert n2 > 0.95 * n4
-    assert np.median(err2) < 0.001 and np.percentile(err2, 95) < 0.0025
-    with pytest.raises(ValueError, match="alloc_trunc_voxels must be positive"):
-        FaceFusion(cam_asym, FusionConfig(alloc_trunc_voxels=0.0))
-
-
 def test_integrate_checks_the_depth_size(cam_asym):
     fusion = FaceFusion(cam_asym, FusionConfig())
     with pytest.raises(ValueError, match="does not match the camera"):
@@ -133,8 +109,16 @@ def test_head_mask_keeps_the_background_out(proc_model, cam_asym):
     R, T = head_rotation(0.0, 0.0, 0.0), np.array([0.0, 0.0, 1.0])
     prior = render_prior(proc_model, bs, R, T, np.zeros(proc_model.n_exp), cam_asym)
     depth = np.where(prior.render.mask, prior.depth_m, 2.5).astype(np.float32)
-    m = head_mask(prior, depth, FusionConfig(head_margin_px=2, max_gap_m=0.02))
+    m = head_mask(prior, depth, FusionConfig(region="head", head_margin_px=2, max_gap_m=0.02))
     assert m[prior.render.mask].all() and not m[depth > 2.0].any()
+    # region "face": the same, inside the face area's box (plus the margin) only.
+    face = head_mask(prior, depth, FusionConfig(region="face", head_margin_px=2, max_gap_m=0.02))
+    r0, r1, c0, c1 = prior.roi
+    box = np.zeros_like(face)
+    box[max(r0 - 2, 0) : r1 + 2, max(c0 - 2, 0) : c1 + 2] = True
+    assert face.any() and not face[~box].any() and not face[depth > 2.0].any()
+    assert face[prior.render.mask & box].all()
+    assert face.sum() < m.sum()  # the procedural head reaches beyond its face area
 
 
 def test_clean_mesh_keeps_the_main_component_and_its_shape():

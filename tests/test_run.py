@@ -210,6 +210,7 @@ def test_cli_run(recording, tmp_path, tiny_regressor_file):
     [
         ("tracker.landmarks=dlib", "tracker.landmarks must be"),
         ("identity.pairs=icp", "identity.pairs must be"),
+        ("fusion.region=body", "fusion.region must be"),
     ],
 )
 def test_unknown_choices_are_refused_with_the_valid_ones(
