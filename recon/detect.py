@@ -34,11 +34,13 @@ class FaceBox:
         box: (x0, y0, x1, y1) pixels.
         depth_m: median depth of the face surface, metres (0 when unknown).
         source: "haar-frontal", "haar-profile" or "depth".
+        crown_v: image row of the top of the head for a depth detection (-1: not known).
     """
 
     box: tuple[int, int, int, int]
     depth_m: float
     source: str
+    crown_v: float = -1.0
 
     @property
     def center(self) -> tuple[float, float]:
@@ -142,7 +144,7 @@ def detect_depth(
     zf = _box_depth(depth_m, box) or z
     if not _stands_out(depth_m, box, zf):
         return None
-    return FaceBox(box, zf, "depth")
+    return FaceBox(box, zf, "depth", float(top))
 
 
 def detect_face(gray: np.ndarray, depth_m: np.ndarray | None, cam: PinholeCamera) -> FaceBox | None:
@@ -156,11 +158,22 @@ def detect_face(gray: np.ndarray, depth_m: np.ndarray | None, cam: PinholeCamera
 def params_from_box(
     rig: SubjectRig, box: FaceBox, cam: PinholeCamera, face_width_m: float = 0.15
 ) -> FaceParams:
-    """A frontal start for the regressor: the landmark centroid at the box centre and depth."""
+    """A frontal start for the regressor: the landmark centroid at the box centre and depth.
+
+    A depth detection knows where the crown is, not where the face is: its landmark centroid is
+    put below the crown by the subject's own crown-to-centroid height (frontal, from the model),
+    not at the box centre (a fixed fraction of a head, which at 2.5 m put one benchmark start
+    5 cm too high, out of reach of the cascade).
+    """
     e = np.zeros(rig.model.n_exp, np.float32)
     c_model = rig.lm.B0[rig.rows[rig.model.landmark_idx]].mean(axis=0).astype(np.float64)
     z_surface = box.depth_m if box.depth_m > 0 else cam.fx * face_width_m / max(box.width, 1)
     u, v = box.center
+    if box.source == "depth" and box.crown_v >= 0 and z_surface > 0:
+        head = rig.model.shape(rig.w_id, e)[rig.model.sets.head].astype(np.float64)
+        y_cam = head @ FRONTAL_R[1]  # camera y (down) of the frontal head's vertices
+        drop_m = float(FRONTAL_R[1] @ c_model - y_cam.min())
+        v = box.crown_v + cam.fy * drop_m / z_surface
     target = cam.backproject(np.array([[u, v]]), np.array([z_surface]))[0]
     T = target - FRONTAL_R @ c_model
     return FaceParams(FRONTAL_R.copy(), T, e, np.zeros((68, 2)))
