@@ -31,6 +31,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numba
 import numpy as np
 import open3d as o3d
@@ -58,8 +59,6 @@ class FusedMesh:
 
 def head_mask(prior: FacePrior, depth_m: np.ndarray, cfg: FusionConfig) -> np.ndarray:
     """(H, W) bool: pixels to fuse (on the dilated rendered head, depth near it)."""
-    import cv2
-
     out = np.zeros(depth_m.shape, bool)
     hit = prior.render.mask
     rows = np.flatnonzero(hit.any(axis=1))
@@ -205,16 +204,15 @@ class FaceFusion:
                 f"depth {depth_m.shape} does not match the camera "
                 f"{(self.cam.height, self.cam.width)}"
             )
-        if not np.any(depth_m > 0):
+        # Integrate only the box that holds depth: the same rays, with the principal point
+        # moved into the crop (Open3D walks every pixel of the image it is given).
+        c0, r0, w, h = cv2.boundingRect((depth_m > 0).view(np.uint8))  # one pass, ~0.1 ms
+        if w == 0:
             return
+        r1, c1 = r0 + h, c0 + w
         ext = np.eye(4)
         ext[:3, :3], ext[:3, 3] = R, np.asarray(T).reshape(3)
         ext_t = o3d.core.Tensor(ext, o3d.core.float64)
-        # Integrate only the box that holds depth: the same rays, with the principal point
-        # moved into the crop (Open3D walks every pixel of the image it is given).
-        rows = np.flatnonzero(np.any(depth_m > 0, axis=1))
-        cols = np.flatnonzero(np.any(depth_m > 0, axis=0))
-        r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
         K = self.cam.K.astype(np.float64).copy()
         K[0, 2] -= c0
         K[1, 2] -= r0
