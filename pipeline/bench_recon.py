@@ -19,7 +19,8 @@ n_z > 0 in the model frame: under the chin and behind the jaw line no camera in 
 after a rigid alignment (:func:`recon.metrics.face_surface_error`). Accuracy (mean, median,
 p95) is measured from the reconstruction to the truth, so it only covers what was
 reconstructed; completeness and the chamfer distance (the mean of both directions) count what
-is missing too.
+is missing too. ``moving_mean_mm`` is the mean accuracy near the true vertices the recording's
+expressions move by more than ``MOVING_MM`` (where rigid and neutralised fusion differ).
 """
 
 from __future__ import annotations
@@ -81,6 +82,21 @@ def _tracked_runs(cfg: Config, out: Path, quick: bool, progress: bool, regressor
         run_recording(p, run_dir, cfg, regressor_path=regressor_path, progress=False)
         runs.append((p, json.loads((run_dir / "track.json").read_text()), load_ground_truth(p)))
     return runs
+
+
+MOVING_MM = 3.0
+"""``moving_mean_mm`` measures the reconstruction near the true face vertices that the
+recording's expressions move farther than this at some frame (mouth, jaw, brows): where rigid
+fusion averages several shapes and neutralised fusion should not."""
+
+
+def _expression_motion_mm(true_model: fm.FaceModel, gt) -> np.ndarray:
+    """(N_v,) the largest expression displacement of each true vertex over the recording, mm."""
+    dB = true_model.blendshapes(gt.identity).dB  # (N_e, N_v, 3)
+    out = np.zeros(dB.shape[1], np.float32)
+    for e in gt.e:
+        out = np.maximum(out, np.linalg.norm(np.tensordot(e, dB, axes=1), axis=1))
+    return 1000.0 * out
 
 
 def _tracked_frames(model, bs, track: dict, rec, cfg: Config, step: int = 1, neutralise=False):
@@ -195,6 +211,7 @@ def bench_recon(
         face = true_model.sets.face
         n_true = vertex_normals(true_V, true_model.render_triangles)
         front = face[n_true[face, 2] > 0]
+        moving = front[_expression_motion_mm(true_model, gt)[front] > MOVING_MM]
         d = f"{gt.meta['distance_m']:g}"
         a = acc.setdefault(d, {m: [] for m in RECON_METHODS})
         meshes = {m: clean_mesh(v.extract(), cfg.mesh) for m, v in vols.items()}
@@ -203,7 +220,9 @@ def bench_recon(
                 V, F = bs.B0.astype(np.float64), model.render_triangles
             else:
                 V, F = meshes[m].vertices, meshes[m].triangles
-            err = metrics.face_surface_error(V, F, true_V, true_model.render_triangles, front)
+            err = metrics.face_surface_error(
+                V, F, true_V, true_model.render_triangles, front, moving_idx=moving
+            )
             a[m].append(err)
     table: dict = {}
     for d, a in acc.items():
@@ -215,6 +234,7 @@ def bench_recon(
                 "complete_pct": float(np.mean([x.distance.complete_pct for x in errs])),
                 "chamfer_mm": float(np.nanmean([x.distance.chamfer_mm for x in errs])),
                 "align_mm": float(np.nanmean([x.align_mm for x in errs])),
+                "moving_mean_mm": float(np.nanmean([x.moving_mean_mm for x in errs])),
             }
     return {
         "recon": table,
@@ -254,6 +274,11 @@ def md_recon(r: dict) -> str:
         ("complete_pct", "Completeness (% of the true face within 2 mm)", "{:.1f}"),
         ("chamfer_mm", "Chamfer distance (mm, mean of both directions)", "{:.2f}"),
         ("align_mm", "Alignment move (mm)", "{:.2f}"),
+        (
+            "moving_mean_mm",
+            f"Mean distance where the expressions move the face more than {MOVING_MM:g} mm (mm)",
+            "{:.2f}",
+        ),
     ):
         lines += [f"### {label}", ""]
         lines += md_table(

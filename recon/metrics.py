@@ -199,10 +199,12 @@ class FaceSurfaceError:
         distance: accuracy (reconstructed face-area vertices to the true surface) and
             completeness (true face-area vertices within 2 mm of the reconstruction).
         align_mm: RMS displacement of the reconstruction's face vertices by the alignment.
+        moving_mean_mm: mean distance over the part near ``moving_idx`` (NaN without it).
     """
 
     distance: SurfaceDistance
     align_mm: float
+    moving_mean_mm: float = float("nan")
 
 
 def face_surface_error(
@@ -214,6 +216,7 @@ def face_surface_error(
     align: bool = True,
     max_dist_m: float = 0.01,
     complete_mm: float = 2.0,
+    moving_idx: np.ndarray | None = None,
 ) -> FaceSurfaceError:
     """Error of a reconstructed face against the true neutral surface, over the face area.
 
@@ -222,6 +225,9 @@ def face_surface_error(
     aligned rigidly to the truth (point-to-plane ICP, pairs within ``max_dist_m``), as face
     reconstruction benchmarks do. Then the reconstruction is cut to the vertices whose closest
     true point lies on a face-area triangle, and measured with :func:`surface_distance`.
+    With ``moving_idx`` (true vertices, e.g. those the recording's expressions move), the mean
+    distance of the reconstruction's vertices whose closest true triangle touches them is
+    reported too (``moving_mean_mm``).
     """
     from recon.geometry import vertex_normals
 
@@ -259,4 +265,11 @@ def face_surface_error(
     dist = surface_distance(
         pv[used], remap[pf[keep_tri]], tv, tf, np.flatnonzero(in_face), complete_mm
     )
-    return FaceSurfaceError(dist, align_mm)
+    moving_mm = float("nan")
+    if moving_idx is not None:
+        moves = np.zeros(len(tv), bool)
+        moves[np.asarray(moving_idx, np.int64)] = True
+        sel = moves[tf[tri[used]]].any(axis=1)
+        if sel.any():
+            moving_mm = float(1000.0 * point_to_surface_m(pv[used][sel], tv, tf).mean())
+    return FaceSurfaceError(dist, align_mm, moving_mm)

@@ -183,7 +183,9 @@ def _restart(rig, gray, depth_m, cam, regressor, cfg, use_3d, rng, timing) -> Fo
     (:func:`_score`), then regresses again from the refined pose and refines,
     ``restart_refine_rounds`` times. On the benchmark's first frames this took the rotation
     error of, e.g., one subject at 2.0 m from 6.1 to 3.8 degrees and another at 2.5 m from 10.8
-    to 4.6; one first frame at 2.5 m stays ~30 degrees off from every start.
+    to 4.6. The search covers rotation only: a start placed a few centimetres off (as depth
+    detections were before :func:`recon.detect.params_from_box` used the crown) stays ~30
+    degrees off from every one of these starts.
     """
     tc = cfg.tracker
     t0 = time.perf_counter()

@@ -65,3 +65,22 @@ def test_surface_distance_of_parallel_planes():
     Vh, Fh = _grid(0.001, n=11, size=0.05)
     part = metrics.surface_distance(Vh, Fh, Vt, Ft)
     assert 15 < part.complete_pct < 40
+
+
+def test_face_surface_error_reports_the_moving_part_apart():
+    """The right half of the prediction is 2 mm off, the left half exact: the mean over the
+    part near the 'moving' true vertices (the right half) reads ~2 mm, the whole about half."""
+    Vt, Ft = _grid(0.0)
+    Vp = Vt.copy()
+    right = Vt[:, 0] > 0.05 + 1e-9
+    Vp[right, 2] += 0.002
+    err = metrics.face_surface_error(
+        Vp, Ft, Vt, Ft, np.arange(len(Vt)), align=False, moving_idx=np.flatnonzero(right)
+    )
+    # 5 columns off by 2 mm, plus the exact boundary column when its ties go to the right
+    assert err.moving_mean_mm == pytest.approx(2.0 * 5 / 6, abs=1e-4) or err.moving_mean_mm == (
+        pytest.approx(2.0, abs=1e-4)
+    )
+    assert err.distance.mean_mm == pytest.approx(2.0 * right.mean(), abs=1e-4)
+    plain = metrics.face_surface_error(Vp, Ft, Vt, Ft, np.arange(len(Vt)), align=False)
+    assert np.isnan(plain.moving_mean_mm)
