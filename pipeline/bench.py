@@ -14,9 +14,13 @@ Suites:
                 and of the blendshape against the true neutral face (pipeline.bench_recon).
     viz         the cost of the rerun recording: one recording run with and without it.
 
-Each suite adds its own top-level key to ``bench.json`` and leaves the others in place, so
-suites can be run one at a time into the same folder. Timings are medians over repeats on
-whatever machine runs the command; the JSON records the machine.
+``bench.json``: each suite's table at the top level under the suite's name (``tracking``,
+``depth``, ``recon``: ``{"<distance>": {"<method>": ...}}``; ``foundation`` and ``viz``: their
+results), one ``speed`` object that every suite adds its timings to (``regress_ms``,
+``refine_ms``, ``identity_ms``, ``track_fps``, ``filter_ms``, ``fuse_ms``, ...), each suite's
+whole result under ``suites`` (what ``bench.md`` is made from), and the machine. A suite
+replaces its own parts and leaves the others in place, so suites can be run one at a time into
+the same folder. Timings are medians over repeats on whatever machine runs the command.
 """
 
 from __future__ import annotations
@@ -488,8 +492,7 @@ def run_bench(
     kw = {} if suite == "foundation" else {"out": out}
     result = fn(cfg, quick=quick, progress=progress, **kw)
     path = out / "bench.json"
-    data = json.loads(path.read_text()) if path.is_file() else {}
-    data[suite] = result
+    data = _merge_result(json.loads(path.read_text()) if path.is_file() else {}, suite, result)
     data["machine"] = {
         "platform": platform.platform(),
         "processor": platform.processor(),
@@ -506,6 +509,21 @@ def run_bench(
         f"{data['machine']['cpus']} CPUs, Python {data['machine']['python']}",
         "",
     ]
-    md += [suites[k][1](data[k]) for k in SUITE_NAMES if k in data]
+    md += [suites[k][1](data["suites"][k]) for k in SUITE_NAMES if k in data["suites"]]
     (out / "bench.md").write_text("\n".join(md))
     return result
+
+
+def _merge_result(data: dict, suite: str, result: dict) -> dict:
+    """``bench.json``'s content with one suite's result merged in (see the module docstring);
+    a file written before ``suites`` existed (each key a suite's whole result) is read too."""
+    if "suites" not in data:
+        data = {"suites": {k: v for k, v in data.items() if k in SUITE_NAMES}}
+        for res in data["suites"].values():
+            data.setdefault("speed", {}).update(res.get("speed", {}))
+        for k, res in data["suites"].items():
+            data[k] = res.get(k, res)
+    data["suites"][suite] = result
+    data[suite] = result.get(suite, result)
+    data.setdefault("speed", {}).update(result.get("speed", {}))
+    return data

@@ -52,6 +52,25 @@ def test_foundation_bench_writes_json_and_markdown(tmp_path):
     assert "## Foundation" in md and "eq. 3" in md
 
 
+def test_bench_json_has_the_tables_and_one_speed_object_at_the_top():
+    """The layout the issues give: {"tracking": {"<distance>": ...}, "depth": ..., "recon":
+    ..., "speed": {every suite's timings}}, however many suites ran, old files included."""
+    from pipeline.bench import _merge_result
+
+    track = {"tracking": {"1.5": {"ours": {"rmse_px": 1.0}}}, "speed": {"track_fps": 31.0}}
+    depth = {"depth": {"1.5": {"raw": 4.0}}, "speed": {"filter_ms": 3.0}, "recordings": 2}
+    data = _merge_result(_merge_result({}, "tracking", track), "depth", depth)
+    assert data["tracking"]["1.5"]["ours"]["rmse_px"] == 1.0 and data["depth"]["1.5"]["raw"] == 4.0
+    assert data["speed"] == {"track_fps": 31.0, "filter_ms": 3.0}
+    assert data["suites"]["depth"]["recordings"] == 2
+    again = _merge_result(data, "tracking", {"tracking": {}, "speed": {"track_fps": 33.0}})
+    assert again["speed"] == {"track_fps": 33.0, "filter_ms": 3.0} and again["depth"]["1.5"]
+    old_file = {"tracking": track, "depth": depth, "machine": {}}
+    migrated = _merge_result(old_file, "recon", {"recon": {"2": {}}, "speed": {"fuse_ms": 4.0}})
+    assert migrated["tracking"] == track["tracking"] and migrated["recon"] == {"2": {}}
+    assert migrated["speed"] == {"track_fps": 31.0, "filter_ms": 3.0, "fuse_ms": 4.0}
+
+
 def test_depth_and_recon_suites(proc_model, tiny_regressor_file, tmp_path, monkeypatch):
     """Both suites on one small recording (the suites' recordings are chosen by
     ``_bench_recordings``; here it hands over this one)."""
