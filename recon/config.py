@@ -199,9 +199,12 @@ class IdentityConfig:
     """False: keep the mean identity."""
     w3d: float = 0.5
     """omega_3D of the depth term (the paper's 0.5), at ``noise_ref_m``."""
-    prior: float = 1.0
+    prior: float = 0.5
     """Ridge on w_id towards 0 (the identity modes are N(0, 1)), added once to the energy
-    summed over frames; the paper is silent."""
+    summed over frames; the paper is silent. 0.5 against 1.0 (with ``window_radius_px`` 0), 20
+    benchmark recordings: face shape error lower on 17, per-recording median rotation error
+    lower on 14 (e.g. 2.5 m: 2.48 / 2.35 / 2.97 / 2.51 / 1.87 -> 2.36 / 2.34 / 2.41 / 2.46 / 1.77
+    deg)."""
     max_frames: int = 30
     """Identity updates stop after this many frames..."""
     min_frames: int = 10
@@ -230,8 +233,14 @@ class IdentityConfig:
     on its camera ray) or "nearest" (nearest cloud neighbours, as the refinement). A nearest
     neighbour in a noisy cloud is chosen for being close to the model, so it under-reads how
     far the model is off and the identity summed over frames stays near its start."""
-    window_radius_px: int = 2
-    """Half size of the projective pairs' depth window, pixels."""
+    window_radius_px: int = 0
+    """Half size of the projective pairs' depth window, pixels (0: the pixel itself). A window
+    mean is less noisy but biased where the face is curved (at 2 m a 5 x 5 window spans ~2 cm:
+    the nose tip reads deeper than it is), and the identity learns a flatter face: the radius 2
+    gave a face shape error (RMS over the front of the face) of 2.71 / 2.27 / 3.25 / 2.54 /
+    4.87 mm on the five 2.0 m benchmark subjects, radius 1 2.47 / 1.83 / 2.40 / 2.02 / 3.36,
+    radius 0 2.34 / 1.64 / 2.15 / 1.71 / 3.14, lower on all 20 recordings, and the median
+    rotation error of the two worst 2.0 m subjects went 2.51 -> 1.67 and 2.55 -> 1.01 deg."""
     noise_ref_m: float = 2.5
     """The depth term's weight is ``w3d (noise_ref_m / z)^4`` at head distance z, 1 / sigma^2
     for depth noise growing as z^2 (0: constant). The benchmark's median rotation error at

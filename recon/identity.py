@@ -25,13 +25,14 @@ Choices where the paper is silent:
   (N_id x N_id) and is solved exactly each frame (``sweeps`` > 0: Gauss-Seidel sweeps instead);
 - the depth term is point-to-plane along the model's normal (``plane``), with *projective*
   pairs (``pairs``): each sampled, clearly camera-facing fitting vertex is paired with the
-  point on its camera ray at the mean depth of the pixel window around its projection. The
+  point on its camera ray at the depth of its pixel (``window_radius_px`` 0, the default: a
+  window mean is biased where the face is curved and flattens the learned face). The
   paper's nearest neighbours in a noisy cloud are chosen for being close to the model, so they
   under-read how far it is off, and an energy summed over frames then stays near the mean face.
   With the true pose and expression given, over 30 frames, the identity's shape error on the
   face (RMS after removing the mean offset) went from 4.1-7.3 mm (mean face) to 4.1-4.8 mm
   with nearest-neighbour point-to-point pairs and to 2.2-2.4 mm with projective point-to-plane
-  pairs (prior 0.1; the default 1.0 is 0.1-0.6 mm worse there but tracked better);
+  pairs (prior 0.1, a 5 x 5 window; see ``IdentityConfig`` for the tracked benchmark figures);
 - the depth term's weight follows the depth noise, ``w3d (noise_ref_m / z)^4`` (sigma ~ z^2):
   near heads are trusted more, far ones less.
 """
