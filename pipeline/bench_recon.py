@@ -56,11 +56,12 @@ class _DepthBox:
 
     @classmethod
     def of(cls, depth: np.ndarray) -> _DepthBox:
-        rows = np.flatnonzero(np.any(depth > 0, axis=1))
-        cols = np.flatnonzero(np.any(depth > 0, axis=0))
-        if len(rows) == 0:
+        from recon.fusion import depth_box
+
+        box = depth_box(depth)
+        if box is None:
             return cls(np.zeros((0, 0), np.float32), (0, 0), depth.shape)
-        r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+        r0, r1, c0, c1 = box
         return cls(depth[r0:r1, c0:c1].astype(np.float32), (r0, c0), depth.shape)
 
     def full(self) -> np.ndarray:

@@ -34,7 +34,8 @@ from pipeline.train import ensure_regressor, regressor_key
 from recon import face_model as fm
 from recon.config import Config
 from recon.fitting import FaceParams, SubjectRig
-from recon.identity import IdentityEnergy
+from recon.fusion import REGIONS
+from recon.identity import PAIRS, IdentityEnergy
 from recon.tracker import NO_FACE, TRACKED, TrackState, track_frame
 
 log = logging.getLogger(__name__)
@@ -235,16 +236,14 @@ def run_recording(
             "meaningful for real faces. %s",
             fm.ICT_HELP,
         )
-    if cfg.tracker.landmarks not in ("regressor", "mediapipe"):
-        raise ValueError(
-            f"tracker.landmarks must be 'regressor' or 'mediapipe', got {cfg.tracker.landmarks!r}"
-        )
-    if cfg.identity.pairs not in ("projective", "nearest"):
-        raise ValueError(
-            f"identity.pairs must be 'projective' or 'nearest', got {cfg.identity.pairs!r}"
-        )
-    if cfg.fusion.region not in ("face", "head"):  # checked before a long track, not after
-        raise ValueError(f"fusion.region must be 'face' or 'head', got {cfg.fusion.region!r}")
+    # Choices are checked before a long track, not when their stage comes.
+    for name, value, valid in (
+        ("tracker.landmarks", cfg.tracker.landmarks, ("regressor", "mediapipe")),
+        ("identity.pairs", cfg.identity.pairs, PAIRS),
+        ("fusion.region", cfg.fusion.region, REGIONS),
+    ):
+        if value not in valid:
+            raise ValueError(f"{name} must be one of {valid}, got {value!r}")
     reg, source = None, None
     if cfg.tracker.landmarks == "regressor":
         reg = ensure_regressor(cfg, model, regressor_path, progress)

@@ -170,7 +170,7 @@ def params_from_box(
     z_surface = box.depth_m if box.depth_m > 0 else cam.fx * face_width_m / max(box.width, 1)
     u, v = box.center
     if box.source == "depth" and box.crown_v >= 0 and z_surface > 0:
-        head = rig.model.shape(rig.w_id, e)[rig.model.sets.head].astype(np.float64)
+        head = rig.B.B0[rig.model.sets.head].astype(np.float64)
         y_cam = head @ FRONTAL_R[1]  # camera y (down) of the frontal head's vertices
         drop_m = float(FRONTAL_R[1] @ c_model - y_cam.min())
         v = box.crown_v + cam.fy * drop_m / z_surface

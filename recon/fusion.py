@@ -57,6 +57,17 @@ class FusedMesh:
     colors: np.ndarray | None = None
 
 
+REGIONS = ("face", "head")
+"""The choices of ``fusion.region``."""
+
+
+def depth_box(depth_m: np.ndarray) -> tuple[int, int, int, int] | None:
+    """(r0, r1, c0, c1), end exclusive, of the pixels with depth (> 0); None when there are
+    none. One OpenCV pass (~0.1 ms at 640 x 480)."""
+    c0, r0, w, h = cv2.boundingRect((np.asarray(depth_m) > 0).view(np.uint8))
+    return None if w == 0 else (r0, r0 + h, c0, c0 + w)
+
+
 def head_mask(prior: FacePrior, depth_m: np.ndarray, cfg: FusionConfig) -> np.ndarray:
     """(H, W) bool: pixels to fuse (on the dilated rendered head, depth near it)."""
     out = np.zeros(depth_m.shape, bool)
@@ -77,8 +88,8 @@ def head_mask(prior: FacePrior, depth_m: np.ndarray, cfg: FusionConfig) -> np.nd
         c0, c1 = max(c0, g0 - g), min(c1, g1 + g)
         if r1 <= r0 or c1 <= c0:
             return out
-    elif cfg.region != "head":
-        raise ValueError(f"fusion.region must be 'face' or 'head', got {cfg.region!r}")
+    elif cfg.region not in REGIONS:
+        raise ValueError(f"fusion.region must be one of {REGIONS}, got {cfg.region!r}")
     V = prior.depth_m[r0:r1, c0:c1]
     m = hit[r0:r1, c0:c1]
     if g > 0:
@@ -206,10 +217,10 @@ class FaceFusion:
             )
         # Integrate only the box that holds depth: the same rays, with the principal point
         # moved into the crop (Open3D walks every pixel of the image it is given).
-        c0, r0, w, h = cv2.boundingRect((depth_m > 0).view(np.uint8))  # one pass, ~0.1 ms
-        if w == 0:
+        box = depth_box(depth_m)
+        if box is None:
             return
-        r1, c1 = r0 + h, c0 + w
+        r0, r1, c0, c1 = box
         ext = np.eye(4)
         ext[:3, :3], ext[:3, 3] = R, np.asarray(T).reshape(3)
         ext_t = o3d.core.Tensor(ext, o3d.core.float64)

@@ -50,6 +50,9 @@ from recon.fitting import MM, FaceParams, SubjectRig, landmark_terms, plane_term
 from recon.geometry import skew
 from recon.refine import DepthCloud, icp_pairs, projective_pairs
 
+PAIRS = ("projective", "nearest")
+"""The choices of ``identity.pairs``."""
+
 
 @dataclass(frozen=True)
 class IdentityEnergy:

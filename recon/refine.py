@@ -31,6 +31,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
+import cv2
 import numba
 import numpy as np
 import open3d as o3d
@@ -188,7 +189,7 @@ def projective_pairs(
     cfg: RefineConfig,
     rng: np.random.Generator,
     n_samples: int,
-    radius_px: int = 2,
+    radius_px: int = 0,
 ) -> IcpPairs:
     """Pairs by projection: each sampled camera-facing fitting vertex with the point on its
     camera ray at the mean depth of the (2 r + 1)^2 pixels around its projection, and the
@@ -201,8 +202,6 @@ def projective_pairs(
     empty = IcpPairs(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)))
     if cloud.depth is None or cloud.depth.size == 0:
         return empty
-    import cv2
-
     z = cloud.depth
     k = 2 * radius_px + 1
     valid = (z > 0).astype(np.float32)
@@ -288,13 +287,7 @@ def _pose_reg(p: FaceParams, tgt: _PoseTargets, cfg: RefineConfig) -> Terms:
     r_now = head_rotvec(p.R)
     Jr = so3_right_jacobian_inv(r_now)
     T_mm = np.asarray(p.T) * MM
-    rows = (2 if tgt.star is not None else 0) + (2 if tgt.prev is not None else 0)
-    if rows == 0:
-        return Terms(np.zeros(0), np.zeros((0, 6)), np.zeros((0, 0)))
-    r = np.empty(3 * rows)
-    J = np.zeros((3 * rows, 6))
-    k = 0
-    blocks = []
+    blocks = []  # (weight, residual (3,), rotation block?)
     if tgt.star is not None:
         blocks += [
             (cfg.alpha_R, r_now - tgt.star[0], True),
@@ -303,15 +296,14 @@ def _pose_reg(p: FaceParams, tgt: _PoseTargets, cfg: RefineConfig) -> Terms:
     if tgt.prev is not None:
         r1, r2, t1, t2 = tgt.prev
         blocks += [(cfg.beta_R, r_now - 2 * r1 + r2, True), (cfg.beta_T, T_mm - 2 * t1 + t2, False)]
-    for w, res, is_rot in blocks:
-        sw = np.sqrt(w)
-        r[k : k + 3] = sw * res
+    J = np.zeros((3 * len(blocks), 6))
+    for k, (w, _, is_rot) in enumerate(blocks):
         if is_rot:
-            J[k : k + 3, :3] = sw * Jr
+            J[3 * k : 3 * k + 3, :3] = np.sqrt(w) * Jr
         else:
-            J[k : k + 3, 3:] = sw * MM * np.eye(3)
-        k += 3
-    return Terms(r, J, np.zeros((3 * rows, 0)))
+            J[3 * k : 3 * k + 3, 3:] = np.sqrt(w) * MM * np.eye(3)
+    r = np.concatenate([np.sqrt(w) * res for w, res, _ in blocks]) if blocks else np.zeros(0)
+    return Terms(r, J, np.zeros((len(r), 0)))
 
 
 def _expr_reg(
