@@ -21,6 +21,11 @@ results), one ``speed`` object that every suite adds its timings to (``regress_m
 whole result under ``suites`` (what ``bench.md`` is made from), and the machine. A suite
 replaces its own parts and leaves the others in place, so suites can be run one at a time into
 the same folder. Timings are medians over repeats on whatever machine runs the command.
+
+Splits: the recordings of the ``test`` split (the default, seeds 100-104) are what the issues'
+targets are measured on; the ``validation`` split (seeds 200-204, the same distances) is for
+choosing settings, so that a setting is not tuned on the recordings it is reported on. Neither
+overlaps the regressor's training seeds (1000 on). Write each split to its own folder.
 """
 
 from __future__ import annotations
@@ -199,16 +204,25 @@ def _methods() -> tuple[str, ...]:
     return TRACK_METHODS
 
 
-def _bench_recordings(cfg: Config, out: Path, quick: bool, progress: bool) -> list[Path]:
-    """Synthetic test recordings (cached under ``out/data``): subjects x distances."""
+SPLIT_SEEDS = {"test": 100, "validation": 200}
+"""First recording seed of each split (subject s has seed first + s); the regressor trains on
+seeds from ``RegressorConfig.seed`` (1000) on."""
+
+
+def _bench_recordings(
+    cfg: Config, out: Path, quick: bool, progress: bool, split: str = "test"
+) -> list[Path]:
+    """Synthetic recordings of a split (cached under ``out/data``): subjects x distances."""
     from pipeline.synthesize import write_synthetic_recording
 
+    if split not in SPLIT_SEEDS:
+        raise ValueError(f"unknown bench split {split!r}; known: {list(SPLIT_SEEDS)}")
     n_subj, n_frames = (2, 40) if quick else (5, 100)
     true_model = fm.load_face_model(cfg.model, n_identity=cfg.synth.n_identity, progress=progress)
     paths = []
     for d in DISTANCES_M:
         for s in range(n_subj):
-            seed = 100 + s  # the regressor trains on seeds >= RegressorConfig.seed (1000)
+            seed = SPLIT_SEEDS[split] + s
             scfg = dataclasses.replace(cfg.synth, frames=n_frames, distance_m=d, seed=seed)
             p = out / "data" / f"d{d:g}_s{seed}"
             write_synthetic_recording(
@@ -332,7 +346,11 @@ def _model_landmarks(rig, p, cam) -> np.ndarray:
 
 
 def bench_tracking(
-    cfg: Config, quick: bool = False, progress: bool = True, out: Path | None = None
+    cfg: Config,
+    quick: bool = False,
+    progress: bool = True,
+    out: Path | None = None,
+    split: str = "test",
 ) -> dict:
     """Tables 1 and 3 of the paper, plus pose and expression errors and speed."""
     from tqdm import tqdm
@@ -344,22 +362,28 @@ def bench_tracking(
     out = Path(out or "out/bench")
     model = fm.load_face_model(cfg.model, progress=progress)
     reg = ensure_regressor(cfg, model, progress=progress)
-    paths = _bench_recordings(cfg, out, quick, progress)
+    paths = _bench_recordings(cfg, out, quick, progress, split)
     acc: dict = {}
     times: dict = {"regress": [], "refine": [], "identity": [], "track": []}
     methods = _methods()
     bar = tqdm(total=len(paths) * len(methods), desc="bench tracking", disable=not progress)
     per_subject: dict = {}
+    neutral: dict = {}  # the expression error of always answering neutral (all weights 0)
     for path in paths:
         rec, gt = open_recording(path), load_ground_truth(path)
         d = f"{gt.meta['distance_m']:g}"
+        active = moved_weights(gt.e)
+        nz = neutral.setdefault(d, {"expr": [], "expr_active": []})
+        for g in gt.e:
+            for k, v in zip(nz, expression_errors(np.zeros_like(g), g, active), strict=True):
+                nz[k].append(v)
         for m in methods:
             res, t = _track_method(m, rec, gt, model, reg, cfg)
             if m == "ours":
                 for k in times:
                     times[k] += t[k]
             a = acc.setdefault(d, {}).setdefault(
-                m, {"rmse": [], "rot": [], "trans": [], "expr": []}
+                m, {"rmse": [], "rot": [], "trans": [], "expr": [], "expr_active": []}
             )
             n_rot, n_trans = len(a["rot"]), len(a["trans"])
             for i, r in enumerate(res):
@@ -372,7 +396,9 @@ def bench_tracking(
                 )
                 a["rot"].append(metrics.rotation_error_deg(R, gt.R[i]))
                 a["trans"].append(metrics.translation_error_mm(T, gt.T[i]))
-                a["expr"].append(float(np.mean(np.abs(np.asarray(e) - gt.e[i]))))
+                mae, mae_active = expression_errors(e, gt.e[i], active)
+                a["expr"].append(mae)
+                a["expr_active"].append(mae_active)
             if m == "ours" and len(a["rot"]) > n_rot:
                 per_subject.setdefault(d, {})[f"seed {gt.meta['seed']}"] = {
                     "rot_err_deg": float(np.median(a["rot"][n_rot:])),
@@ -391,6 +417,9 @@ def bench_tracking(
                 "rot_err_deg": float(np.median(a["rot"])) if a["rot"] else float("nan"),
                 "trans_err_mm": float(np.median(a["trans"])) if a["trans"] else float("nan"),
                 "expr_mae": float(np.mean(a["expr"])) if a["expr"] else float("nan"),
+                "expr_mae_active": (
+                    float(np.mean(a["expr_active"])) if a["expr_active"] else float("nan")
+                ),
                 "detect_pct": float(100.0 * np.mean(np.isfinite(r))),
             }
     track_ms = float(np.median(times["track"])) if times["track"] else float("nan")
@@ -406,11 +435,32 @@ def bench_tracking(
         "tracking": table,
         "speed": speed,
         "lost_pct_all": float(np.mean(all_lost)),
+        "expr_mae_neutral": {
+            d: {k: float(np.mean(v)) for k, v in nz.items()} for d, nz in neutral.items()
+        },
         "per_subject_ours": per_subject,
         "recordings": len(paths),
+        "split": split,
         "frames_per_recording": len(open_recording(paths[0])),
         "regressor": reg.meta.get("stages", []),
     }
+
+
+ACTIVE_WEIGHT = 0.05
+"""An expression weight counts as moved by a recording (``expr_mae_active``) when its true
+value exceeds this in some frame."""
+
+
+def moved_weights(e_true: np.ndarray) -> np.ndarray:
+    """(N_e,) bool: the expression weights a recording's truth (frames, N_e) moves."""
+    return np.asarray(e_true).max(axis=0) > ACTIVE_WEIGHT
+
+
+def expression_errors(e: np.ndarray, e_true: np.ndarray, active: np.ndarray) -> tuple[float, float]:
+    """Mean absolute weight error of one frame over all weights and over the ``active`` ones
+    (nan when none is active)."""
+    err = np.abs(np.asarray(e, np.float64) - np.asarray(e_true, np.float64))
+    return float(np.mean(err)), float(np.mean(err[active])) if active.any() else float("nan")
 
 
 def md_table(columns, by_distance: dict, cell) -> list[str]:
@@ -435,13 +485,21 @@ def _md_tracking(r: dict) -> str:
         ("rot_err_deg", "Median rotation error (deg)", "{:.2f}"),
         ("trans_err_mm", "Median translation error (mm)", "{:.1f}"),
         ("expr_mae", "Expression weight MAE", "{:.3f}"),
+        ("expr_mae_active", "Expression weight MAE over the weights the recording moves", "{:.3f}"),
         ("detect_pct", "Frames with output (%)", "{:.1f}"),
     ):
         methods = list(next(iter(r["tracking"].values())).keys())
         lines += [f"### {label}", ""]
         lines += md_table(
-            methods, r["tracking"], lambda row, m, k=metric, f=fmt: f.format(row[m][k])
+            methods,
+            r["tracking"],
+            lambda row, m, k=metric, f=fmt: f.format(row[m].get(k, float("nan"))),
         )
+        ref = r.get("expr_mae_neutral", {})
+        if metric.startswith("expr_mae") and ref:
+            key = metric.replace("_mae", "")
+            vals = ", ".join(f"{d} m {v[key]:.3f}" for d, v in ref.items())
+            lines += ["", f"Always neutral (every weight 0), for reference: {vals}."]
         lines.append("")
     per = r.get("per_subject_ours")
     if per:
@@ -480,19 +538,35 @@ SUITE_NAMES = ("foundation", "tracking", "depth", "recon", "viz")
 
 
 def run_bench(
-    suite: str, out: str | Path, cfg: Config, quick: bool = False, progress: bool = True
+    suite: str,
+    out: str | Path,
+    cfg: Config,
+    quick: bool = False,
+    progress: bool = True,
+    split: str = "test",
 ) -> dict:
-    """Run one suite and merge its results into ``out/bench.json`` and ``out/bench.md``."""
+    """Run one suite on a split's recordings and merge its results into ``out/bench.json`` and
+    ``out/bench.md``."""
     if suite not in SUITE_NAMES:
         raise ValueError(f"unknown bench suite {suite!r}; known: {list(SUITE_NAMES)}")
+    if split not in SPLIT_SEEDS:
+        raise ValueError(f"unknown bench split {split!r}; known: {list(SPLIT_SEEDS)}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     suites = _suites()
     fn, _ = suites[suite]
-    kw = {} if suite == "foundation" else {"out": out}
-    result = fn(cfg, quick=quick, progress=progress, **kw)
+    kw = {} if suite == "foundation" else {"out": out, "split": split}
     path = out / "bench.json"
-    data = _merge_result(json.loads(path.read_text()) if path.is_file() else {}, suite, result)
+    old = json.loads(path.read_text()) if path.is_file() else {}
+    if suite != "foundation" and old.get("split", "test") != split:
+        raise ValueError(
+            f"{path} holds the {old.get('split', 'test')!r} split; write the {split!r} split "
+            "to another folder"
+        )
+    result = fn(cfg, quick=quick, progress=progress, **kw)
+    data = _merge_result(old, suite, result)
+    if suite != "foundation":
+        data["split"] = split
     data["machine"] = {
         "platform": platform.platform(),
         "processor": platform.processor(),
@@ -506,7 +580,8 @@ def run_bench(
         "# facerecon benchmark",
         "",
         f"Machine: {data['machine']['platform']}, "
-        f"{data['machine']['cpus']} CPUs, Python {data['machine']['python']}",
+        f"{data['machine']['cpus']} CPUs, Python {data['machine']['python']}; "
+        f"recordings of the {data.get('split', 'test')} split",
         "",
     ]
     md += [suites[k][1](data["suites"][k]) for k in SUITE_NAMES if k in data["suites"]]

@@ -71,14 +71,21 @@ class _DepthBox:
         return out
 
 
-def _tracked_runs(cfg: Config, out: Path, quick: bool, progress: bool, regressor_path: str = ""):
+def _tracked_runs(
+    cfg: Config,
+    out: Path,
+    quick: bool,
+    progress: bool,
+    regressor_path: str = "",
+    split: str = "test",
+):
     """Bench recordings with their tracks: [(path, track dict, gt)]."""
     from pipeline.bench import _bench_recordings
     from pipeline.io import load_ground_truth
     from pipeline.run import run_recording
 
     runs = []
-    for p in _bench_recordings(cfg, out, quick, progress):
+    for p in _bench_recordings(cfg, out, quick, progress, split):
         run_dir = out / "runs" / p.name
         run_recording(p, run_dir, cfg, regressor_path=regressor_path, progress=False)
         runs.append((p, json.loads((run_dir / "track.json").read_text()), load_ground_truth(p)))
@@ -120,6 +127,7 @@ def bench_depth(
     progress: bool = True,
     out: Path | None = None,
     regressor_path: str = "",
+    split: str = "test",
 ):
     """Depth MAE per distance and method (Table 4), and the filter's time per frame."""
     from tqdm import tqdm
@@ -129,7 +137,7 @@ def bench_depth(
 
     out = Path(out or "out/bench")
     model = fm.load_face_model(cfg.model, progress=progress)
-    runs = _tracked_runs(cfg, out, quick, progress, regressor_path)
+    runs = _tracked_runs(cfg, out, quick, progress, regressor_path, split)
     acc: dict = {}
     filter_ms = []
     step = 2 if quick else 1
@@ -168,6 +176,7 @@ def bench_recon(
     progress: bool = True,
     out: Path | None = None,
     regressor_path: str = "",
+    split: str = "test",
 ):
     """Fused-surface error per distance and method, and TSDF integration time per frame."""
     from tqdm import tqdm
@@ -179,7 +188,7 @@ def bench_recon(
     out = Path(out or "out/bench")
     model = fm.load_face_model(cfg.model, progress=progress)
     true_model = fm.load_face_model(cfg.model, n_identity=cfg.synth.n_identity, progress=False)
-    runs = _tracked_runs(cfg, out, quick, progress, regressor_path)
+    runs = _tracked_runs(cfg, out, quick, progress, regressor_path, split)
     acc: dict = {}
     fuse_ms, neut_ms = [], []
     for path, track, gt in tqdm(runs, desc="bench recon", disable=not progress):
@@ -295,7 +304,13 @@ def md_recon(r: dict) -> str:
     return "\n".join(lines)
 
 
-def bench_viz(cfg: Config, quick: bool = False, progress: bool = True, out: Path | None = None):
+def bench_viz(
+    cfg: Config,
+    quick: bool = False,
+    progress: bool = True,
+    out: Path | None = None,
+    split: str = "test",
+):
     """What logging to rerun costs: one benchmark recording at 2 m tracked and reconstructed
     from scratch twice, without and with the observer (the same work ``facerecon run`` does)."""
     import shutil
@@ -307,7 +322,8 @@ def bench_viz(cfg: Config, quick: bool = False, progress: bool = True, out: Path
 
     out = Path(out or "out/bench")
     model = fm.load_face_model(cfg.model, progress=progress)
-    path = next(p for p in _bench_recordings(cfg, out, quick, progress) if p.name.startswith("d2_"))
+    recs = _bench_recordings(cfg, out, quick, progress, split)
+    path = next(p for p in recs if p.name.startswith("d2_"))
     res = {}
     for mode in ("plain", "logged"):
         d = out / "viz" / mode

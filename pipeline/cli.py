@@ -103,6 +103,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     b.add_argument("--out", required=True, type=Path, help="folder for bench.json and bench.md")
     b.add_argument("--quick", action="store_true", help="fewer repeats, for a smoke run")
+    b.add_argument(
+        "--split",
+        choices=["test", "validation"],
+        default="test",
+        help="which synthetic recordings: test (the reported figures, default) or validation "
+        "(other seeds, for choosing settings; write it to its own --out folder)",
+    )
     _common(b)
     return ap
 
@@ -262,7 +269,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from pipeline.bench import run_bench
 
     cfg = load_config(args.config, args.overrides, _extra(args))
-    run_bench(args.suite, args.out, cfg, quick=args.quick, progress=not args.quiet)
+    run_bench(
+        args.suite, args.out, cfg, quick=args.quick, progress=not args.quiet, split=args.split
+    )
     save_config(cfg, args.out / f"config_{args.suite}.yaml")
     log.info("benchmark written: %s and %s", args.out / "bench.json", args.out / "bench.md")
     return 0

@@ -158,6 +158,17 @@ class RefineConfig:
     """Laplacian smoothness weight on e (the paper: 0)."""
     e_ridge: float = 0.0
     """Extra ridge on the e step (0: the paper's setting), per unit weight^2."""
+    noise_ref_m: float = 1.5
+    """Both w3D hold at this head distance and are scaled by ``(noise_ref_m / T_z)^4``
+    elsewhere, 1 / sigma^2 for depth noise growing as z^2, as the identity's depth term is (0:
+    the same w3D at every distance, the paper, whose tests end at 2 m). Chosen on the
+    validation split (``facerecon bench tracking --split validation``; 5 subjects x 100 frames
+    per distance), median rotation (deg) / translation (mm) error at 1.5 / 1.75 / 2.0 / 2.5 m:
+    constant 1.19 / 1.23 / 1.53 / 2.59 and 2.7 / 3.5 / 5.3 / 7.8; 2.25 m 1.14 / 1.30 / 1.60 /
+    2.39; 2.0 m 1.16 / 1.32 / 1.47 / 2.18; 1.75 m 1.11 / 1.25 / 1.39 / 1.96 and 2.5 / 3.6 / 5.1
+    / 6.2; 1.5 m 1.19 / 1.15 / 1.28 / 1.95 and 2.6 / 3.5 / 5.0 / 5.9; 1.25 m 1.19 / 1.23 / 1.52
+    / 2.25. The depth at 2.5 m (noise ~10 mm a pixel, Open3D normals ~30 deg off) is worth less
+    than the paper's w3D gives it."""
     n_icp: int = 400
     """N_d: model vertices sampled for ICP pairs per iteration."""
     outer_iters: int = 3

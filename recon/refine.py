@@ -8,8 +8,9 @@
 (R, T) and e are optimised alternately, as the paper does: an (R, T) step with w3D = 2 and an
 e step with w3D = 0.5 and e bounded to [0, 1]. Each alternation takes fresh ICP pairs. The
 paper's alpha / beta are 100 / 10000 on R, 0.1 / 10 on T and 0 on e; the defaults in
-:class:`recon.config.RefineConfig` keep w3D and alpha_R, and differ where the synthetic benchmark
-showed the paper's numbers (in our units) lagging or over-fitting; each field says why.
+:class:`recon.config.RefineConfig` keep w3D (at 1.5 m; beyond, both w3D fall with the depth
+noise variance, ``noise_ref_m``) and alpha_R, and differ where the synthetic benchmark showed the
+paper's numbers (in our units) lagging or over-fitting; each field says why.
 
 Choices where the paper is silent:
 - units: E2D in pixels^2, E3D in millimetres^2, T in millimetres and R as the head's rotation
@@ -452,6 +453,13 @@ def _gn_solve(J: np.ndarray, r: np.ndarray, damping: float) -> np.ndarray:
     return -np.linalg.solve(H, J.T @ r)
 
 
+def depth_weight_scale(cfg: RefineConfig, z_m: float) -> float:
+    """The factor on both w3D at head distance ``z_m`` (``RefineConfig.noise_ref_m``)."""
+    if cfg.noise_ref_m <= 0 or not z_m > 0:
+        return 1.0
+    return float((cfg.noise_ref_m / z_m) ** 4)
+
+
 def refine(
     rig: SubjectRig,
     cam: PinholeCamera,
@@ -493,6 +501,7 @@ def refine(
     pairs = no_pairs
     lm_rows = rig.landmark_rows(p.e, p.R, p.T, cam)
     targets = _PoseTargets.of(star, prev)
+    k3d = depth_weight_scale(cfg, float(p.T[2]))
     before = None
     n_pairs = []
     for _ in range(cfg.outer_iters):
@@ -507,7 +516,7 @@ def refine(
 
         t0 = time.perf_counter()
         for _ in range(cfg.pose_iters):
-            terms = _data_terms(lm, fit, p, l_px, pairs, cam, w2d, cfg.w3d_pose, "p")
+            terms = _data_terms(lm, fit, p, l_px, pairs, cam, w2d, k3d * cfg.w3d_pose, "p")
             terms.append(_pose_reg(p, targets, cfg))
             J = np.concatenate([t.J_pose for t in terms])
             r = np.concatenate([t.r for t in terms])
@@ -519,7 +528,7 @@ def refine(
 
         t0 = time.perf_counter()
         for _ in range(cfg.expr_iters):
-            terms = _data_terms(lm, fit, p, l_px, pairs, cam, w2d, cfg.w3d_expr, "e")
+            terms = _data_terms(lm, fit, p, l_px, pairs, cam, w2d, k3d * cfg.w3d_expr, "e")
             if not terms:
                 break
             r_reg, J_reg = _expr_reg(p, star, prev, cfg)

@@ -34,7 +34,15 @@ from recon.detect import detect_face, params_from_box
 from recon.fitting import FaceParams, SubjectRig
 from recon.geometry import head_rotation
 from recon.identity import IdentityEnergy, update_identity
-from recon.refine import DepthCloud, Energies, IcpPairs, RefineResult, prepare_cloud, refine
+from recon.refine import (
+    DepthCloud,
+    Energies,
+    IcpPairs,
+    RefineResult,
+    depth_weight_scale,
+    prepare_cloud,
+    refine,
+)
 from recon.regressor import ShapeRegressor
 
 TRACKED, LOST, NO_FACE = "tracked", "lost", "no_face"
@@ -170,7 +178,9 @@ def _score(res: RefineResult, cfg: Config, use_3d: bool) -> float:
     n_d = cfg.refine.n_icp
     k = min(res.n_pairs_mean, n_d)
     e3d = (res.after.e3d * k + cfg.tracker.lost_e3d_mm2 * (n_d - k)) / n_d
-    return res.after.e2d + cfg.refine.w3d_pose * e3d
+    z = float(res.params.T[2]) if res.params is not None else 0.0
+    w3d = cfg.refine.w3d_pose * depth_weight_scale(cfg.refine, z)
+    return res.after.e2d + w3d * e3d
 
 
 def _restart(rig, gray, depth_m, cam, regressor, cfg, use_3d, rng, timing) -> Found | None:

@@ -100,3 +100,18 @@ def test_depth_and_recon_suites(proc_model, tiny_regressor_file, tmp_path, monke
     assert 0 < rows["tsdf_drwfp_neutralised"]["mean_mm"] < 5
     assert rows["tsdf_drwfp_neutralised"]["complete_pct"] > 20
     assert r["speed"]["fuse_ms"] > 0
+
+
+def test_expression_errors_and_the_neutral_reference():
+    """The error over all weights and over those the recording moves; answering neutral
+    scores the mean true weight."""
+    from pipeline.bench import expression_errors, moved_weights
+
+    truth = np.array([[0.0, 0.5, 0.0, 0.02], [0.0, 0.3, 0.2, 0.01]])
+    active = moved_weights(truth)
+    assert active.tolist() == [False, True, True, False]
+    mae, mae_active = expression_errors(np.zeros(4), truth[0], active)
+    assert mae == pytest.approx(0.52 / 4) and mae_active == pytest.approx(0.25)
+    mae, mae_active = expression_errors(np.array([0.1, 0.3, 0.2, 0.01]), truth[1], active)
+    assert mae == pytest.approx(0.1 / 4) and mae_active == 0.0
+    assert np.isnan(expression_errors(np.zeros(4), truth[0], np.zeros(4, bool))[1])
