@@ -115,3 +115,14 @@ def test_expression_errors_and_the_neutral_reference():
     mae, mae_active = expression_errors(np.array([0.1, 0.3, 0.2, 0.01]), truth[1], active)
     assert mae == pytest.approx(0.1 / 4) and mae_active == 0.0
     assert np.isnan(expression_errors(np.zeros(4), truth[0], np.zeros(4, bool))[1])
+
+
+def test_a_folder_holds_one_split(tmp_path):
+    """Validation figures never land in a folder of test figures (nor the other way round),
+    and an unknown split is refused before anything runs."""
+    cfg = load_config(None, [])
+    (tmp_path / "bench.json").write_text(json.dumps({"split": "test", "tracking": {}}))
+    with pytest.raises(ValueError, match="another folder"):
+        run_bench("tracking", tmp_path, cfg, split="validation")
+    with pytest.raises(ValueError, match="unknown bench split"):
+        run_bench("tracking", tmp_path / "new", cfg, split="train")
