@@ -159,8 +159,8 @@ class RefineConfig:
     e_ridge: float = 0.0
     """Extra ridge on the e step (0: the paper's setting), per unit weight^2."""
     noise_ref_m: float = 1.5
-    """Both w3D hold at this head distance and are scaled by ``(noise_ref_m / T_z)^4``
-    elsewhere, 1 / sigma^2 for depth noise growing as z^2, as the identity's depth term is (0:
+    """Both w3D hold up to this head distance and are scaled by ``(noise_ref_m / T_z)^4``
+    beyond, 1 / sigma^2 for depth noise growing as z^2, as the identity's depth term is (0:
     the same w3D at every distance, the paper, whose tests end at 2 m). Chosen on the
     validation split (``facerecon bench tracking --split validation``; 5 subjects x 100 frames
     per distance), median rotation (deg) / translation (mm) error at 1.5 / 1.75 / 2.0 / 2.5 m:

@@ -8,7 +8,7 @@
 (R, T) and e are optimised alternately, as the paper does: an (R, T) step with w3D = 2 and an
 e step with w3D = 0.5 and e bounded to [0, 1]. Each alternation takes fresh ICP pairs. The
 paper's alpha / beta are 100 / 10000 on R, 0.1 / 10 on T and 0 on e; the defaults in
-:class:`recon.config.RefineConfig` keep w3D (at 1.5 m; beyond, both w3D fall with the depth
+:class:`recon.config.RefineConfig` keep w3D (up to 1.5 m; beyond, both w3D fall with the depth
 noise variance, ``noise_ref_m``) and alpha_R, and differ where the synthetic benchmark showed the
 paper's numbers (in our units) lagging or over-fitting; each field says why.
 
@@ -454,10 +454,12 @@ def _gn_solve(J: np.ndarray, r: np.ndarray, damping: float) -> np.ndarray:
 
 
 def depth_weight_scale(cfg: RefineConfig, z_m: float) -> float:
-    """The factor on both w3D at head distance ``z_m`` (``RefineConfig.noise_ref_m``)."""
+    """The factor on both w3D at head distance ``z_m`` (``RefineConfig.noise_ref_m``): 1 up to
+    ``noise_ref_m``, then ``(noise_ref_m / z_m)^4``. Nearer faces keep the paper's w3D (their
+    depth noise depends on the sensor more than on z^2, and the 2D term must keep a say)."""
     if cfg.noise_ref_m <= 0 or not z_m > 0:
         return 1.0
-    return float((cfg.noise_ref_m / z_m) ** 4)
+    return float(min(1.0, (cfg.noise_ref_m / z_m) ** 4))
 
 
 def refine(
