@@ -209,14 +209,18 @@ SPLIT_SEEDS = {"test": 100, "validation": 200}
 seeds from ``RegressorConfig.seed`` (1000) on."""
 
 
+def _check_split(split: str) -> None:
+    if split not in SPLIT_SEEDS:
+        raise ValueError(f"unknown bench split {split!r}; known: {list(SPLIT_SEEDS)}")
+
+
 def _bench_recordings(
     cfg: Config, out: Path, quick: bool, progress: bool, split: str = "test"
 ) -> list[Path]:
     """Synthetic recordings of a split (cached under ``out/data``): subjects x distances."""
     from pipeline.synthesize import write_synthetic_recording
 
-    if split not in SPLIT_SEEDS:
-        raise ValueError(f"unknown bench split {split!r}; known: {list(SPLIT_SEEDS)}")
+    _check_split(split)
     n_subj, n_frames = (2, 40) if quick else (5, 100)
     true_model = fm.load_face_model(cfg.model, n_identity=cfg.synth.n_identity, progress=progress)
     paths = []
@@ -549,8 +553,7 @@ def run_bench(
     ``out/bench.md``."""
     if suite not in SUITE_NAMES:
         raise ValueError(f"unknown bench suite {suite!r}; known: {list(SUITE_NAMES)}")
-    if split not in SPLIT_SEEDS:
-        raise ValueError(f"unknown bench split {split!r}; known: {list(SPLIT_SEEDS)}")
+    _check_split(split)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     suites = _suites()

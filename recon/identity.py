@@ -48,7 +48,7 @@ from recon.camera import PinholeCamera
 from recon.config import IdentityConfig, RefineConfig
 from recon.fitting import MM, FaceParams, SubjectRig, landmark_terms, plane_terms, point_terms
 from recon.geometry import skew
-from recon.refine import DepthCloud, icp_pairs, projective_pairs
+from recon.refine import DepthCloud, depth_noise_weight, icp_pairs, projective_pairs
 
 PAIRS = ("projective", "nearest")
 """The choices of ``identity.pairs``."""
@@ -138,9 +138,7 @@ def update_identity(
         if len(pairs.rows):
             Vf = rig.fit.blend_rows(p.e, pairs.rows).astype(np.float64)
             D_f = model.basis.identity_jacobian(gamma, rig.fit_idx[pairs.rows])  # (N_id, K, 3)
-            w3d = cfg.w3d
-            if cfg.noise_ref_m > 0:  # depth noise grows as z^2: weight 1 / sigma^2
-                w3d *= (cfg.noise_ref_m / float(np.median(pairs.d[:, 2]))) ** 4
+            w3d = cfg.w3d * depth_noise_weight(cfg.noise_ref_m, float(np.median(pairs.d[:, 2])))
             if cfg.plane:
                 t3 = plane_terms(Vf, D_f, p, pairs.d, pairs.n, w3d)
                 blocks_J.append(t3.J_e)

@@ -453,13 +453,15 @@ def _gn_solve(J: np.ndarray, r: np.ndarray, damping: float) -> np.ndarray:
     return -np.linalg.solve(H, J.T @ r)
 
 
-def depth_weight_scale(cfg: RefineConfig, z_m: float) -> float:
-    """The factor on both w3D at head distance ``z_m`` (``RefineConfig.noise_ref_m``): 1 up to
-    ``noise_ref_m``, then ``(noise_ref_m / z_m)^4``. Nearer faces keep the paper's w3D (their
-    depth noise depends on the sensor more than on z^2, and the 2D term must keep a say)."""
-    if cfg.noise_ref_m <= 0 or not z_m > 0:
+def depth_noise_weight(ref_m: float, z_m: float, cap: float = np.inf) -> float:
+    """A depth term's weight factor at distance ``z_m``: ``(ref_m / z_m)^4``, 1 / sigma^2 for
+    depth noise growing as z^2, relative to ``ref_m``, at most ``cap``; 1 when ``ref_m`` <= 0
+    (constant weight) or the distance is unknown. The refinement caps it at 1 (nearer faces
+    keep the paper's w3D: their depth noise depends on the sensor more than on z^2, and the 2D
+    term must keep a say); the identity does not."""
+    if ref_m <= 0 or not z_m > 0:
         return 1.0
-    return float(min(1.0, (cfg.noise_ref_m / z_m) ** 4))
+    return float(min(cap, (ref_m / z_m) ** 4))
 
 
 def refine(
@@ -503,7 +505,7 @@ def refine(
     pairs = no_pairs
     lm_rows = rig.landmark_rows(p.e, p.R, p.T, cam)
     targets = _PoseTargets.of(star, prev)
-    k3d = depth_weight_scale(cfg, float(p.T[2]))
+    k3d = depth_noise_weight(cfg.noise_ref_m, float(p.T[2]), cap=1.0)
     before = None
     n_pairs = []
     for _ in range(cfg.outer_iters):

@@ -39,7 +39,7 @@ from recon.refine import (
     Energies,
     IcpPairs,
     RefineResult,
-    depth_weight_scale,
+    depth_noise_weight,
     prepare_cloud,
     refine,
 )
@@ -179,7 +179,7 @@ def _score(res: RefineResult, cfg: Config, use_3d: bool) -> float:
     k = min(res.n_pairs_mean, n_d)
     e3d = (res.after.e3d * k + cfg.tracker.lost_e3d_mm2 * (n_d - k)) / n_d
     z = float(res.params.T[2]) if res.params is not None else 0.0
-    w3d = cfg.refine.w3d_pose * depth_weight_scale(cfg.refine, z)
+    w3d = cfg.refine.w3d_pose * depth_noise_weight(cfg.refine.noise_ref_m, z, cap=1.0)
     return res.after.e2d + w3d * e3d
 
 

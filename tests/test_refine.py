@@ -165,14 +165,13 @@ def test_restart_score_counts_vertices_without_a_pair():
 
 
 def test_depth_weight_falls_with_the_depth_noise_variance():
-    """w3D holds up to noise_ref_m and falls as z^-4 beyond (sigma ~ z^2); 0 keeps it
-    constant."""
-    from recon.config import RefineConfig
-    from recon.refine import depth_weight_scale
+    """The weight falls as z^-4 (sigma ~ z^2) from the reference distance; capped at 1 (the
+    refinement) nearer faces keep it; a reference of 0 keeps it constant."""
+    from recon.refine import depth_noise_weight
 
-    cfg = RefineConfig(noise_ref_m=1.5)
-    assert depth_weight_scale(cfg, 1.5) == pytest.approx(1.0)
-    assert depth_weight_scale(cfg, 3.0) == pytest.approx(1 / 16)
-    assert depth_weight_scale(cfg, 0.75) == 1.0  # nearer faces keep the paper's w3D
-    assert depth_weight_scale(RefineConfig(noise_ref_m=0.0), 3.0) == 1.0
-    assert depth_weight_scale(cfg, 0.0) == 1.0  # no distance known: unscaled
+    assert depth_noise_weight(1.5, 1.5, cap=1.0) == pytest.approx(1.0)
+    assert depth_noise_weight(1.5, 3.0, cap=1.0) == pytest.approx(1 / 16)
+    assert depth_noise_weight(1.5, 0.75, cap=1.0) == 1.0  # nearer faces keep the paper's w3D
+    assert depth_noise_weight(2.5, 1.25) == pytest.approx(16.0)  # uncapped (the identity)
+    assert depth_noise_weight(0.0, 3.0) == 1.0
+    assert depth_noise_weight(1.5, 0.0, cap=1.0) == 1.0  # no distance known: unscaled
