@@ -23,6 +23,12 @@ Choices where the paper is silent: radii per stage are fixed by config (the pape
 ``learn_radius`` picks the first stage's radius from a few candidates on held-out samples), the
 forests are scikit-learn random forests, and at run time the trees are walked with vectorised
 numpy over all landmarks and trees of a stage at once.
+
+Measured limit: at the benchmark's face sizes (30-55 px wide) the trained cascade does not read
+expression weights from the image. Run from the true pose, it returns ~0.87x the weights it is
+given (0 from a neutral start); neither a weaker ridge on the expression columns (10-300) nor
+extra stages trained from far-off weights (their forests fitted to the expression's landmark
+offsets) lifted the slope from a neutral start above 0.15.
 """
 
 from __future__ import annotations
