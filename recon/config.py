@@ -169,6 +169,20 @@ class RefineConfig:
     / 6.2; 1.5 m 1.19 / 1.15 / 1.28 / 1.95 and 2.6 / 3.5 / 5.0 / 5.9; 1.25 m 1.19 / 1.23 / 1.52
     / 2.25. The depth at 2.5 m (noise ~10 mm a pixel, Open3D normals ~30 deg off) is worth less
     than the paper's w3D gives it."""
+    projective_iters: int = 1
+    """The last this many alternations pair each vertex with the depth on its own camera ray
+    (the mean over ``projective_radius_px``) and the model's normal, instead of its nearest
+    neighbour in the cloud with the cloud's normal (0: nearest neighbours throughout, the
+    paper). A nearest neighbour in a noisy cloud is picked for being near the model, and the
+    cloud's normals are ~30 deg off at 2.5 m: both bias the pose; the earlier alternations keep
+    the nearest neighbours' wide basin. With noiseless depth the tracker already met the pose
+    targets at 2.5 m (1.1 deg / 2.1 mm), so the depth's use was the limit. Chosen on the
+    validation split, median rotation (deg) / translation (mm) at 1.5 / 1.75 / 2.0 / 2.5 m: 0:
+    1.21 / 1.15 / 1.28 / 1.95 and 2.8 / 3.5 / 5.0 / 5.9; **1: 0.89 / 0.79 / 1.14 / 1.43 and 1.3 /
+    1.3 / 1.9 / 2.0** (1 frame lost of 2000); 2: 0.92 / 0.79 / 1.08 / 1.46 and 1.4 / 1.4 / 1.9
+    / 2.2 (20 lost); all 3: 0.87 / 0.84 / 1.22 / 1.62 (126 lost, one subject diverged)."""
+    projective_radius_px: int = 1
+    """Window half-size of the projective pairs, pixels."""
     n_icp: int = 400
     """N_d: model vertices sampled for ICP pairs per iteration."""
     outer_iters: int = 3

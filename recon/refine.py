@@ -23,7 +23,10 @@ Choices where the paper is silent:
   nearest neighbour in the depth point cloud (Open3D nearest-neighbour search) cropped to the
   predicted head's image box and depth range; Open3D estimates the cloud normals (oriented to the
   camera); pairs farther apart than ``max_pair_dist_m`` or with normals more than
-  ``max_normal_angle_deg`` apart are rejected;
+  ``max_normal_angle_deg`` apart are rejected. The last ``projective_iters`` alternations (1 by
+  default) pair each vertex with the depth on its own camera ray and use the model's normal
+  instead: in noisy depth the nearest neighbour and the cloud's normals bias the pose (see the
+  field);
 - the jaw contour landmarks are re-chosen on the silhouette at the start of each alternation.
 """
 
@@ -508,10 +511,17 @@ def refine(
     k3d = depth_noise_weight(cfg.noise_ref_m, float(p.T[2]), cap=1.0)
     before = None
     n_pairs = []
-    for _ in range(cfg.outer_iters):
+    for it in range(cfg.outer_iters):
         t0 = time.perf_counter()
         lm_rows = rig.landmark_rows(p.e, p.R, p.T, cam)
-        pairs = icp_pairs(rig, p, cloud, cfg, rng) if use_3d else no_pairs
+        if not use_3d:
+            pairs = no_pairs
+        elif it >= cfg.outer_iters - cfg.projective_iters:
+            pairs = projective_pairs(
+                rig, p, cloud, cam, cfg, rng, cfg.n_icp, cfg.projective_radius_px
+            )
+        else:
+            pairs = icp_pairs(rig, p, cloud, cfg, rng)
         n_pairs.append(len(pairs.rows))
         lm, fit = rig.lm.subset(lm_rows), rig.fit.subset(pairs.rows)
         timing["pairs"] += time.perf_counter() - t0

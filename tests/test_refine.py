@@ -74,11 +74,14 @@ def clean_frame(proc_model):
     return scene, next(it)
 
 
-def test_refine_recovers_pose_from_landmarks_and_depth(proc_model, clean_frame):
+@pytest.mark.parametrize("projective_iters", [0, 1])
+def test_refine_recovers_pose_from_landmarks_and_depth(proc_model, clean_frame, projective_iters):
+    """Nearest-neighbour pairs throughout (the paper), or the default's last alternation on
+    projective pairs."""
     scene, f = clean_frame
     rig = SubjectRig(proc_model, scene.subject.w_id)
     init = FaceParams(f.R @ so3_exp([0.03, -0.04, 0.02]), f.T + [0.01, -0.008, 0.02], f.e)
-    cfg = RefineConfig()
+    cfg = RefineConfig(projective_iters=projective_iters)
     cloud = prepare_cloud(f.depth_m, scene.camera, rig, init, cfg)
     assert len(cloud.points) > 500
     res = refine(rig, scene.camera, cloud, init, f.landmarks_2d, cfg)
