@@ -241,9 +241,16 @@ def run_recording(
         ("tracker.landmarks", cfg.tracker.landmarks, ("regressor", "mediapipe")),
         ("identity.pairs", cfg.identity.pairs, PAIRS),
         ("fusion.region", cfg.fusion.region, REGIONS),
+        ("refine.projective_iters", cfg.refine.projective_iters, range(cfg.refine.outer_iters + 1)),
+        ("refine.projective_radius_px", cfg.refine.projective_radius_px, range(8)),
     ):
         if value not in valid:
-            raise ValueError(f"{name} must be one of {valid}, got {value!r}")
+            what = (
+                f"an integer in {valid.start}..{valid.stop - 1}"
+                if isinstance(valid, range)
+                else f"one of {valid}"
+            )
+            raise ValueError(f"{name} must be {what}, got {value!r}")
     reg, source = None, None
     if cfg.tracker.landmarks == "regressor":
         reg = ensure_regressor(cfg, model, regressor_path, progress)

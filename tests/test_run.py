@@ -211,6 +211,8 @@ def test_cli_run(recording, tmp_path, tiny_regressor_file):
         ("tracker.landmarks=dlib", "tracker.landmarks must be"),
         ("identity.pairs=icp", "identity.pairs must be"),
         ("fusion.region=body", "fusion.region must be"),
+        ("refine.projective_iters=4", r"refine.projective_iters must be an integer in 0..3"),
+        ("refine.projective_radius_px=-1", "refine.projective_radius_px must be"),
     ],
 )
 def test_unknown_choices_are_refused_with_the_valid_ones(
