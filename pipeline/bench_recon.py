@@ -11,8 +11,9 @@ defaults) and ``drwfp_plain`` (the same with the paper's plain V: no prior corre
 lambda_f = 1).
 
 recon: per recording, TSDF meshes fused from all tracked frames and cleaned like the product
-does (``tsdf_raw``: raw depth, rigid; ``tsdf_drwfp``: filtered, rigid;
-``tsdf_drwfp_neutralised``: filtered and expression-neutralised, the product's default) and the
+does (``tsdf_raw``: raw depth, rigid; ``tsdf_drwfp``: filtered for the fusion
+(``fusion.prior_correction_sigma_px``), rigid; ``tsdf_drwfp_neutralised``: the same, and
+expression-neutralised, the product's default) and the
 tracked subject's neutral blendshape (``bs_surface``), against the subject's true neutral
 surface over the front of the face (the face area's vertices whose normal points forward,
 n_z > 0 in the model frame: under the chin and behind the jaw line no camera in front sees),
@@ -210,7 +211,9 @@ def bench_recon(
                 ("tsdf_raw", np.where(head_mask(fd.prior, fr.depth_m, cfg.fusion), fr.depth_m, 0)),
                 (
                     "tsdf_drwfp",
-                    np.where(head_mask(fd.prior, fd.filtered_m, cfg.fusion), fd.filtered_m, 0),
+                    np.where(
+                        head_mask(fd.prior, fd.fusion_source_m, cfg.fusion), fd.fusion_source_m, 0
+                    ),
                 ),
             ):
                 later[m].append((_DepthBox.of(dm), f["index"], R, T))

@@ -19,6 +19,7 @@ frame rather than resumed.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
@@ -54,13 +55,21 @@ class FrameDepth:
         filtered_m: (H, W) float32 recovered depth, metres (the raw depth when the filter is off).
         fuse_m: (H, W) float32 the depth that goes into the TSDF: head pixels only, neutralised
             when ``fusion.neutralise``; metres, 0 elsewhere.
-        timing_ms: prior, filter, neutralise.
+        timing_ms: prior, filter, fusion_filter, neutralise.
+        fusion_filtered_m: the recovered depth the fusion takes ``fuse_m`` from (the filter
+            with ``fusion.prior_correction_sigma_px``); None: ``filtered_m`` itself.
     """
 
     prior: FacePrior
     filtered_m: np.ndarray
     fuse_m: np.ndarray
     timing_ms: dict
+    fusion_filtered_m: np.ndarray | None = None
+
+    @property
+    def fusion_source_m(self) -> np.ndarray:
+        """(H, W) the whole recovered depth the fusion draws on, before the head mask."""
+        return self.filtered_m if self.fusion_filtered_m is None else self.fusion_filtered_m
 
 
 def frame_depth(
@@ -83,20 +92,33 @@ def frame_depth(
     t1 = time.perf_counter()
     use_filter = cfg.depth_filter.enabled if use_filter is None else use_filter
     roi = prior.roi
+    fusion_filtered = None
+    sigma_fuse = cfg.fusion.prior_correction_sigma_px
     if use_filter and roi is not None:
         box = expand_roi(roi, cfg.depth_filter.margin_px, depth_m.shape)
         filtered = recover_depth(depth_m, color, prior.depth_m, box, cfg.depth_filter, lambda_f)
+        t2 = time.perf_counter()
+        if sigma_fuse >= 0 and sigma_fuse != cfg.depth_filter.prior_correction_sigma_px:
+            fcfg = dataclasses.replace(cfg.depth_filter, prior_correction_sigma_px=sigma_fuse)
+            fusion_filtered = recover_depth(depth_m, color, prior.depth_m, box, fcfg, lambda_f)
     else:
         filtered = np.asarray(depth_m, np.float32)
-    t2 = time.perf_counter()
-    mask = head_mask(prior, filtered, cfg.fusion)
-    if cfg.fusion.neutralise if neutralise is None else neutralise:
-        fuse = neutralise_depth(filtered, mask, prior, bs, R, e, cam)
-    else:
-        fuse = np.where(mask, filtered, 0.0).astype(np.float32)
+        t2 = time.perf_counter()
+    source = filtered if fusion_filtered is None else fusion_filtered
     t3 = time.perf_counter()
-    ms = {"prior": (t1 - t0) * 1e3, "filter": (t2 - t1) * 1e3, "neutralise": (t3 - t2) * 1e3}
-    return FrameDepth(prior, filtered, fuse, ms)
+    mask = head_mask(prior, source, cfg.fusion)
+    if cfg.fusion.neutralise if neutralise is None else neutralise:
+        fuse = neutralise_depth(source, mask, prior, bs, R, e, cam)
+    else:
+        fuse = np.where(mask, source, 0.0).astype(np.float32)
+    t4 = time.perf_counter()
+    ms = {
+        "prior": (t1 - t0) * 1e3,
+        "filter": (t2 - t1) * 1e3,
+        "fusion_filter": (t3 - t2) * 1e3,
+        "neutralise": (t4 - t3) * 1e3,
+    }
+    return FrameDepth(prior, filtered, fuse, ms, fusion_filtered)
 
 
 def _fingerprint(track: dict, cfg: Config) -> str:
@@ -141,7 +163,9 @@ def reconstruct(
     bs = model.blendshapes(identity)
     tracked = [f for f in frames if f["status"] == "tracked"]
     fusion = FaceFusion(rec[0].camera, cfg.fusion) if cfg.fusion.enabled and tracked else None
-    times: dict[str, list[float]] = {"prior": [], "filter": [], "neutralise": [], "fuse": []}
+    times: dict[str, list[float]] = {
+        k: [] for k in ("prior", "filter", "fusion_filter", "neutralise", "fuse")
+    }
     depth_dir = out / "depth_filtered"
     if cfg.export.depth_png and cfg.depth_filter.enabled:
         depth_dir.mkdir(parents=True, exist_ok=True)

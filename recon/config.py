@@ -183,6 +183,15 @@ class RefineConfig:
     / 2.2 (20 lost); all 3: 0.87 / 0.84 / 1.22 / 1.62 (126 lost, one subject diverged)."""
     projective_radius_px: int = 1
     """Window half-size of the projective pairs, pixels."""
+    projective_noise_ref_m: float = 2.25
+    """``noise_ref_m`` of the projective alternations (0 or less: ``noise_ref_m``). Their pairs
+    are a 3 x 3 window's mean on the vertex's own ray, not a nearest neighbour, so they carry
+    the full w3D further out; the nearest-neighbour alternations keep the weaker weight (giving
+    them more, ``noise_ref_m`` 2.0 / 2.5, sent one 2.5 m validation recording to 3.9 / 4.5
+    deg). Validation split, median rotation (deg) / translation (mm) at 1.5 / 1.75 / 2.0 /
+    2.5 m: 0 (1.5 m): 0.89 / 0.79 / 1.14 / 1.43 and 1.3 / 1.3 / 1.9 / 2.0; **2.25: 0.86 / 0.77
+    / 1.13 / 1.34 and 1.3 / 1.3 / 2.0 / 2.1** (1 frame lost of 2000); at 2.5 m only: 2.0 1.38,
+    2.5 1.37, 3.0 1.38 deg."""
     n_icp: int = 400
     """N_d: model vertices sampled for ICP pairs per iteration."""
     outer_iters: int = 3
@@ -230,13 +239,16 @@ class IdentityConfig:
     benchmark recordings: face shape error lower on 17, per-recording median rotation error
     lower on 14 (e.g. 2.5 m: 2.48 / 2.35 / 2.97 / 2.51 / 1.87 -> 2.36 / 2.34 / 2.41 / 2.46 / 1.77
     deg)."""
-    max_frames: int = 30
-    """Identity updates stop after this many frames..."""
+    max_frames: int = 100
+    """Identity updates stop after this many frames (the energy is summed over them, so more
+    views give a better-determined face). Validation split, median rotation error (deg) at 1.5
+    / 1.75 / 2.0 / 2.5 m: 30 frames (with ``tol`` 0.02) 0.86 / 0.77 / 1.13 / 1.34; **100 (tol
+    0) 0.92 / 0.82 / 1.04 / 1.25**, translation 1.4 / 1.3 / 1.9 / 2.0 mm; at 2.5 m only, 60
+    (tol 0.02) 1.29..."""
     min_frames: int = 10
-    """... but not before this many (10 / 30 were tuned together with the energy summed over
-    frames and the prior; not measured apart),"""
-    tol: float = 0.02
-    """... or once a frame changes w_id by less than this (L2)."""
+    """... but not before this many,"""
+    tol: float = 0.0
+    """... or once a frame changes w_id by less than this (L2; 0: no early stop)."""
     settle_frames: int = 0
     """Identity updates wait until the track has run this many frames since its (re)start.
     Measured on the benchmark (20 recordings): 5 helped one subject whose first pose at 2.5 m
@@ -409,6 +421,17 @@ class FusionConfig:
     benchmark recordings (tracked poses): "face" allocates 10-15 % fewer blocks, integrates
     4.75 -> 3.79, 3.26 -> 3.03 and 3.18 -> 2.70 ms at 1.5 / 2.0 / 2.5 m, with completeness
     -0.8 / +0.3 / -1.0 % and mean error within 0.01 mm."""
+    prior_correction_sigma_px: float = 1.0
+    """The fused depth is the face-prior filter's output with this ``prior_correction_sigma_px``
+    (negative: the ``depth_filter`` output as written to ``depth_filtered/``). A single frame
+    needs the wider correction's denoising; the fusion averages ~100 frames, so what counts there
+    is the bias, and a wider low-pass lends the frame more of the tracked model's own detail.
+    Validation split (``bench recon`` on its tracks), fused mean error (mm) at 1.5 / 1.75 / 2.0 /
+    2.5 m, neutralised (rigid): same as the filter (2 px) 0.454 / 0.473 / 0.527 / 0.756 (0.437 /
+    0.470 / 0.525 / 0.737); **1 px 0.417 / 0.435 / 0.500 / 0.731** (0.399 / 0.431 / 0.496 /
+    0.716); 0.75 px 0.415 / 0.438 / 0.509 / 0.798; raw depth 0.414 / - / 0.830 / 1.940. The
+    single-frame depth MAE with 1 px is worse than with 2 px (2.0 m: 1.63 against 1.07 mm,
+    above the blendshape's own 1.54), so the filter's output keeps 2 px."""
     head_margin_px: int = 2
     """Only pixels on the rendered head (dilated by this, pixels) are fused..."""
     max_gap_m: float = 0.02

@@ -508,15 +508,20 @@ def refine(
     pairs = no_pairs
     lm_rows = rig.landmark_rows(p.e, p.R, p.T, cam)
     targets = _PoseTargets.of(star, prev)
-    k3d = depth_noise_weight(cfg.noise_ref_m, float(p.T[2]), cap=1.0)
+    k3d_nearest = depth_noise_weight(cfg.noise_ref_m, float(p.T[2]), cap=1.0)
+    k3d_proj = k3d_nearest
+    if cfg.projective_noise_ref_m > 0:
+        k3d_proj = depth_noise_weight(cfg.projective_noise_ref_m, float(p.T[2]), cap=1.0)
     before = None
     n_pairs = []
     for it in range(cfg.outer_iters):
         t0 = time.perf_counter()
         lm_rows = rig.landmark_rows(p.e, p.R, p.T, cam)
+        k3d = k3d_nearest
         if not use_3d:
             pairs = no_pairs
         elif it >= cfg.outer_iters - cfg.projective_iters:
+            k3d = k3d_proj
             pairs = projective_pairs(
                 rig, p, cloud, cam, cfg, rng, cfg.n_icp, cfg.projective_radius_px
             )

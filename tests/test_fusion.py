@@ -144,3 +144,44 @@ def test_clean_mesh_closes_a_small_hole():
     assert len(out.triangles) == len(F)
     open_ = clean_mesh(holed, MeshConfig(taubin_steps=0, max_hole_edges=0))
     assert len(open_.triangles) == len(F) - 1
+
+
+def test_the_fusion_filters_with_its_own_prior_correction(proc_model):
+    """``frame_depth`` fuses the face-prior filter's output with
+    ``fusion.prior_correction_sigma_px`` and writes the filter's own; negative fuses the latter."""
+    import dataclasses
+
+    from pipeline.reconstruct import frame_depth
+    from recon.camera import PinholeCamera
+    from recon.config import Config
+    from recon.depth_filter import expand_roi, recover_depth
+
+    cam = PinholeCamera.from_fov(320, 240, 300.0)
+    bs = proc_model.blendshapes()
+    R, T = head_rotation(0.1, 0.05, 0.0), np.array([0.0, 0.0, 0.8])
+    e = np.zeros(proc_model.n_exp, np.float32)
+    prior = render_prior(proc_model, bs, R, T, e, cam)
+    rng = np.random.default_rng(3)
+    noisy = np.where(prior.depth_m > 0, prior.depth_m + 0.004 * rng.standard_normal(), 0)
+    depth = (noisy + 0.002 * rng.standard_normal(noisy.shape) * (noisy > 0)).astype(np.float32)
+    color = np.full(depth.shape + (3,), 128, np.uint8)
+    rec = {"R": R.tolist(), "T": T.tolist(), "e": e.tolist()}
+    cfg = Config()
+    fd = frame_depth(proc_model, bs, rec, color, depth, cam, cfg, neutralise=False)
+    box = expand_roi(prior.roi, cfg.depth_filter.margin_px, depth.shape)
+    own = recover_depth(depth, color, prior.depth_m, box, cfg.depth_filter)
+    narrow_cfg = dataclasses.replace(
+        cfg.depth_filter, prior_correction_sigma_px=cfg.fusion.prior_correction_sigma_px
+    )
+    narrow = recover_depth(depth, color, prior.depth_m, box, narrow_cfg)
+    np.testing.assert_array_equal(fd.filtered_m, own)
+    np.testing.assert_array_equal(fd.fusion_source_m, narrow)
+    assert np.abs(narrow - own).max() > 1e-4
+    fused = fd.fuse_m > 0
+    assert fused.sum() > 500 and np.array_equal(fd.fuse_m[fused], narrow[fused])
+    same = dataclasses.replace(
+        cfg, fusion=dataclasses.replace(cfg.fusion, prior_correction_sigma_px=-1.0)
+    )
+    fd2 = frame_depth(proc_model, bs, rec, color, depth, cam, same, neutralise=False)
+    assert fd2.fusion_filtered_m is None
+    np.testing.assert_array_equal(fd2.fuse_m[fd2.fuse_m > 0], own[fd2.fuse_m > 0])

@@ -93,6 +93,27 @@ def test_refine_recovers_pose_from_landmarks_and_depth(proc_model, clean_frame, 
     assert np.all((p.e >= 0) & (p.e <= 1))
 
 
+def test_projective_alternations_take_their_own_depth_weight(proc_model, clean_frame):
+    """``projective_noise_ref_m`` weighs the projective alternations: with every alternation
+    projective it acts exactly as ``noise_ref_m`` would, and the weight does change the fit."""
+    scene, f = clean_frame
+    rig = SubjectRig(proc_model, scene.subject.w_id)
+    init = FaceParams(f.R @ so3_exp([0.03, -0.04, 0.02]), f.T + [0.01, -0.008, 0.02], f.e)
+    base = RefineConfig(projective_iters=RefineConfig().outer_iters)
+    cloud = prepare_cloud(f.depth_m, scene.camera, rig, init, base)
+
+    def fit(**kw):
+        cfg = dataclasses.replace(base, **kw)
+        return refine(rig, scene.camera, cloud, init, f.landmarks_2d, cfg).params
+
+    weak = fit(noise_ref_m=0.5, projective_noise_ref_m=0.0)  # at 1 m: (0.5 / 1)^4 of w3D
+    own = fit(noise_ref_m=2.0, projective_noise_ref_m=0.5)
+    full = fit(noise_ref_m=2.0, projective_noise_ref_m=0.0)
+    np.testing.assert_array_equal(own.R, weak.R)
+    np.testing.assert_array_equal(own.T, weak.T)
+    assert np.abs(full.T - weak.T).max() > 1e-5
+
+
 def test_depth_fixes_what_landmarks_cannot(proc_model, clean_frame):
     """Landmarks biased by one pixel: the 2D-only fit lands off in depth; E3D pulls it back."""
     scene, f = clean_frame
