@@ -6,8 +6,9 @@ output) and, for every tracked frame:
 1. renders the tracked blendshape at the colour camera (V, the face prior);
 2. recovers the depth with the face prior (eq. 14-16) and writes it as a uint16 millimetre PNG
    ``OUT/depth_filtered/NNNNNN.png`` (``depth_filter.enabled: false`` fuses the raw depth);
-3. integrates the head pixels of that depth, expression-neutralised by default, into a TSDF
-   volume in the head frame;
+3. integrates the head pixels of the depth recovered again with the fusion's narrower prior
+   correction (``fusion.prior_correction_sigma_px``; negative: the depth of step 2),
+   expression-neutralised by default, into a TSDF volume in the head frame;
 
 then extracts the mesh once, cleans it with pymeshlab and writes ``OUT/mesh/face.{ply,obj,glb}``
 (and the uncleaned ``OUT/mesh/fused.ply``), the rig ``OUT/rig.glb`` and ``OUT/animation.csv``.
