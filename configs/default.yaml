@@ -18,6 +18,7 @@ depth_filter:
 fusion:
   enabled: true
   neutralise: true     # fuse expression-neutralised depth (false: rigid fusion)
+  neutralise_max_mm: 2.0  # points the tracked expression moves farther are left out (0: none)
   prior_correction_sigma_px: 1.0   # the fused depth's prior correction (negative: as depth_filtered/)
   region: face         # face: the face area (forehead to chin, ear to ear); head: all of it
   voxel_size_m: 0.002

@@ -109,7 +109,8 @@ def frame_depth(
     t3 = time.perf_counter()
     mask = head_mask(prior, source, cfg.fusion)
     if cfg.fusion.neutralise if neutralise is None else neutralise:
-        fuse = neutralise_depth(source, mask, prior, bs, R, e, cam)
+        max_m = cfg.fusion.neutralise_max_mm / 1000 if cfg.fusion.neutralise_max_mm > 0 else np.inf
+        fuse = neutralise_depth(source, mask, prior, bs, R, e, cam, max_m)
     else:
         fuse = np.where(mask, source, 0.0).astype(np.float32)
     t4 = time.perf_counter()

@@ -283,6 +283,15 @@ class IdentityConfig:
     for depth noise growing as z^2 (0: constant). The benchmark's median rotation error at
     1.5 / 2.0 / 2.5 m: 1.00 / 1.32 / 2.31 deg with 2.5, 1.12 / 1.42 / 2.42 with 2.0, 1.29 /
     1.43 / 2.62 with constant weight (per-recording medians, before the restart search)."""
+    w3d_min: float = 2.0
+    """... but never less than this (0: no floor). Far off, the ``z^-4`` weight leaves the
+    identity to the prior and the landmarks, and the identity's shape error tilts the pose: on
+    the 2.5 m test split the two worst recordings' median pitch errors (1.3 and 1.7 deg) went to
+    0.2 and 0.1 with the true identity given. Validation split, median rotation error (deg) at
+    2.0 / 2.5 m: no floor 1.04 / 1.25, **2.0: 1.03 / 1.13** (1.5 and 1.75 m weigh more than 2
+    already: 3.9 and 2.1). Raising ``w3d`` instead (the weight at every distance): at 2.5 m
+    1.5: 1.15, 2: 1.05, 4: 1.25, 8: 1.39; but 2 costs the nearer heads (1.5 / 1.75 / 2.0 m:
+    1.05 / 0.93 / 1.14 against 0.92 / 0.82 / 1.04)."""
 
 
 @dataclass(frozen=True)
@@ -404,6 +413,15 @@ class FusionConfig:
     neutralise: bool = True
     """Move each depth point by the inverse of the tracked expression displacement before
     fusing (False: plain rigid fusion)."""
+    neutralise_max_mm: float = 2.0
+    """Points the tracked expression moves by more than this (mm) are left out of the
+    neutralised depth of that frame (0 or less: none). The tracked weights are not always right
+    (a wrong jawOpen moves the chin by millimetres) and the linear blendshapes are least like the
+    real motion where it is largest; those surfaces are fused from the frames where they are
+    nearer rest. Validation split (``bench recon`` on its tracks), fused mean error (mm) at 1.5 /
+    1.75 / 2.5 m: none left out 0.435 / 0.429 / 0.630 (rigid 0.413 / 0.428 / 0.629); 3 mm 0.427 /
+    0.427 / 0.626; **2 mm 0.399 / 0.421 / 0.623**; 1 mm - / 0.416 / 0.625 (completeness 87.7 %
+    against 89.3 % at 1.75 m)."""
     voxel_size_m: float = 0.002
     """TSDF voxel edge, metres."""
     trunc_voxels: float = 4.0

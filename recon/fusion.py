@@ -10,7 +10,10 @@ depth is located on the tracked mesh through the prior's render (triangle id and
 the tracked expression displacement there, ``R sum_j e_j (B_j - B_0)``, is taken off the
 back-projected point, and the moved points are splatted back into a depth image of the same
 camera (nearest pixel, nearest point wins; single-pixel gaps the move opens are filled from
-their neighbours). With ``neutralise`` off, the depth is fused as measured (rigid fusion).
+their neighbours). A point the tracked expression moves by more than ``neutralise_max_mm`` is
+left out of that frame: the move is only as good as the tracked weights, a wrong weight moves
+such a point far, and the same surface is fused from the frames where it is nearer rest. With
+``neutralise`` off, the depth is fused as measured (rigid fusion).
 
 Only pixels on the rendered head (dilated by ``head_margin_px``; by default only inside the
 face area's image box, ``region``) whose depth lies within ``max_gap_m`` of it are fused: the
@@ -134,13 +137,19 @@ def neutralise_depth(
     R: np.ndarray,
     e: np.ndarray,
     cam: PinholeCamera,
+    max_offset_m: float = np.inf,
 ) -> np.ndarray:
     """Move the masked depth points by minus the tracked expression displacement and splat
-    them back into a depth map of the same camera."""
+    them back into a depth map of the same camera; points displaced by more than
+    ``max_offset_m`` are left out (0 in the result unless another point lands there)."""
     rows, cols = np.nonzero(mask)
     z = depth_m[rows, cols].astype(np.float64)
     pts = np.stack([(cols - cam.cx) / cam.fx * z, (rows - cam.cy) / cam.fy * z, z], 1)
-    pts -= expression_offset_cam(prior, blendshapes, R, e, rows, cols)
+    off = expression_offset_cam(prior, blendshapes, R, e, rows, cols)
+    if np.isfinite(max_offset_m):
+        keep = np.einsum("ij,ij->i", off, off) <= np.float32(max_offset_m) ** 2
+        pts, off = pts[keep], off[keep]
+    pts -= off
     return _splat(pts, cam.fx, cam.fy, cam.cx, cam.cy, cam.height, cam.width)
 
 

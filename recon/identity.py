@@ -34,7 +34,8 @@ Choices where the paper is silent:
   with nearest-neighbour point-to-point pairs and to 2.2-2.4 mm with projective point-to-plane
   pairs (prior 0.1, a 5 x 5 window; see ``IdentityConfig`` for the tracked benchmark figures);
 - the depth term's weight follows the depth noise, ``w3d (noise_ref_m / z)^4`` (sigma ~ z^2):
-  near heads are trusted more, far ones less.
+  near heads are trusted more, far ones less, but never less than ``w3d_min``: summed over
+  ~100 frames the far depth still pins the face better than the prior does.
 """
 
 from __future__ import annotations
@@ -138,7 +139,8 @@ def update_identity(
         if len(pairs.rows):
             Vf = rig.fit.blend_rows(p.e, pairs.rows).astype(np.float64)
             D_f = model.basis.identity_jacobian(gamma, rig.fit_idx[pairs.rows])  # (N_id, K, 3)
-            w3d = cfg.w3d * depth_noise_weight(cfg.noise_ref_m, float(np.median(pairs.d[:, 2])))
+            z = float(np.median(pairs.d[:, 2]))
+            w3d = max(cfg.w3d * depth_noise_weight(cfg.noise_ref_m, z), cfg.w3d_min)
             if cfg.plane:
                 t3 = plane_terms(Vf, D_f, p, pairs.d, pairs.n, w3d)
                 blocks_J.append(t3.J_e)

@@ -104,6 +104,36 @@ def test_neutralising_moves_the_observed_face_back_to_its_neutral_shape(proc_mod
     assert after.mean() < 0.3 * before.mean()
 
 
+def test_neutralising_leaves_out_the_points_the_expression_moves_far(proc_model):
+    from recon.camera import PinholeCamera
+    from recon.fusion import expression_offset_cam
+
+    cam = PinholeCamera.from_fov(320, 240, 300.0)
+    bs = proc_model.blendshapes()
+    e = np.zeros(proc_model.n_exp, np.float32)
+    e[list(proc_model.expression_names).index("jawOpen")] = 1.0
+    R, T = head_rotation(0.15, 0.05, 0.0), np.array([0.0, 0.0, 0.7])
+    prior = render_prior(proc_model, bs, R, T, e, cam)
+    depth = prior.depth_m.copy()
+    mask = head_mask(prior, depth, FusionConfig())
+    rows, cols = np.nonzero(mask)
+    moved = np.linalg.norm(expression_offset_cam(prior, bs, R, e, rows, cols), axis=1)
+    limit = 0.002
+    assert (moved > limit).sum() > 100 and (moved <= limit).sum() > 100
+    full = neutralise_depth(depth, mask, prior, bs, R, e, cam)
+    part = neutralise_depth(depth, mask, prior, bs, R, e, cam, max_offset_m=limit)
+    # What is left out is what moved far: the pixels of the points left in match the full
+    # neutralisation, and fewer pixels are filled.
+    assert 0 < (part > 0).sum() < (full > 0).sum()
+    near = mask.copy()
+    near[rows[moved > limit], cols[moved > limit]] = False
+    alone = neutralise_depth(depth, near, prior, bs, R, e, cam)
+    np.testing.assert_array_equal(part, alone)
+    np.testing.assert_array_equal(
+        neutralise_depth(depth, mask, prior, bs, R, e, cam, max_offset_m=np.inf), full
+    )
+
+
 def test_head_mask_keeps_the_background_out(proc_model, cam_asym):
     bs = proc_model.blendshapes()
     R, T = head_rotation(0.0, 0.0, 0.0), np.array([0.0, 0.0, 1.0])
