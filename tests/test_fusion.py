@@ -215,3 +215,33 @@ def test_the_fusion_filters_with_its_own_prior_correction(proc_model):
     fd2 = frame_depth(proc_model, bs, rec, color, depth, cam, same, neutralise=False)
     assert fd2.fusion_filtered_m is None
     np.testing.assert_array_equal(fd2.fuse_m[fd2.fuse_m > 0], own[fd2.fuse_m > 0])
+
+
+@pytest.mark.parametrize("max_mm", [0.0, 2.0])
+def test_the_fusion_neutralises_with_the_configured_limit(proc_model, max_mm):
+    import dataclasses
+
+    from pipeline.reconstruct import frame_depth
+    from recon.camera import PinholeCamera
+    from recon.config import Config
+
+    cam = PinholeCamera.from_fov(320, 240, 300.0)
+    bs = proc_model.blendshapes()
+    R, T = head_rotation(0.1, 0.05, 0.0), np.array([0.0, 0.0, 0.8])
+    e = np.zeros(proc_model.n_exp, np.float32)
+    e[list(proc_model.expression_names).index("jawOpen")] = 0.8
+    prior = render_prior(proc_model, bs, R, T, e, cam)
+    depth = prior.depth_m.astype(np.float32)
+    color = np.full(depth.shape + (3,), 128, np.uint8)
+    rec = {"R": R.tolist(), "T": T.tolist(), "e": e.tolist()}
+    base = Config()
+    cfg = dataclasses.replace(
+        base, fusion=dataclasses.replace(base.fusion, neutralise_max_mm=max_mm)
+    )
+    fd = frame_depth(proc_model, bs, rec, color, depth, cam, cfg)
+    mask = head_mask(fd.prior, fd.fusion_source_m, cfg.fusion)
+    limit = max_mm / 1000 if max_mm > 0 else np.inf
+    want = neutralise_depth(fd.fusion_source_m, mask, fd.prior, bs, R, e, cam, limit)
+    np.testing.assert_array_equal(fd.fuse_m, want)
+    full = neutralise_depth(fd.fusion_source_m, mask, fd.prior, bs, R, e, cam)
+    assert ((fd.fuse_m > 0).sum() < (full > 0).sum()) == (max_mm > 0)

@@ -78,3 +78,24 @@ def test_marginalising_the_pose_keeps_a_pose_error_out_of_the_identity(proc_mode
         assert energy.frames == 3
         moved[marg] = np.linalg.norm(rig_k.w_id)
     assert moved[True] < 0.75 * moved[False]  # measured 1.09 against 1.75
+
+
+def test_the_depth_weight_floor_scales_the_depth_term_only_where_it_is_weaker(proc_model):
+    scene, f = _noiseless_frame(proc_model, identity_sigma=1.0)
+    rig = SubjectRig(proc_model)
+    p = FaceParams(f.R, f.T, f.e)
+    rcfg = RefineConfig()
+    cloud = prepare_cloud(f.depth_m, scene.camera, rig, p, rcfg)
+
+    def H(**kw):
+        icfg = IdentityConfig(marginalise_pose=False, noise_ref_m=0.0, **kw)  # weight = w3d
+        upd = update_identity(rig, p, f.landmarks_2d, cloud, scene.camera, icfg, rcfg)
+        return upd.energy.H
+
+    h2d = H(w3d=0.0, w3d_min=0.0)  # landmarks only
+    plain = H(w3d=0.5, w3d_min=0.0)
+    assert np.abs(plain - h2d).max() > 1e-3 * np.abs(h2d).max()  # the depth term counts
+    np.testing.assert_allclose(H(w3d=0.5, w3d_min=0.3), plain)  # floor below the weight
+    np.testing.assert_allclose(
+        H(w3d=0.5, w3d_min=2.0) - h2d, 4 * (plain - h2d), rtol=1e-6, atol=1e-9
+    )
