@@ -14,7 +14,7 @@ depth_filter:
   lambda_d: 1.0        # weight of the raw depth
   lambda_f: 10.0       # weight of the face prior V
   iterations: 10
-  prior_correction_sigma_px: 2.0   # 0: the paper's plain V
+  prior_correction_sigma_px: 4.0   # 0: the paper's plain V
 fusion:
   enabled: true
   neutralise: true     # fuse expression-neutralised depth (false: rigid fusion)

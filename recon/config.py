@@ -396,10 +396,15 @@ class DepthFilterConfig:
     """Depth-difference scale, metres (face relief stays, the step to the background does not)."""
     prior_max_gap_m: float = 0.03
     """The prior acts only where |Z - V| is at most this, metres (occluders keep their depth)."""
-    prior_correction_sigma_px: float = 2.0
+    prior_correction_sigma_px: float = 4.0
     """V is corrected by the Gaussian low-pass (this sigma, pixels) of Z - V before eq. 16, which
-    removes the tracked model's smooth pose / identity error (0: the paper's plain V; 1.5, 2, 4
-    measured 1.06, 1.00, 1.26 mm at 1.75 m)."""
+    removes the tracked model's smooth pose / identity error (0: the paper's plain V). The wider
+    the low-pass, the less of the raw depth's noise it passes and the less of the model's error
+    it removes. Validation split (every 4th frame, tracks of this tracker), depth MAE (mm) at 1.5
+    / 1.75 / 2.0 / 2.5 m: 2 px 0.672 / 0.832 / 1.045 / 1.578, 3 px 0.630 / 0.753 / 0.921 / 1.360,
+    **4 px 0.648 / 0.753 / 0.900 / 1.301**, 6 px 0.710 / 0.798 / 0.924 / 1.300 (the blendshape's
+    own depth: 1.378 / 1.411 / 1.430 / 1.621). With the earlier, less accurate tracker 2 px was
+    best (1.5 / 2 / 4 px: 1.06 / 1.00 / 1.26 mm at 1.75 m)."""
     margin_px: int = 8
     """The filter runs on the rendered face's box plus this margin, pixels."""
 
@@ -445,11 +450,12 @@ class FusionConfig:
     needs the wider correction's denoising; the fusion averages ~100 frames, so what counts there
     is the bias, and a wider low-pass lends the frame more of the tracked model's own detail.
     Validation split (``bench recon`` on its tracks), fused mean error (mm) at 1.5 / 1.75 / 2.0 /
-    2.5 m, neutralised (rigid): same as the filter (2 px) 0.454 / 0.473 / 0.527 / 0.756 (0.437 /
+    2.5 m, neutralised (rigid; earlier tracks): 2 px 0.454 / 0.473 / 0.527 / 0.756 (0.437 /
     0.470 / 0.525 / 0.737); **1 px 0.417 / 0.435 / 0.500 / 0.731** (0.399 / 0.431 / 0.496 /
     0.716); 0.75 px 0.415 / 0.438 / 0.509 / 0.798; raw depth 0.414 / - / 0.830 / 1.940. The
     single-frame depth MAE with 1 px is worse than with 2 px (2.0 m: 1.63 against 1.07 mm,
-    above the blendshape's own 1.54), so the filter's output keeps 2 px."""
+    above the blendshape's own 1.54), so the filter's output keeps its own, wider one
+    (``depth_filter.prior_correction_sigma_px``)."""
     head_margin_px: int = 2
     """Only pixels on the rendered head (dilated by this, pixels) are fused..."""
     max_gap_m: float = 0.02
