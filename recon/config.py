@@ -423,10 +423,12 @@ class FusionConfig:
     neutralised depth of that frame (0 or less: none). The tracked weights are not always right
     (a wrong jawOpen moves the chin by millimetres) and the linear blendshapes are least like the
     real motion where it is largest; those surfaces are fused from the frames where they are
-    nearer rest. Validation split (``bench recon`` on its tracks), fused mean error (mm) at 1.5 /
-    1.75 / 2.5 m: none left out 0.435 / 0.429 / 0.630 (rigid 0.413 / 0.428 / 0.629); 3 mm 0.427 /
-    0.427 / 0.626; **2 mm 0.399 / 0.421 / 0.623**; 1 mm - / 0.416 / 0.625 (completeness 87.7 %
-    against 89.3 % at 1.75 m)."""
+    nearer rest. Validation split (``bench recon`` on its tracks, made before
+    ``identity.w3d_min``), fused mean error (mm) at 1.5 / 1.75 / 2.0 / 2.5 m: none left out
+    0.435 / 0.429 / 0.472 / 0.630 (rigid 0.413 / 0.428 / 0.470 / 0.629); 4 mm 0.428 at 1.5 m;
+    3 mm 0.427 / 0.626 at 1.75 / 2.5 m; **2 mm 0.399 / 0.421 / 0.462 / 0.623**; 1.5 mm 0.456 at
+    2.0 m; 1 mm 0.416 / 0.625 at 1.75 / 2.5 m (completeness 87.7 % against 89.3 % at 1.75 m).
+    Rigid fusion with the same points left out (2 mm): 0.394 / 0.416 / - / 0.627."""
     voxel_size_m: float = 0.002
     """TSDF voxel edge, metres."""
     trunc_voxels: float = 4.0
