@@ -53,22 +53,23 @@ class FrameDepth:
 
     Attributes:
         prior: the tracked face rendered at the colour camera (V).
-        filtered_m: (H, W) float32 recovered depth, metres (the raw depth when the filter is off).
+        filtered_m: (H, W) float32 recovered depth, metres (the raw depth when the filter is off);
+            None when not asked for and the fusion does not draw on it.
         fuse_m: (H, W) float32 the depth that goes into the TSDF: head pixels only, neutralised
-            when ``fusion.neutralise``; metres, 0 elsewhere.
-        timing_ms: prior, filter, fusion_filter, neutralise.
+            when ``fusion.neutralise``; metres, 0 elsewhere. None when not asked for.
+        timing_ms: prior, filter, fusion_filter, neutralise (0 for a pass not run).
         fusion_filtered_m: the recovered depth the fusion takes ``fuse_m`` from (the filter
             with ``fusion.prior_correction_sigma_px``); None: ``filtered_m`` itself.
     """
 
     prior: FacePrior
-    filtered_m: np.ndarray
-    fuse_m: np.ndarray
+    filtered_m: np.ndarray | None
+    fuse_m: np.ndarray | None
     timing_ms: dict
     fusion_filtered_m: np.ndarray | None = None
 
     @property
-    def fusion_source_m(self) -> np.ndarray:
+    def fusion_source_m(self) -> np.ndarray | None:
         """(H, W) the whole recovered depth the fusion draws on, before the head mask."""
         return self.filtered_m if self.fusion_filtered_m is None else self.fusion_filtered_m
 
@@ -84,8 +85,13 @@ def frame_depth(
     lambda_f: float | None = None,
     use_filter: bool | None = None,
     neutralise: bool | None = None,
+    need_filtered: bool = True,
+    need_fuse: bool = True,
 ) -> FrameDepth:
-    """Prior, recovered depth and the depth to fuse for one tracked frame record."""
+    """Prior, recovered depth and the depth to fuse for one tracked frame record.
+
+    ``need_filtered`` / ``need_fuse`` False skip the passes only that output needs (the filter's
+    own, when the fusion has its own prior correction; the fusion's and the neutralisation)."""
     R, T = np.asarray(frame_rec["R"]), np.asarray(frame_rec["T"])
     e = np.asarray(frame_rec["e"], np.float32)
     t0 = time.perf_counter()
@@ -93,26 +99,30 @@ def frame_depth(
     t1 = time.perf_counter()
     use_filter = cfg.depth_filter.enabled if use_filter is None else use_filter
     roi = prior.roi
-    fusion_filtered = None
+    filtered = fusion_filtered = fuse = None
     sigma_fuse = cfg.fusion.prior_correction_sigma_px
     if use_filter and roi is not None:
         box = expand_roi(roi, cfg.depth_filter.margin_px, depth_m.shape)
-        filtered = recover_depth(depth_m, color, prior.depth_m, box, cfg.depth_filter, lambda_f)
+        own = sigma_fuse < 0 or sigma_fuse == cfg.depth_filter.prior_correction_sigma_px
+        if need_filtered or (need_fuse and own):
+            filtered = recover_depth(depth_m, color, prior.depth_m, box, cfg.depth_filter, lambda_f)
         t2 = time.perf_counter()
-        if sigma_fuse >= 0 and sigma_fuse != cfg.depth_filter.prior_correction_sigma_px:
+        if need_fuse and not own:
             fcfg = dataclasses.replace(cfg.depth_filter, prior_correction_sigma_px=sigma_fuse)
             fusion_filtered = recover_depth(depth_m, color, prior.depth_m, box, fcfg, lambda_f)
     else:
         filtered = np.asarray(depth_m, np.float32)
         t2 = time.perf_counter()
-    source = filtered if fusion_filtered is None else fusion_filtered
     t3 = time.perf_counter()
-    mask = head_mask(prior, source, cfg.fusion)
-    if cfg.fusion.neutralise if neutralise is None else neutralise:
-        max_m = cfg.fusion.neutralise_max_mm / 1000 if cfg.fusion.neutralise_max_mm > 0 else np.inf
-        fuse = neutralise_depth(source, mask, prior, bs, R, e, cam, max_m)
-    else:
-        fuse = np.where(mask, source, 0.0).astype(np.float32)
+    if need_fuse:
+        source = filtered if fusion_filtered is None else fusion_filtered
+        mask = head_mask(prior, source, cfg.fusion)
+        if cfg.fusion.neutralise if neutralise is None else neutralise:
+            max_mm = cfg.fusion.neutralise_max_mm
+            max_m = max_mm / 1000 if max_mm > 0 else np.inf
+            fuse = neutralise_depth(source, mask, prior, bs, R, e, cam, max_m)
+        else:
+            fuse = np.where(mask, source, 0.0).astype(np.float32)
     t4 = time.perf_counter()
     ms = {
         "prior": (t1 - t0) * 1e3,
@@ -169,18 +179,30 @@ def reconstruct(
         k: [] for k in ("prior", "filter", "fusion_filter", "neutralise", "fuse")
     }
     depth_dir = out / "depth_filtered"
-    if cfg.export.depth_png and cfg.depth_filter.enabled:
+    write_png = cfg.export.depth_png and cfg.depth_filter.enabled
+    if write_png:
         depth_dir.mkdir(parents=True, exist_ok=True)
+    need_filtered = write_png or observer is not None
     for f in tqdm(tracked, desc="depth + fusion", unit="frame", disable=not progress):
         fr = rec[f["index"]]
         if not np.any(fr.depth_m > 0):
             continue
-        fd = frame_depth(model, bs, f, fr.color, fr.depth_m, fr.camera, cfg)
+        fd = frame_depth(
+            model,
+            bs,
+            f,
+            fr.color,
+            fr.depth_m,
+            fr.camera,
+            cfg,
+            need_filtered=need_filtered,
+            need_fuse=fusion is not None,
+        )
         for k, v in fd.timing_ms.items():
             times[k].append(v)
         if observer is not None:
             observer.depth(f["index"], f.get("time_s", np.nan), fd.prior.depth_m, fd.filtered_m)
-        if cfg.export.depth_png and cfg.depth_filter.enabled:
+        if write_png:
             write_png_atomic(
                 depth_dir / f"{f['index']:06d}.png", depth_to_png(fd.filtered_m, 1000.0)
             )

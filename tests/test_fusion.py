@@ -76,15 +76,20 @@ def test_integrate_checks_the_depth_size(cam_asym):
     assert len(fusion.extract().triangles) == 0  # nothing fused
 
 
-def test_neutralising_moves_the_observed_face_back_to_its_neutral_shape(proc_model):
+def _jaw_open_view(model):
+    """The procedural face with its jaw open, rendered: (cam, bs, e, R, T, prior)."""
     from recon.camera import PinholeCamera
 
     cam = PinholeCamera.from_fov(320, 240, 300.0)
-    bs = proc_model.blendshapes()
-    e = np.zeros(proc_model.n_exp, np.float32)
-    e[list(proc_model.expression_names).index("jawOpen")] = 1.0
+    bs = model.blendshapes()
+    e = np.zeros(model.n_exp, np.float32)
+    e[list(model.expression_names).index("jawOpen")] = 1.0
     R, T = head_rotation(0.15, 0.05, 0.0), np.array([0.0, 0.0, 0.7])
-    prior = render_prior(proc_model, bs, R, T, e, cam)
+    return cam, bs, e, R, T, render_prior(model, bs, R, T, e, cam)
+
+
+def test_neutralising_moves_the_observed_face_back_to_its_neutral_shape(proc_model):
+    cam, bs, e, R, T, prior = _jaw_open_view(proc_model)
     depth = prior.depth_m.copy()  # the camera sees exactly the expressed face
     mask = head_mask(prior, depth, FusionConfig())
     assert mask.sum() > 500
@@ -105,15 +110,9 @@ def test_neutralising_moves_the_observed_face_back_to_its_neutral_shape(proc_mod
 
 
 def test_neutralising_leaves_out_the_points_the_expression_moves_far(proc_model):
-    from recon.camera import PinholeCamera
     from recon.fusion import expression_offset_cam
 
-    cam = PinholeCamera.from_fov(320, 240, 300.0)
-    bs = proc_model.blendshapes()
-    e = np.zeros(proc_model.n_exp, np.float32)
-    e[list(proc_model.expression_names).index("jawOpen")] = 1.0
-    R, T = head_rotation(0.15, 0.05, 0.0), np.array([0.0, 0.0, 0.7])
-    prior = render_prior(proc_model, bs, R, T, e, cam)
+    cam, bs, e, R, T, prior = _jaw_open_view(proc_model)
     depth = prior.depth_m.copy()
     mask = head_mask(prior, depth, FusionConfig())
     rows, cols = np.nonzero(mask)
@@ -215,6 +214,18 @@ def test_the_fusion_filters_with_its_own_prior_correction(proc_model):
     fd2 = frame_depth(proc_model, bs, rec, color, depth, cam, same, neutralise=False)
     assert fd2.fusion_filtered_m is None
     np.testing.assert_array_equal(fd2.fuse_m[fd2.fuse_m > 0], own[fd2.fuse_m > 0])
+    # A pass nothing asks for is not run; what is asked for is unchanged.
+    args = (proc_model, bs, rec, color, depth, cam)
+    fuse_only = frame_depth(*args, cfg, neutralise=False, need_filtered=False)
+    assert fuse_only.filtered_m is None
+    np.testing.assert_array_equal(fuse_only.fuse_m, fd.fuse_m)
+    np.testing.assert_array_equal(fuse_only.fusion_source_m, narrow)
+    own_only = frame_depth(*args, cfg, neutralise=False, need_fuse=False)
+    assert own_only.fuse_m is None and own_only.fusion_filtered_m is None
+    np.testing.assert_array_equal(own_only.filtered_m, own)
+    shared = frame_depth(*args, same, neutralise=False, need_filtered=False)
+    np.testing.assert_array_equal(shared.filtered_m, own)  # the fusion draws on it
+    np.testing.assert_array_equal(shared.fuse_m, fd2.fuse_m)
 
 
 @pytest.mark.parametrize("max_mm", [0.0, 2.0])
@@ -222,15 +233,9 @@ def test_the_fusion_neutralises_with_the_configured_limit(proc_model, max_mm):
     import dataclasses
 
     from pipeline.reconstruct import frame_depth
-    from recon.camera import PinholeCamera
     from recon.config import Config
 
-    cam = PinholeCamera.from_fov(320, 240, 300.0)
-    bs = proc_model.blendshapes()
-    R, T = head_rotation(0.1, 0.05, 0.0), np.array([0.0, 0.0, 0.8])
-    e = np.zeros(proc_model.n_exp, np.float32)
-    e[list(proc_model.expression_names).index("jawOpen")] = 0.8
-    prior = render_prior(proc_model, bs, R, T, e, cam)
+    cam, bs, e, R, T, prior = _jaw_open_view(proc_model)
     depth = prior.depth_m.astype(np.float32)
     color = np.full(depth.shape + (3,), 128, np.uint8)
     rec = {"R": R.tolist(), "T": T.tolist(), "e": e.tolist()}
