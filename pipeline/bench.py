@@ -13,6 +13,8 @@ Suites:
     recon       fused-surface error of TSDF meshes (raw, filtered rigid, filtered neutralised)
                 and of the blendshape against the true neutral face (pipeline.bench_recon).
     viz         the cost of the rerun recording: one recording run with and without it.
+    real        faces that are not renders of the tracker's model: real photographs with 68
+                points and a real TrueDepth recording (pipeline.bench_real).
 
 ``bench.json``: each suite's table at the top level under the suite's name (``tracking``,
 ``depth``, ``recon``: ``{"<distance>": {"<method>": ...}}``; ``foundation`` and ``viz``: their
@@ -527,6 +529,7 @@ def _md_tracking(r: dict) -> str:
 
 
 def _suites() -> dict:
+    from pipeline.bench_real import bench_real, md_real
     from pipeline.bench_recon import bench_depth, bench_recon, bench_viz, md_depth, md_recon, md_viz
 
     return {
@@ -535,10 +538,11 @@ def _suites() -> dict:
         "depth": (bench_depth, md_depth),
         "recon": (bench_recon, md_recon),
         "viz": (bench_viz, md_viz),
+        "real": (bench_real, md_real),
     }
 
 
-SUITE_NAMES = ("foundation", "tracking", "depth", "recon", "viz")
+SUITE_NAMES = ("foundation", "tracking", "depth", "recon", "viz", "real")
 
 
 def run_bench(

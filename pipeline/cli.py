@@ -98,7 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="run a benchmark suite (bench.json + bench.md)")
     b.add_argument(
         "suite",
-        choices=["foundation", "tracking", "depth", "recon", "viz"],
+        choices=["foundation", "tracking", "depth", "recon", "viz", "real"],
         help="which measurements",
     )
     b.add_argument("--out", required=True, type=Path, help="folder for bench.json and bench.md")

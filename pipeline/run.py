@@ -54,6 +54,9 @@ class RunSummary:
     seconds: float
 
 
+LANDMARK_SOURCES = ("regressor", "mediapipe")
+"""The values of ``tracker.landmarks``."""
+
 TRACK_SECTIONS = ("model", "recording", "refine", "identity", "regressor", "tracker")
 """The config sections the track depends on (the later stages have their own fingerprint)."""
 
@@ -82,6 +85,9 @@ def _frame_record(
         "has_depth": has_depth,
         "restarted": res.restarted,
         "timing_ms": {k: round(v, 3) for k, v in res.timing_ms.items()},
+        "confidence": round(res.confidence, 4),
+        "presence": None if np.isnan(res.presence) else round(res.presence, 4),
+        "depth_agreement": None if np.isnan(res.depth_agreement) else round(res.depth_agreement, 4),
     }
     if res.message:
         rec["message"] = res.message
@@ -93,6 +99,7 @@ def _frame_record(
                 "T": np.asarray(p.T).tolist(),
                 "e": [round(float(x), 6) for x in p.e],
                 "landmarks_2d": np.round(res.landmarks_2d, 3).tolist(),
+                "tracked_2d": np.asarray(res.tracked_2d).tolist(),
                 "D": np.round(p.D, 4).tolist() if p.D is not None else None,
                 "fit_rmse_px": round(res.fit_rmse_px, 4),
                 "icp_pairs": round(res.n_pairs, 1),
@@ -131,8 +138,9 @@ def _restore_state(model: fm.FaceModel, recs: list[dict]) -> TrackState:
         hist.append(
             FaceParams(np.asarray(r["R"]), np.asarray(r["T"]), np.asarray(r["e"], np.float32))
         )
-    last_p = None
+    last_p = last_l = None
     if last["status"] == TRACKED:
+        last_l = np.asarray(last["tracked_2d"]) if last.get("tracked_2d") else None
         D = np.asarray(last["D"]) if last.get("D") is not None else None
         last_p = FaceParams(
             np.asarray(last["R"]), np.asarray(last["T"]), np.asarray(last["e"], np.float32), D
@@ -154,6 +162,7 @@ def _restore_state(model: fm.FaceModel, recs: list[dict]) -> TrackState:
         last["state"]["identity_done"],
         energy,
         run_length,
+        last_l,
     )
 
 
@@ -238,7 +247,8 @@ def run_recording(
         )
     # Choices are checked before a long track, not when their stage comes.
     for name, value, valid in (
-        ("tracker.landmarks", cfg.tracker.landmarks, ("regressor", "mediapipe")),
+        ("tracker.landmarks", cfg.tracker.landmarks, LANDMARK_SOURCES),
+        ("tracker.evidence", cfg.tracker.evidence, ("mesh", "none")),
         ("identity.pairs", cfg.identity.pairs, PAIRS),
         ("fusion.region", cfg.fusion.region, REGIONS),
         ("refine.projective_iters", cfg.refine.projective_iters, range(cfg.refine.outer_iters + 1)),
@@ -251,13 +261,12 @@ def run_recording(
                 else f"one of {valid}"
             )
             raise ValueError(f"{name} must be {what}, got {value!r}")
-    reg, source = None, None
+    reg = None
     if cfg.tracker.landmarks == "regressor":
         reg = ensure_regressor(cfg, model, regressor_path, progress)
-    else:
-        from recon.mediapipe_landmarks import MediapipeSource
+    from recon.mediapipe_landmarks import landmark_tools
 
-        source = MediapipeSource()
+    source, evidence = landmark_tools(cfg.tracker)
     fp = _fingerprint(recording, n, cfg, regressor_key(model, cfg))
     out.mkdir(parents=True, exist_ok=True)
     final = out / "track.json"
@@ -302,7 +311,15 @@ def run_recording(
             fr = rec[i]
             has_depth = bool(np.count_nonzero(fr.depth_m) > 0)
             state, res = track_frame(
-                state, fr.color, fr.depth_m if has_depth else None, fr.camera, reg, cfg, i, source
+                state,
+                fr.color,
+                fr.depth_m if has_depth else None,
+                fr.camera,
+                reg,
+                cfg,
+                i,
+                source,
+                evidence,
             )
             if not has_depth and res.status == TRACKED:
                 res = type(res)(

@@ -301,6 +301,36 @@ class TrackerConfig:
     landmarks: str = "regressor"
     """Landmark source for E2D: "regressor" (the paper's 3D shape regressor) or "mediapipe"
     (mediapipe's face mesh on a face crop, for real faces unlike the training renders)."""
+    evidence: str = "mesh"
+    """How a frame's fit is checked against the image: "mesh" (the face-mesh network's face
+    presence on the tracked face's region; the mediapipe source's own) or "none" (the fit is
+    checked against itself and the depth only, as the paper does)."""
+    min_presence: float = 0.5
+    """A frame whose face presence (0-1) is below this is lost: the image shows no face where
+    the track is (a head seen from behind, a hand, noise)."""
+    evidence_depth_tol_m: float = 0.025
+    """A visible model vertex agrees with the depth when the measured depth on its ray lies
+    within this of it, metres."""
+    min_depth_agreement: float = 0.5
+    """With depth, a frame is lost when fewer of its visible face vertices (with a depth
+    measurement) than this share agree with the depth (a face on a screen or a photo, a fit
+    beside the head). The frame's ``confidence`` is presence x agreement."""
+    evidence_points: int = 300
+    """Visible face vertices sampled for the depth agreement."""
+    mesh_offsets: bool = True
+    """Move the face mesh's 68 points by ``MP_68_OFFSET`` (recon/mediapipe_landmarks.py), where
+    people annotate them on real photographs (measured on the training split of faces-68 by
+    scripts/derive_mediapipe_offsets.py; False: the mesh points as mapped on renders)."""
+    mesh_roi_scale: float = 1.5
+    """The face mesh's square region is this many times the face's extent (mediapipe's 1.5)."""
+    detect_min_score: float = 0.5
+    """Face detections below this confidence are ignored (0-1)."""
+    detect_window_px: int = 240
+    """The face detector also searches overlapping square windows of this side, pixels (0: the
+    whole frame only), to find faces narrower than ~50 px in a 640 x 480 frame."""
+    detect_max_candidates: int = 3
+    """The face mesh checks at most this many detections when a track starts, keeping the one
+    with the highest face presence."""
     use_3d: bool = True
     """Use E3D (False: the RGB-only baseline)."""
     landmarks_with_d: bool = True

@@ -15,8 +15,12 @@ opencv-contrib-python and pull jax): ``pip install --no-deps mediapipe==0.10.14`
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import cv2
 import numpy as np
+
+from recon.face_mesh import LEFT_EYE_OUTER, RIGHT_EYE_OUTER, Roi
 
 MP_TO_68 = np.array([
     34, 227, 137, 213, 138, 150, 149, 171, 152, 396, 378, 379, 397, 435, 366, 447, 356,  # jaw
@@ -27,6 +31,51 @@ MP_TO_68 = np.array([
     76, 81, 13, 311, 308, 402, 14, 178,  # inner lips
 ])  # fmt: skip
 """mediapipe face-mesh index of each of the 68 landmarks (iBUG order)."""
+
+MP_68_OFFSET = np.array([
+    [-0.0407, +0.0443], [-0.0325, +0.0738], [-0.0134, +0.1211], [-0.0398, +0.0584],
+    [-0.0290, +0.0408], [-0.1041, -0.0856], [-0.0395, +0.0168], [-0.0514, +0.0795],
+    [-0.0058, +0.0355], [+0.0611, +0.0953], [+0.0098, +0.0207], [+0.0924, -0.0374],
+    [+0.0153, +0.0277], [+0.0569, +0.0643], [+0.0654, +0.1817], [+0.0925, +0.1145],
+    [+0.0812, +0.0429], [+0.0090, +0.0770], [+0.0056, -0.0002], [+0.0287, +0.0163],
+    [+0.0309, +0.0157], [+0.0175, +0.0465], [-0.0109, +0.0450], [-0.0214, +0.0119],
+    [+0.0051, -0.0539], [+0.0344, -0.0295], [+0.0092, +0.0525], [+0.0119, -0.0590],
+    [+0.0073, -0.0099], [+0.0049, +0.0447], [+0.0205, -0.0012], [+0.0244, -0.0133],
+    [-0.0012, -0.0000], [+0.0061, +0.0212], [+0.0055, -0.0080], [-0.0042, +0.0140],
+    [+0.0232, +0.0297], [+0.0609, +0.0001], [+0.0614, +0.0279], [+0.0185, -0.0224],
+    [+0.0459, +0.0013], [+0.0492, +0.0150], [+0.0307, -0.0045], [+0.0468, +0.0040],
+    [-0.0261, +0.0159], [+0.0077, +0.0145], [-0.0044, +0.0099], [+0.0284, -0.0350],
+    [-0.0103, +0.0082], [+0.0274, -0.0013], [+0.0020, +0.0257], [+0.0040, +0.0272],
+    [-0.0000, +0.0176], [+0.0453, +0.0295], [+0.0173, +0.0212], [-0.0235, +0.0568],
+    [-0.0096, +0.0204], [-0.0061, +0.0159], [+0.0586, +0.0502], [+0.0078, +0.0540],
+    [+0.0166, +0.0212], [+0.0211, +0.0104], [+0.0067, +0.0069], [-0.0802, -0.0013],
+    [+0.0065, +0.0182], [-0.0732, +0.0411], [-0.0008, +0.0283], [+0.0256, +0.0400],
+])  # fmt: skip
+"""Per landmark, where people annotate it relative to its mapped mesh point, in the face's own
+frame (:func:`face_frame_axes`: x along the outer eye corners, y down the face, in units of
+their distance); from scripts/derive_mediapipe_offsets.py on faces-68's training split."""
+
+
+def face_frame_axes(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """The face's own 2D frame from its mesh points (468, 2+): origin (the outer eye corners'
+    midpoint), unit x along them (the subject's right to left eye), unit y perpendicular (down
+    the face), and their distance (pixels)."""
+    a, b = points[RIGHT_EYE_OUTER, :2], points[LEFT_EYE_OUTER, :2]
+    d = b - a
+    scale = float(np.linalg.norm(d))
+    ux = d / max(scale, 1e-9)
+    return (a + b) / 2, ux, np.array([-ux[1], ux[0]]), scale
+
+
+def mesh_to_68(points: np.ndarray, offsets: bool = True) -> np.ndarray:
+    """(68, 2) iBUG landmarks from the face mesh's points: :data:`MP_TO_68`, moved by
+    :data:`MP_68_OFFSET` in the face's own frame when ``offsets``."""
+    l68 = points[MP_TO_68, :2].astype(np.float64)
+    if not offsets:
+        return l68
+    _, ux, uy, scale = face_frame_axes(points)
+    return l68 + scale * (MP_68_OFFSET[:, :1] * ux + MP_68_OFFSET[:, 1:] * uy)
+
 
 INSTALL_HINT = (
     "install mediapipe without its dependencies: pip install --no-deps mediapipe==0.10.14 "
@@ -107,33 +156,141 @@ class MediapipeLandmarker:
         return np.array([(p.x * w - 0.5, p.y * h - 0.5) for p in lm], np.float64)
 
 
-class MediapipeSource:
-    """Tracker landmark source: mediapipe landmarks, then the model fitted to them (eq. 7).
+def roi_from_68(l68: np.ndarray, scale: float) -> Roi:
+    """A face-mesh ROI from 68 landmarks (a last frame's track): the mesh's own extent runs
+    from above the brows to the chin, so the 68 points' box is grown by ``scale`` and moved up
+    by a tenth of its height; turned so the outer eye corners (36, 45) lie level."""
+    d = l68[45] - l68[36]
+    angle = float(np.arctan2(d[1], d[0]))
+    c, n = np.cos(angle), np.sin(angle)
+    R = np.array([[c, n], [-n, c]])
+    q = l68 @ R.T
+    lo, hi = q.min(0), q.max(0)
+    centre = (lo + hi) / 2 - np.array([0.0, 0.1 * (hi[1] - lo[1])])
+    centre = R.T @ centre
+    return Roi(float(centre[0]), float(centre[1]), float(scale * max(hi - lo)), angle)
 
-    The crop comes from the last frame's landmarks, else from :func:`recon.detect.detect_face`,
-    else mediapipe's own full-frame detector. Returns P* = (R, T, e, D) with D = l - Pi_p(S).
+
+class MediapipeSource:
+    """Tracker landmark source: mediapipe's face mesh, then the model fitted to it (eq. 7).
+
+    Where there is no track, faces are looked for with the full-range detector
+    (:class:`recon.face_mesh.FaceDetector`); the mesh runs on each of the best
+    ``max_candidates`` detections and the one with the highest face presence is kept. With a
+    track, the mesh runs on the ROI of the last frame's landmarks (its own, as mediapipe tracks:
+    the refined model may sit a few pixels aside of them) and once more on the ROI of its own
+    points. Returns a :class:`Sourced` (P* with D, the 68 mesh landmarks, and the face
+    presence) or None when no face is found.
     """
 
-    def __init__(self, landmarker: MediapipeLandmarker | None = None, fit_iters: int = 5):
-        self.landmarker = landmarker or MediapipeLandmarker()
+    def __init__(self, tc, fit_iters: int = 5):
+        from recon.face_mesh import FaceDetector, FaceMeshNet
+
+        self.tc = tc
+        self.net = FaceMeshNet()
+        self.detector = FaceDetector(tc.detect_min_score, tc.detect_window_px)
         self.fit_iters = fit_iters
 
-    def __call__(self, color, depth_m, rig, cam, last_p):
-        from recon.detect import detect_face
+    def mesh(self, color: np.ndarray, last_l68: np.ndarray | None):
+        """The best face mesh of a frame (:class:`recon.face_mesh.MeshResult`), or None."""
+        from recon.face_mesh import roi_from_detection, roi_from_points
+
+        s = self.tc.mesh_roi_scale
+        if last_l68 is not None:
+            rois = [roi_from_68(last_l68, s)]
+        else:
+            dets = self.detector.detect(color)[: self.tc.detect_max_candidates]
+            rois = [roi_from_detection(d, s) for d in dets]
+        best = None
+        for roi in rois:
+            r = self.net.run(color, roi)
+            r = self.net.run(color, roi_from_points(r.points, s))
+            if best is None or r.presence > best.presence:
+                best = r
+        return best
+
+    def __call__(self, color, depth_m, rig, cam, last_p, last_l=None):
         from recon.fitting import FaceParams
         from recon.landmark_fit import fit_landmarks
 
-        box = None
-        if last_p is not None:
-            lm = rig.landmarks_2d(last_p, cam)
-            box = (*lm.min(0), *lm.max(0))
-        else:
-            det = detect_face(cv2.cvtColor(color, cv2.COLOR_RGB2GRAY), depth_m, cam)
-            if det is not None:
-                box = det.box
-        l68 = self.landmarker.landmarks_68(color, box)
-        if l68 is None:
+        if last_l is None and last_p is not None:
+            last_l = rig.landmarks_2d(last_p, cam)
+        m = self.mesh(color, last_l)
+        if m is None:
             return None
+        l68 = mesh_to_68(m.points, self.tc.mesh_offsets)
         init = None if last_p is None else FaceParams(last_p.R, last_p.T, last_p.e)
         res, _ = fit_landmarks(rig, l68, cam, init=init, iters=self.fit_iters)
-        return res.params
+        p = res.params
+        if depth_m is not None:
+            p = snap_to_depth(rig, p, l68, depth_m, cam)
+        return Sourced(p, l68, m.presence)
+
+
+INNER_68 = np.r_[27:36, 36:48, 48:60]
+"""Nose, eyes and outer lips: landmarks on the face surface itself (not its silhouette)."""
+
+
+def snap_to_depth(rig, p, l68: np.ndarray, depth_m: np.ndarray, cam) -> object:
+    """P* moved along the camera ray so that its inner landmarks lie at the measured depth.
+
+    Landmarks pin a face's distance only through its size, and a face bigger or smaller than
+    the model's mean (or a fit with the wrong identity) lands centimetres off, beyond the ICP
+    pairs' reach. T is scaled (the landmarks' centroid keeps its ray) and D recomputed so that
+    ``Pi_p(S) + D`` are still the source's landmarks. Kept as it is when fewer than 8 landmarks
+    have depth or the ratio is implausible (outside 0.5-2).
+    """
+    from recon.fitting import FaceParams
+
+    uv = np.rint(l68[INNER_68]).astype(np.int64)
+    H, W = depth_m.shape
+    ok = (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+    z_meas = np.zeros(len(uv))
+    z_meas[ok] = depth_m[uv[ok, 1], uv[ok, 0]]
+    rows = rig.landmark_rows(p.e, p.R, p.T, cam)[INNER_68]
+    z_model = (rig.lm.blend_rows(p.e, rows) @ np.asarray(p.R).T + p.T)[:, 2]
+    use = z_meas > 0
+    if use.sum() < 8:
+        return p
+    ratio = float(np.median(z_meas[use]) / np.median(z_model[use]))
+    if not 0.5 < ratio < 2.0:
+        return p
+    q = FaceParams(p.R, np.asarray(p.T) * ratio, p.e)
+    return FaceParams(q.R, q.T, q.e, l68 - rig.landmarks_2d(q, cam, with_d=False))
+
+
+@dataclass(frozen=True)
+class Sourced:
+    """What a landmark source found in a frame.
+
+    Attributes:
+        params: P* = (R, T, e) with D, so that ``Pi_p(S(P*)) + D`` are the source's landmarks.
+        landmarks_68: (68, 2) the source's landmarks, frame pixels.
+        presence: the image's evidence of a face there, 0-1 (the face mesh's presence).
+    """
+
+    params: object
+    landmarks_68: np.ndarray
+    presence: float
+
+
+class MeshEvidence:
+    """The tracker's image check for sources without their own: the face mesh's presence on
+    the region of the fitted face's 68 landmarks (one network run, a few milliseconds)."""
+
+    def __init__(self, tc):
+        from recon.face_mesh import FaceMeshNet
+
+        self.tc = tc
+        self.net = FaceMeshNet()
+
+    def __call__(self, color: np.ndarray, l68: np.ndarray) -> float:
+        return self.net.run(color, roi_from_68(l68, self.tc.mesh_roi_scale)).presence
+
+
+def landmark_tools(tc):
+    """The tracker's landmark source and image evidence for a :class:`TrackerConfig`:
+    (source or None for the regressor, evidence or None)."""
+    source = MediapipeSource(tc) if tc.landmarks == "mediapipe" else None
+    evidence = MeshEvidence(tc) if source is None and tc.evidence == "mesh" else None
+    return source, evidence

@@ -13,7 +13,12 @@ For each frame:
    converges or ``identity.max_frames`` have passed;
 4. the frame is declared lost when the refined model and the tracked landmarks disagree
    (landmark RMSE, scaled to 2 m), when too few ICP pairs are found, or when the point-to-plane
-   residual is too large; the next frame then restarts from the detector.
+   residual is too large; and, since a fit can agree with itself and be wrong, when the
+   evidence disagrees with it: the image's face presence on the fitted face's region (the face
+   mesh network, :mod:`recon.face_mesh`) is below ``min_presence``, or too few of the fitted
+   face's visible vertices agree with the measured depth (:func:`depth_agreement`). The next
+   frame then restarts from the detector. Each frame gets a ``confidence``, presence x depth
+   agreement.
 
 The state between frames is a frozen :class:`TrackState`; :func:`track_frame` is
 ``(state, frame, model, cfg) -> (state, result)``.
@@ -47,9 +52,14 @@ from recon.regressor import ShapeRegressor
 
 TRACKED, LOST, NO_FACE = "tracked", "lost", "no_face"
 
-LandmarkSource = Callable[..., FaceParams | None]
-"""An alternative landmark source, called as ``source(rgb, depth_m, rig, cam, last_p)`` and
-returning P* (with D) or None when it finds no face (see recon.mediapipe_landmarks)."""
+LandmarkSource = Callable[..., "Sourced | None"]
+"""An alternative landmark source, called as ``source(rgb, depth_m, rig, cam, last_p, last_l)``
+(``last_l``: the last tracked frame's landmarks l, or None) and
+returning a :class:`recon.mediapipe_landmarks.Sourced` (P* with D, and the face presence) or
+None when it finds no face."""
+
+Evidence = Callable[[np.ndarray, np.ndarray], float]
+"""The image's face presence (0-1) on the region of 68 landmarks: ``evidence(rgb, l68)``."""
 
 
 @dataclass(frozen=True)
@@ -64,6 +74,8 @@ class TrackState:
         identity_done: identity fixed (converged or the frame budget spent).
         identity_energy: eq. 12 summed over the updates so far (None before the first).
         run_length: frames tracked since the track last (re)started, this one included.
+        last_l: (68, 2) the last tracked frame's landmarks l (the landmark source's, pixels),
+            where a source tracks its own region of interest from; None: no track.
     """
 
     rig: SubjectRig
@@ -73,6 +85,7 @@ class TrackState:
     identity_done: bool = False
     identity_energy: IdentityEnergy | None = None
     run_length: int = 0
+    last_l: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -96,6 +109,11 @@ class FrameResult:
         message: why a frame was not tracked.
         cloud: the cropped depth cloud the refinement used (None without depth).
         pairs: the last ICP pairs (rows into ``rig.fit`` and their cloud points), or None.
+        presence: the image's face presence on the fitted face, 0-1 (nan: not checked).
+        depth_agreement: share of the fitted face's visible vertices with a depth
+            measurement that agree with it, 0-1 (nan: no depth).
+        confidence: presence x depth agreement (a factor not measured counts as 1; 0 when no
+            face was found).
     """
 
     status: str
@@ -113,6 +131,38 @@ class FrameResult:
     message: str = ""
     cloud: DepthCloud | None = None
     pairs: IcpPairs | None = None
+    presence: float = float("nan")
+    depth_agreement: float = float("nan")
+    confidence: float = 0.0
+
+
+def depth_agreement(
+    rig: SubjectRig,
+    p: FaceParams,
+    depth_m: np.ndarray,
+    cam: PinholeCamera,
+    tol_m: float,
+    n_points: int,
+    rng: np.random.Generator,
+) -> float:
+    """Share of the fitted face's camera-facing vertices whose measured depth (on their own
+    ray) lies within ``tol_m`` of them, among those with a measurement (nan: none has one)."""
+    idx = rng.choice(len(rig.fit_idx), size=min(n_points, len(rig.fit_idx)), replace=False)
+    S = rig.fit.blend_rows(p.e, idx) @ np.asarray(p.R).T + p.T  # (n, 3)
+    nrm = rig.fit_normals[idx] @ np.asarray(p.R).T
+    facing = np.einsum("ij,ij->i", nrm, -S / np.linalg.norm(S, axis=1, keepdims=True)) > 0.2
+    S = S[facing & (S[:, 2] > 0.05)]
+    if len(S) == 0:
+        return float("nan")
+    uv = np.rint(cam.project(S)).astype(np.int64)
+    H, W = depth_m.shape
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+    z = np.zeros(len(S))
+    z[inside] = depth_m[uv[inside, 1], uv[inside, 0]]
+    measured = z > 0
+    if measured.sum() < 10:
+        return float("nan")
+    return float(np.mean(np.abs(z[measured] - S[measured, 2]) < tol_m))
 
 
 def _gray(color: np.ndarray) -> np.ndarray:
@@ -237,8 +287,13 @@ def track_frame(
     cfg: Config,
     frame_index: int = 0,
     landmark_source: LandmarkSource | None = None,
+    evidence: Evidence | None = None,
 ) -> tuple[TrackState, FrameResult]:
-    """Track one frame. ``depth_m`` may be None (then the frame is tracked from colour only)."""
+    """Track one frame. ``depth_m`` may be None (then the frame is tracked from colour only).
+
+    ``evidence`` gives the image's face presence on the fitted face when the landmark source
+    does not (the regressor); None with no source's presence: the image is not checked.
+    """
     tc = cfg.tracker
     timing: dict[str, float] = {}
     rig = state.rig
@@ -251,12 +306,14 @@ def track_frame(
     prev = (state.history[0], state.history[1]) if len(state.history) >= 2 else None
     timing["regress"] = timing["refine"] = 0.0
     found = None
+    presence = float("nan")
     if landmark_source is not None:
         t0 = time.perf_counter()
-        p_star = landmark_source(color, depth_m, rig, cam, state.last_p)
+        sourced = landmark_source(color, depth_m, rig, cam, state.last_p, state.last_l)
         timing["regress"] = (time.perf_counter() - t0) * 1000
-        if p_star is not None:
-            found = _refine_from(p_star, rig, depth_m, cam, cfg, prev, use_3d, rng, timing)
+        if sourced is not None:
+            presence = sourced.presence
+            found = _refine_from(sourced.params, rig, depth_m, cam, cfg, prev, use_3d, rng, timing)
     elif regressor is not None and not restarted:
         found = _regress_refine(
             state.last_p, 1, rig, gray, depth_m, cam, regressor, cfg, prev, use_3d, rng, timing
@@ -265,7 +322,7 @@ def track_frame(
         found = _restart(rig, gray, depth_m, cam, regressor, cfg, use_3d, rng, timing)
     if found is None:
         return (
-            dataclasses.replace(state, last_p=None, history=(), run_length=0),
+            dataclasses.replace(state, last_p=None, history=(), run_length=0, last_l=None),
             FrameResult(NO_FACE, restarted=restarted, timing_ms=timing, message="no face found"),
         )
     p_star, l_px, cloud, res = found
@@ -293,9 +350,28 @@ def track_frame(
         reasons.append("landmarks leave the image")
     if not np.all(np.isfinite(p.T)) or p.T[2] <= 0.1:
         reasons.append("pose diverged")
+    t0 = time.perf_counter()
+    self_consistent = not reasons
+    if np.isnan(presence) and evidence is not None and not reasons:
+        presence = float(evidence(color, fit))
+    agree = float("nan")
+    if depth_m is not None and not reasons:
+        agree = depth_agreement(
+            rig, p, depth_m, cam, tc.evidence_depth_tol_m, tc.evidence_points, rng
+        )
+    timing["evidence"] = (time.perf_counter() - t0) * 1000
+    if presence < tc.min_presence:
+        reasons.append(f"face presence {presence:.2f} in the image")
+    if agree < tc.min_depth_agreement:
+        reasons.append(f"{100 * agree:.0f} % of the face agrees with the depth")
+    confidence = (
+        float(np.nan_to_num(presence, nan=1.0) * np.nan_to_num(agree, nan=1.0))
+        if self_consistent
+        else 0.0
+    )
     if reasons:
         return (
-            dataclasses.replace(state, last_p=None, history=(), run_length=0),
+            dataclasses.replace(state, last_p=None, history=(), run_length=0, last_l=None),
             FrameResult(
                 LOST,
                 raw=p_star,
@@ -308,6 +384,9 @@ def track_frame(
                 timing_ms=timing,
                 message="; ".join(reasons),
                 cloud=cloud,
+                presence=presence,
+                depth_agreement=agree,
+                confidence=confidence,
             ),
         )
 
@@ -335,6 +414,7 @@ def track_frame(
         id_done,
         None if id_done else id_energy,
         run_length,
+        l_px,
     )
     out = fit  # the refined model's landmarks (the paper's Fig. 1a); D only steers the regressor
     return state, FrameResult(
@@ -352,4 +432,7 @@ def track_frame(
         timing_ms=timing,
         cloud=cloud,
         pairs=res.pairs,
+        presence=presence,
+        depth_agreement=agree,
+        confidence=confidence,
     )

@@ -1,0 +1,340 @@
+"""Benchmark suite ``real``: faces that are not renders of the tracker's own face model.
+
+Read from the shared data folder (``FACERECON_DATA_DIR``, else ``../shared/data`` from the
+working directory; never copied into the project):
+
+- ``faces-68``: the 43 faces with 68 iBUG points in dlib's example photographs. Each face
+  becomes a 640 x 480 colour frame (f = 525 px, no depth) in which it is ``width`` pixels wide
+  (the annotation box's width) and centred; the other annotated faces of its photo are blurred
+  away so that each frame has one annotated subject. Every method tracks each frame from a
+  fresh state (a restart). Reported per width (30, 40, 55, 80 px): ``found_pct`` (frames
+  reported ``tracked``), ``nme_pct`` (mean over found frames of the inner-51-point error
+  divided by the outer-eye-corner distance, in per cent), ``wrong_tracked`` (frames reported
+  ``tracked`` whose NME exceeds 10 %). ``training_with_face_landmarks.xml`` (18 faces) and
+  ``testing_with_face_landmarks.xml`` (25) are also reported apart (``split``).
+- ``sven-truedepth``: the real iPhone TrueDepth recording, run through ``facerecon run``'s own
+  path (track, filter, fuse). Reported: ``tracked_pct``; ``posed_depth_mm``, the median over
+  tracked frames of the median distance along the camera ray between the fused face, posed by
+  the frame's track, and that frame's measured depth (over the mesh vertices facing the camera
+  that have a measurement); ``expected_mm``, the median distance from the fused face to
+  ``Expected.ply`` (the source project's own fusion) after a rigid alignment (the best of four
+  turns about the optical axis, then point-to-plane ICP).
+
+Methods: ``ours`` (the configuration as given: the product's default), ``regressor`` (the
+paper's shape regressor as the landmark source), ``mediapipe`` (for ``faces-68``: the face
+mesh network's own 68 points from the mediapipe source's run; for ``sven-truedepth``: the
+mediapipe source). A method whose configuration equals an earlier one's reuses its run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import os
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from recon import face_model as fm
+from recon.camera import PinholeCamera
+from recon.config import Config
+
+log = logging.getLogger(__name__)
+
+ENV_DATA_DIR = "FACERECON_DATA_DIR"
+FACE_WIDTHS_PX = (30, 40, 55, 80)
+WRONG_NME_PCT = 10.0
+"""A frame reported ``tracked`` whose NME exceeds this is counted as wrong (issue target: none)."""
+REAL_METHODS = ("ours", "regressor", "mediapipe")
+
+
+def data_dir() -> Path:
+    """The shared data folder, checked to hold what this suite reads."""
+    p = Path(os.environ.get(ENV_DATA_DIR, "../shared/data"))
+    if not (p / "faces-68").is_dir():
+        raise FileNotFoundError(
+            f"the real-data folder {p.resolve()} has no faces-68/; set {ENV_DATA_DIR} to the "
+            "folder that holds faces-68/, sven-truedepth/, james/ and sfm/"
+        )
+    return p
+
+
+def _method_cfg(method: str, cfg: Config) -> Config:
+    if method == "ours":
+        return cfg
+    landmarks = {"regressor": "regressor", "mediapipe": "mediapipe"}[method]
+    return dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, landmarks=landmarks))
+
+
+# --------------------------------------------------------------------------------------------
+# faces-68
+
+
+@dataclass(frozen=True)
+class AnnotatedFace:
+    """One annotated face: its photo, box (x, y, w, h) and 68 points (pixels), the other
+    faces' boxes in the same photo, and which XML file (split) it comes from."""
+
+    image: Path
+    box: tuple[int, int, int, int]
+    points: np.ndarray
+    others: tuple[tuple[int, int, int, int], ...]
+    split: str
+
+
+def load_faces68(folder: Path) -> list[AnnotatedFace]:
+    """The faces of dlib's ``*_with_face_landmarks.xml`` files in ``folder``."""
+    out = []
+    for split in ("training", "testing"):
+        xml = folder / f"{split}_with_face_landmarks.xml"
+        for im in ET.parse(xml).getroot().iter("image"):
+            boxes = []
+            for b in im.iter("box"):
+                parts = sorted(b.iter("part"), key=lambda p: int(p.get("name")))
+                pts = np.array([[float(p.get("x")), float(p.get("y"))] for p in parts])
+                if pts.shape != (68, 2):
+                    raise ValueError(f"{xml}: a box of {im.get('file')} has {len(pts)} points")
+                box = tuple(int(b.get(k)) for k in ("left", "top", "width", "height"))
+                boxes.append((box, pts))
+            for k, (box, pts) in enumerate(boxes):
+                others = tuple(bb for j, (bb, _) in enumerate(boxes) if j != k)
+                out.append(AnnotatedFace(folder / im.get("file"), box, pts, others, split))
+    return out
+
+
+def face_frame(
+    face: AnnotatedFace, width_px: float, size=(640, 480)
+) -> tuple[np.ndarray, np.ndarray]:
+    """The face scaled to ``width_px`` and centred in a frame of ``size`` (W, H): (RGB frame,
+    its 68 points in frame pixels). Other annotated faces are blurred away first."""
+    bgr = cv2.imread(str(face.image), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise FileNotFoundError(f"cannot read {face.image}")
+    img = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    for x, y, w, h in face.others:
+        m = 0.25
+        x0, y0 = max(int(x - m * w), 0), max(int(y - m * h), 0)
+        x1, y1 = int(x + w * (1 + m)), int(y + h * (1 + m))
+        img[y0:y1, x0:x1] = cv2.GaussianBlur(img[y0:y1, x0:x1], (0, 0), max(w / 6, 2))
+    s = width_px / face.box[2]
+    c = face.points.mean(0)
+    W, H = size
+    A = np.array([[s, 0, W / 2 - s * c[0]], [0, s, H / 2 - s * c[1]]])
+    frame = cv2.warpAffine(img, A, (W, H), flags=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
+    return frame, face.points * s + A[:, 2]
+
+
+def nme_pct(pred: np.ndarray, true: np.ndarray) -> float:
+    """Mean error over the inner 51 points (17-67) / outer-eye-corner distance, per cent."""
+    iod = float(np.linalg.norm(true[36] - true[45]))
+    return 100.0 * float(np.linalg.norm(pred[17:] - true[17:], axis=1).mean()) / iod
+
+
+def bench_faces68(cfg: Config, model, reg, progress: bool = True) -> dict:
+    from tqdm import tqdm
+
+    from recon.fitting import SubjectRig
+    from recon.mediapipe_landmarks import landmark_tools
+    from recon.tracker import TRACKED, TrackState, track_frame
+
+    faces = load_faces68(data_dir() / "faces-68")
+    cam = PinholeCamera(525.0, 525.0, 319.5, 239.5, 640, 480)
+    runs = {}  # configuration -> per (face, width): (status, model landmarks, source landmarks)
+    res: dict = {}
+    bar = tqdm(total=len(REAL_METHODS) * len(faces) * len(FACE_WIDTHS_PX), disable=not progress)
+    frames = {(i, w): face_frame(f, w) for i, f in enumerate(faces) for w in FACE_WIDTHS_PX}
+    for method in REAL_METHODS:
+        c = _method_cfg(method, cfg)
+        key = json.dumps(dataclasses.asdict(c.tracker), sort_keys=True)
+        if key not in runs:
+            source, evidence = landmark_tools(c.tracker)
+            r_used = reg if c.tracker.landmarks == "regressor" else None
+            out = {}
+            for (i, w), (rgb, _) in frames.items():
+                _, fr = track_frame(
+                    TrackState(SubjectRig(model)), rgb, None, cam, r_used, c, i, source, evidence
+                )
+                out[(i, w)] = (fr.status, fr.landmarks_2d, fr.tracked_2d)
+                bar.update()
+            runs[key] = out
+        else:
+            bar.update(len(frames))
+        out = runs[key]
+        own = method == "mediapipe"  # the network's own points, not the fitted model's
+        for split in ("all", "training", "testing"):
+            row = {}
+            for w in FACE_WIDTHS_PX:
+                nmes, n, wrong = [], 0, 0
+                for i, f in enumerate(faces):
+                    if split != "all" and f.split != split:
+                        continue
+                    n += 1
+                    status, lm_model, lm_src = out[(i, w)]
+                    if status != TRACKED:
+                        continue
+                    e = nme_pct(lm_src if own else lm_model, frames[(i, w)][1])
+                    nmes.append(e)
+                    wrong += e > WRONG_NME_PCT
+                row[f"{w}"] = {
+                    "faces": n,
+                    "found_pct": 100.0 * len(nmes) / max(n, 1),
+                    "nme_pct": float(np.mean(nmes)) if nmes else float("nan"),
+                    "nme_median_pct": float(np.median(nmes)) if nmes else float("nan"),
+                    "wrong_tracked": int(wrong),
+                }
+            res.setdefault(split, {})[method] = row
+    bar.close()
+    return res
+
+
+# --------------------------------------------------------------------------------------------
+# sven-truedepth
+
+
+def _posed_depth_mm(mesh_v, mesh_n, frames, rec) -> float:
+    """Median over tracked frames of the median |measured depth - posed fused face| (mm)."""
+    per = []
+    for f in frames:
+        fr = rec[f["index"]]
+        R, T = np.asarray(f["R"]), np.asarray(f["T"])
+        S = mesh_v @ R.T + T
+        n = mesh_n @ R.T
+        facing = np.einsum("ij,ij->i", n, -S / np.linalg.norm(S, axis=1, keepdims=True)) > 0.3
+        S = S[facing]
+        uv = np.rint(fr.camera.project(S)).astype(np.int64)
+        H, W = fr.depth_m.shape
+        ok = (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+        z = np.zeros(len(S))
+        z[ok] = fr.depth_m[uv[ok, 1], uv[ok, 0]]
+        m = z > 0
+        if m.sum() > 20:
+            per.append(1000.0 * float(np.median(np.abs(z[m] - S[m, 2]))))
+    return float(np.median(per)) if per else float("nan")
+
+
+def _expected_mm(mesh_v: np.ndarray, expected: Path) -> float:
+    """Median distance (mm) from the fused face (camera frame) to the reference cloud after
+    a rigid alignment: the best of four turns about the optical axis, then ICP."""
+    import open3d as o3d
+
+    ref = o3d.io.read_point_cloud(str(expected))
+    if not ref.has_normals():
+        ref.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(24))
+    src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(mesh_v.astype(np.float64)))
+    ref_c = np.asarray(ref.points).mean(0)
+    src_c = mesh_v.mean(0)
+    best = None
+    reg = o3d.pipelines.registration
+    for k in range(4):
+        a = k * np.pi / 2
+        Rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+        init = np.eye(4)
+        init[:3, :3] = Rz
+        init[:3, 3] = ref_c - Rz @ src_c
+        for dist in (0.03, 0.01, 0.005):
+            r = reg.registration_icp(
+                src, ref, dist, init, reg.TransformationEstimationPointToPlane()
+            )
+            init = r.transformation
+        if best is None or r.inlier_rmse * (1 + 1 - r.fitness) < best[0]:
+            best = (r.inlier_rmse * (1 + 1 - r.fitness), r.transformation)
+    moved = src.transform(best[1])
+    d = np.asarray(moved.compute_point_cloud_distance(ref))
+    return 1000.0 * float(np.median(d))
+
+
+def bench_sven(cfg: Config, model, out: Path, progress: bool = True) -> dict:
+    import open3d as o3d
+
+    from pipeline.reconstruct import reconstruct
+    from pipeline.run import run_recording
+
+    folder = data_dir() / "sven-truedepth"
+    from pipeline.io import open_recording
+
+    rec = open_recording(folder, cfg.recording)
+    res, done = {}, {}
+    for method in REAL_METHODS:
+        c = _method_cfg(method, cfg)
+        c = dataclasses.replace(c, export=dataclasses.replace(c.export, depth_png=False))
+        key = json.dumps(dataclasses.asdict(c), sort_keys=True, default=str)
+        if key in done:
+            res[method] = done[key]
+            continue
+        run_dir = out / "real_runs" / f"sven-{method}"
+        s = run_recording(folder, run_dir, c, progress=progress)
+        reconstruct(folder, run_dir, c, model, progress=progress)
+        track = json.loads((run_dir / "track.json").read_text())
+        frames = [f for f in track["frames"] if f["status"] == "tracked"]
+        row = {"frames": s.frames, "tracked_pct": 100.0 * s.tracked / max(s.frames, 1)}
+        mesh_path = run_dir / "mesh" / "face.ply"
+        if mesh_path.is_file() and frames:
+            mesh = o3d.io.read_triangle_mesh(str(mesh_path))
+            mesh.compute_vertex_normals()
+            v, n = np.asarray(mesh.vertices), np.asarray(mesh.vertex_normals)
+            row["posed_depth_mm"] = _posed_depth_mm(v, n, frames, rec)
+            f0 = frames[0]
+            v_cam = v @ np.asarray(f0["R"]).T + np.asarray(f0["T"])
+            row["expected_mm"] = _expected_mm(v_cam, folder / "Expected.ply")
+        else:
+            row["posed_depth_mm"] = row["expected_mm"] = float("nan")
+        res[method] = done[key] = row
+    return res
+
+
+# --------------------------------------------------------------------------------------------
+
+
+def bench_real(
+    cfg: Config, quick: bool = False, progress: bool = True, out: Path | None = None, **_
+) -> dict:
+    """The ``real`` suite (see the module docstring); ``quick`` runs faces-68 only."""
+    from pipeline.train import ensure_regressor
+
+    out = Path(out or "out/bench")
+    model = fm.load_face_model(cfg.model, progress=progress)
+    reg = ensure_regressor(cfg, model, progress=progress)
+    real: dict = {"faces-68": bench_faces68(cfg, model, reg, progress)}
+    if not quick:
+        real["sven-truedepth"] = bench_sven(cfg, model, out, progress)
+    return {"real": real, "default_landmarks": cfg.tracker.landmarks}
+
+
+def md_real(r: dict) -> str:
+    lines = ["## Real faces (`bench real`)", ""]
+    f68 = r["real"]["faces-68"]
+    for split, rows in f68.items():
+        lines += [
+            f"### faces-68 ({split}): found % / NME % / tracked with NME > 10 %",
+            "",
+            "| method | " + " | ".join(f"{w} px" for w in FACE_WIDTHS_PX) + " |",
+            "| --- |" + " --- |" * len(FACE_WIDTHS_PX),
+        ]
+        for m, row in rows.items():
+            cells = [
+                f"{row[str(w)]['found_pct']:.0f} / {row[str(w)]['nme_pct']:.2f} / "
+                f"{row[str(w)]['wrong_tracked']}"
+                for w in FACE_WIDTHS_PX
+            ]
+            lines.append(f"| {m} | " + " | ".join(cells) + " |")
+        lines.append("")
+    sv = r["real"].get("sven-truedepth")
+    if sv:
+        lines += [
+            "### sven-truedepth (real iPhone TrueDepth, 0.3-0.5 m)",
+            "",
+            "| method | tracked % | posed fused face to depth (median mm) | "
+            "to Expected.ply (median mm) |",
+            "| --- | --- | --- | --- |",
+        ]
+        for m, row in sv.items():
+            lines.append(
+                f"| {m} | {row['tracked_pct']:.1f} | {row['posed_depth_mm']:.2f} | "
+                f"{row['expected_mm']:.2f} |"
+            )
+        lines.append("")
+    return "\n".join(lines)
