@@ -8,7 +8,9 @@ synth:
   distance_m: 2.0
   seed: 0
 tracker:
-  landmarks: regressor # or mediapipe (real faces unlike the training renders)
+  landmarks: mediapipe # or regressor (the paper's, trained on renders of the model)
+  evidence: mesh       # a frame is tracked only where the face mesh sees a face (none: off)
+  min_presence: 0.5    # ... with at least this face presence (0-1)
 depth_filter:
   enabled: true        # face-prior depth recovery (eq. 14-16); false fuses the raw depth
   lambda_d: 1.0        # weight of the raw depth

@@ -394,8 +394,8 @@ class BagRecording(Recording):
         try:
             while not reader.is_eof():
                 rgbd = reader.next_frame()
-                color = np.asarray(rgbd.color.cpu().numpy(), np.uint8)
-                depth = np.asarray(rgbd.depth.cpu().numpy())[..., 0].astype(np.float32)
+                color = np.asarray(rgbd.color.as_tensor().cpu().numpy(), np.uint8)
+                depth = np.asarray(rgbd.depth.as_tensor().cpu().numpy())[..., 0].astype(np.float32)
                 if color.shape[0] == 0:
                     break
                 yield Frame(i, i / 30.0, color, depth / np.float32(self.depth_scale), self.camera)

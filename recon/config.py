@@ -298,9 +298,14 @@ class IdentityConfig:
 class TrackerConfig:
     """Frame-to-frame tracking: regress, refine, adapt identity, detect losses."""
 
-    landmarks: str = "regressor"
-    """Landmark source for E2D: "regressor" (the paper's 3D shape regressor) or "mediapipe"
-    (mediapipe's face mesh on a face crop, for real faces unlike the training renders)."""
+    landmarks: str = "mediapipe"
+    """Landmark source for E2D: "mediapipe" (mediapipe's face-mesh network on the face's region,
+    trained on real faces; recon/mediapipe_landmarks.py) or "regressor" (the paper's 3D shape
+    regressor, trained on renders of the face model). Chosen by ``facerecon bench real`` and
+    ``bench tracking``: on real photographs (faces-68, 43 faces at 30-80 px) mediapipe finds
+    98 % at NME 4.5-4.9 %, where the regressor found 8 of 16 at 13-32 %; on renders of the
+    model itself the regressor is the more precise (0.5-0.8 against 1.2-1.4 px, 1 against
+    3 degrees, validation renders); a user's recording is never a render."""
     evidence: str = "mesh"
     """How a frame's fit is checked against the image: "mesh" (the face-mesh network's face
     presence on the tracked face's region; the mediapipe source's own) or "none" (the fit is

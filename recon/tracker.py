@@ -53,8 +53,9 @@ from recon.regressor import ShapeRegressor
 TRACKED, LOST, NO_FACE = "tracked", "lost", "no_face"
 
 LandmarkSource = Callable[..., "Sourced | None"]
-"""An alternative landmark source, called as ``source(rgb, depth_m, rig, cam, last_p, last_l)``
-(``last_l``: the last tracked frame's landmarks l, or None) and
+"""An alternative landmark source, called as
+``source(rgb, depth_m, rig, cam, last_p, last_l)`` (``last_l``: the last tracked frame's
+landmarks l, or None) and
 returning a :class:`recon.mediapipe_landmarks.Sourced` (P* with D, and the face presence) or
 None when it finds no face."""
 

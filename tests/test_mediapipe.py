@@ -8,7 +8,7 @@ from pipeline.run import run_recording
 from pipeline.synthesize import write_synthetic_recording
 from recon import face_model as fm
 from recon import synth
-from recon.config import SynthConfig
+from recon.config import SynthConfig, TrackerConfig
 from recon.fitting import SubjectRig
 from recon.mediapipe_landmarks import MP_TO_68, MediapipeLandmarker, MediapipeSource
 from recon.metrics import landmark_rmse
@@ -44,15 +44,17 @@ def test_source_fits_the_model_to_the_landmarks(frames, ict_model):
     from recon.camera import PinholeCamera
 
     cam = PinholeCamera.from_fov(640, 480, 525.0)
-    src = MediapipeSource()
+    src = MediapipeSource(TrackerConfig())
     rig = SubjectRig(ict_model)
     f = frames[0]
-    p = src(f.color, f.depth_m, rig, cam, None)
-    assert p is not None and p.D.shape == (68, 2)
-    # l = Pi_p(S) + D reproduces mediapipe's landmarks.
-    lm = src.landmarker.landmarks_68(f.color, (*f.landmarks_2d.min(0), *f.landmarks_2d.max(0)))
-    assert landmark_rmse(rig.landmarks_2d(p, cam), lm) < 3.0
-    assert abs(p.T[2] - f.T[2]) < 0.25
+    found = src(f.color, f.depth_m, rig, cam, None)
+    assert found is not None and found.params.D.shape == (68, 2)
+    assert found.presence > 0.9
+    # l = Pi_p(S) + D reproduces the source's landmarks, which lie on the rendered face.
+    assert landmark_rmse(rig.landmarks_2d(found.params, cam), found.landmarks_68) < 1e-6
+    assert landmark_rmse(found.landmarks_68, f.landmarks_2d, f.landmark_visible) < 4.0
+    # With depth, P* is moved to the measured distance.
+    assert abs(found.params.T[2] - f.T[2]) < 0.05
 
 
 def test_run_with_mediapipe_landmarks(ict100, ict_path, tmp_path, monkeypatch):

@@ -1,0 +1,175 @@
+"""The face-mesh network and detector run directly, and the tracker's evidence checks: a
+frame is `tracked` only when the image (and the depth) agree with the fit."""
+
+import numpy as np
+import pytest
+
+from pipeline.bench_real import data_dir, face_frame, load_faces68, nme_pct
+from recon import face_model as fm
+from recon import synth
+from recon.camera import PinholeCamera
+from recon.config import Config, SynthConfig, TrackerConfig
+from recon.face_mesh import FaceDetector, FaceMeshNet, Roi, roi_from_points
+from recon.fitting import SubjectRig
+from recon.mediapipe_landmarks import (
+    MP_68_OFFSET,
+    MP_TO_68,
+    landmark_tools,
+    mesh_to_68,
+    roi_from_68,
+)
+from recon.metrics import landmark_rmse
+from recon.tracker import TRACKED, TrackState, track_frame
+
+
+@pytest.fixture(scope="module")
+def render(ict_path):
+    model = fm.load_ict_facekit(ict_path, n_identity=100, progress=False)
+    _, _, it = synth.synthesize(model, SynthConfig(frames=2, distance_m=1.5, seed=91))
+    return list(it)
+
+
+@pytest.fixture(scope="module")
+def net():
+    return FaceMeshNet()
+
+
+def test_roi_maps_its_centre_to_the_crop_centre_and_turns_with_the_angle():
+    roi = Roi(100.0, 50.0, 40.0, np.radians(30))
+    A = roi.to_crop(192)
+    c = A @ np.array([100.0, 50.0, 1.0])
+    assert np.allclose(c, [95.5, 95.5])
+    # A point half a side along the ROI's own x axis lands on the crop's right edge.
+    p = np.array([100 + 20 * np.cos(roi.angle), 50 + 20 * np.sin(roi.angle), 1.0])
+    assert np.allclose(A @ p, [95.5 + 96, 95.5], atol=1e-9)
+
+
+def test_roi_from_points_is_level_and_scaled():
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(0, 50, (468, 2))
+    pts[33], pts[263] = (10.0, 20.0), (40.0, 20.0)  # level eyes
+    roi = roi_from_points(pts, 1.5)
+    assert roi.angle == pytest.approx(0.0)
+    assert roi.size == pytest.approx(1.5 * max(np.ptp(pts, axis=0)))
+
+
+def test_mesh_on_a_rendered_face_and_on_noise(render, net):
+    f = render[0]
+    det = FaceDetector().detect(f.color)
+    assert det, "the full-range detector finds a rendered face at 1.5 m"
+    lm = f.landmarks_2d
+    r = net.run(f.color, roi_from_68(lm, 1.5))
+    r = net.run(f.color, roi_from_points(r.points, 1.5))
+    assert r.presence > 0.9
+    assert landmark_rmse(r.points[MP_TO_68, :2], lm, f.landmark_visible) < 4.0
+    noise = np.random.default_rng(1).integers(0, 255, f.color.shape, dtype=np.uint8)
+    assert net.run(noise, r.roi).presence < 0.5
+
+
+def test_offsets_turn_with_the_face():
+    rng = np.random.default_rng(2)
+    pts = rng.uniform(0, 100, (468, 2))
+    pts[33], pts[263] = (20.0, 50.0), (60.0, 50.0)
+    base = mesh_to_68(pts)
+    assert np.allclose(base - pts[MP_TO_68], 40.0 * MP_68_OFFSET)
+    a = np.radians(90)
+    R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    turned = mesh_to_68(pts @ R.T)
+    assert np.allclose(turned, base @ R.T, atol=1e-9)
+    assert np.allclose(mesh_to_68(pts, offsets=False), pts[MP_TO_68])
+
+
+def test_noise_over_a_head_is_never_tracked(render, ict_model):
+    """Regression: colour noise over a head's depth was reported `tracked` (the depth head
+    detector started a track and the fit agreed with itself)."""
+    cfg = Config()
+    source, evidence = landmark_tools(cfg.tracker)
+    f = render[1]
+    cam = PinholeCamera.from_fov(640, 480, 525.0)
+    noise = np.random.default_rng(3).integers(0, 255, f.color.shape, dtype=np.uint8)
+    state = TrackState(SubjectRig(ict_model))
+    for i in range(3):
+        state, res = track_frame(state, noise, f.depth_m, cam, None, cfg, i, source, evidence)
+        assert res.status != TRACKED, res.message
+    # The real frame is tracked, with a high confidence.
+    state, res = track_frame(
+        TrackState(SubjectRig(ict_model)), f.color, f.depth_m, cam, None, cfg, 9, source, evidence
+    )
+    assert res.status == TRACKED and res.confidence > 0.5
+    assert res.presence > 0.9 and res.depth_agreement > 0.5
+
+
+def test_the_regressor_is_checked_against_the_image(proc_model, tiny_regressor):
+    """The paper's regressor agrees with itself on anything; the face mesh's presence on the
+    region it fits decides. A frame of noise over a head's depth is never `tracked`."""
+    import dataclasses
+
+    cfg = Config()
+    cfg = dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, landmarks="regressor"))
+    source, evidence = landmark_tools(cfg.tracker)
+    assert source is None and evidence is not None
+    _, _, it = synth.synthesize(proc_model, SynthConfig(frames=1, distance_m=1.2, seed=5))
+    f = next(it)
+    cam = PinholeCamera.from_fov(640, 480, 525.0)
+    noise = np.random.default_rng(4).integers(0, 255, f.color.shape, dtype=np.uint8)
+    reg = tiny_regressor[3]
+    state = TrackState(SubjectRig(proc_model))
+    for i in range(3):
+        state, res = track_frame(state, noise, f.depth_m, cam, reg, cfg, i, source, evidence)
+        assert res.status != TRACKED, res.message
+    # Without the image check the same frames can pass: the check is what rejects them.
+    off = dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, evidence="none"))
+    _, res = track_frame(TrackState(SubjectRig(proc_model)), noise, f.depth_m, cam, reg, off, 0)
+    assert np.isnan(res.presence)
+
+
+def test_a_room_without_a_person_has_no_tracked_frame(ict_model):
+    from pipeline.io import open_recording
+
+    rec = open_recording(data_dir() / "realsense-d435" / "single_depth_color_640x480.bag")
+    cfg = Config()
+    source, evidence = landmark_tools(cfg.tracker)
+    state = TrackState(SubjectRig(ict_model))
+    n = 0
+    for i, fr in enumerate(rec):
+        if i >= 5:
+            break
+        state, res = track_frame(
+            state, fr.color, fr.depth_m, fr.camera, None, cfg, i, source, evidence
+        )
+        assert res.status != TRACKED
+        n += 1
+    assert n >= 1
+
+
+def test_a_real_photograph_is_tracked_within_ten_percent(ict_model):
+    faces = [f for f in load_faces68(data_dir() / "faces-68") if f.split == "testing"]
+    assert len(faces) == 25
+    cfg = Config()
+    source, evidence = landmark_tools(cfg.tracker)
+    cam = PinholeCamera(525.0, 525.0, 319.5, 239.5, 640, 480)
+    for face in faces[:3]:
+        rgb, gt = face_frame(face, 40)
+        assert np.linalg.norm(gt[:, 0].max() - gt[:, 0].min()) == pytest.approx(
+            40 * np.ptp(face.points[:, 0]) / face.box[2]
+        )
+        _, res = track_frame(
+            TrackState(SubjectRig(ict_model)), rgb, None, cam, None, cfg, 0, source, evidence
+        )
+        assert res.status == TRACKED
+        assert nme_pct(res.landmarks_2d, gt) < 10.0
+
+
+def test_nme_is_the_inner_error_over_the_eye_corner_distance():
+    true = np.zeros((68, 2))
+    true[36], true[45] = (0.0, 0.0), (50.0, 0.0)
+    pred = true.copy()
+    pred[17:] += (3.0, 4.0)  # 5 px on every inner point
+    assert nme_pct(pred, true) == pytest.approx(10.0)
+    pred[:17] += 100.0  # the jaw is not counted
+    assert nme_pct(pred, true) == pytest.approx(10.0)
+
+
+def test_tracker_config_names_its_evidence_defaults():
+    tc = TrackerConfig()
+    assert tc.landmarks == "mediapipe" and tc.evidence == "mesh" and 0 < tc.min_presence < 1
