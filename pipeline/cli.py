@@ -198,6 +198,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     from pipeline.run import run_recording
 
     cfg = load_config(args.config, args.overrides, _extra(args))
+    if args.regressor and cfg.tracker.landmarks != "regressor":
+        raise ValueError(
+            f"--regressor is the landmark source of tracker.landmarks=regressor, but the "
+            f"configuration uses {cfg.tracker.landmarks!r}; add --set tracker.landmarks=regressor "
+            "or leave --regressor out"
+        )
     observer = None
     if not args.no_rrd or args.spawn:
         from pipeline.viz import RerunObserver

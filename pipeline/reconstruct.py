@@ -235,7 +235,13 @@ def reconstruct(
                 "triangles": len(clean.triangles),
             }
         else:
-            log.warning("the fused volume holds no surface (too few frames with depth?)")
+            log.warning(
+                "no face mesh: the fused volume holds no surface seen in %g frames or more "
+                "(fusion.min_weight); %d tracked frames with depth were fused. Record more "
+                "frames of the face, or check the track (track.json) for lost frames",
+                cfg.fusion.min_weight,
+                fusion.frames,
+            )
         summary["timing_ms"]["extract_and_clean"] = (time.perf_counter() - t0) * 1e3
     if cfg.export.rig:
         times_s = _frame_times(frames, cfg.export.fps)

@@ -309,9 +309,13 @@ class FaceFusion:
 
     def extract(self) -> FusedMesh:
         """The zero level set as a mesh (head frame); call once, after the last frame."""
-        if self.frames == 0:
-            return FusedMesh(np.zeros((0, 3)), np.zeros((0, 3), np.int32), None)
-        mesh = self.vbg.extract_triangle_mesh(weight_threshold=self.cfg.min_weight)
+        empty = FusedMesh(np.zeros((0, 3)), np.zeros((0, 3), np.int32), None)
+        if self.frames < self.cfg.min_weight:
+            return empty  # no surface can reach the weight the mesh asks for
+        try:
+            mesh = self.vbg.extract_triangle_mesh(weight_threshold=self.cfg.min_weight)
+        except RuntimeError:  # Open3D raises on a volume whose blocks hold no surface
+            return empty
         V = mesh.vertex.positions.numpy().astype(np.float64)
         F = mesh.triangle.indices.numpy().astype(np.int32)
         C = None

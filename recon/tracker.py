@@ -30,6 +30,7 @@ import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -49,6 +50,9 @@ from recon.refine import (
     refine,
 )
 from recon.regressor import ShapeRegressor
+
+if TYPE_CHECKING:
+    from recon.mediapipe_landmarks import Sourced
 
 TRACKED, LOST, NO_FACE = "tracked", "lost", "no_face"
 

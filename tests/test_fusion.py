@@ -41,6 +41,20 @@ def test_a_sphere_seen_from_several_head_poses_fuses_in_the_head_frame(cam_asym)
     assert np.percentile(np.abs(r - RADIUS), 95) < 0.0025
 
 
+def test_fewer_frames_than_the_mesh_weight_give_no_mesh_and_no_error(cam_asym):
+    """Regression: a volume fused from two frames raised an Open3D error at extraction (two
+    real Kinect frames); it is an empty mesh, which the run reports in words."""
+    V, F = _sphere()
+    cfg = FusionConfig(voxel_size_m=0.002, use_color=False, min_weight=3.0)
+    fusion = FaceFusion(cam_asym, cfg)
+    for yaw in np.radians([-10, 10]):
+        R = head_rotation(yaw, 0.0, 0.0)
+        T = np.array([0.0, 0.0, 0.9])
+        fusion.integrate(render_mesh(V @ R.T + T, F, cam_asym).depth_m, None, R, T)
+    mesh = fusion.extract()
+    assert len(mesh.vertices) == 0 and len(mesh.triangles) == 0
+
+
 @pytest.mark.parametrize("color_frames", [16, 0])
 def test_mesh_colours_follow_the_head_not_the_camera(cam_asym, color_frames):
     """The sphere is red where x > 0.02 in the head frame and blue elsewhere, seen from five

@@ -142,6 +142,8 @@ def test_cli_run(recording, tmp_path, tiny_regressor_file):
             str(tiny_regressor_file),
             "--set",
             "model.n_identity=5",
+            "--set",
+            "tracker.landmarks=regressor",
             "-q",
         ]
     )
@@ -180,7 +182,8 @@ def test_cli_run(recording, tmp_path, tiny_regressor_file):
     # Run again: the finished track is not redone, but the new recording still holds every
     # frame (re-logged from the track's records).
     args = ["run", str(recording), "--out", str(out), "--regressor", str(tiny_regressor_file)]
-    assert main([*args, "--set", "model.n_identity=5", "-q"]) == 0
+    reg_src = ["--set", "tracker.landmarks=regressor"]
+    assert main([*args, "--set", "model.n_identity=5", *reg_src, "-q"]) == 0
     again = _rrd_frames(out / "run.rrd")
     assert again["/world/camera/image/rgb"] == all_frames
     assert again["/world/head"] >= set(tracked)
@@ -198,11 +201,15 @@ def test_cli_run(recording, tmp_path, tiny_regressor_file):
                 str(tmp_path / "d"),
                 "--regressor",
                 str(tmp_path / "missing.npz"),
+                *reg_src,
                 "-q",
             ]
         )
         == 2
     )
+    # --regressor with the mediapipe source is a conflict, said before any work.
+    assert main(["run", str(recording), "--out", str(tmp_path / "e"), *args[4:], "-q"]) == 2
+    assert not (tmp_path / "e").exists()
 
 
 @pytest.mark.parametrize(
