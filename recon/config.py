@@ -303,7 +303,7 @@ class TrackerConfig:
     trained on real faces; recon/mediapipe_landmarks.py) or "regressor" (the paper's 3D shape
     regressor, trained on renders of the face model). Chosen by ``facerecon bench real`` and
     ``bench tracking``: on real photographs (faces-68, 43 faces at 30-80 px) mediapipe finds
-    98 % at NME 4.5-4.9 %, where the regressor found 8 of 16 at 13-32 %; on renders of the
+    98 % at NME 4.5-4.9 %, the regressor 70-88 % at NME 29-37 %; on renders of the
     model itself the regressor is the more precise (0.5-0.8 against 1.2-1.4 px, 1 against
     3 degrees, validation renders); a user's recording is never a render."""
     evidence: str = "mesh"
