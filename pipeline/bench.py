@@ -193,7 +193,25 @@ def _md_foundation(r: dict) -> str:
 # Tracking
 
 
-TRACK_METHODS = ("ours", "rgb_only", "depth_only", "regressor", "mediapipe")
+TRACK_METHODS = (
+    "ours",
+    "rgb_only",
+    "depth_only",
+    "paper",
+    "mesh",
+    "hybrid",
+    "regressor",
+    "mediapipe",
+)
+"""``ours``: the tracker as configured (the product's default); ``rgb_only``: ours without E3D;
+``depth_only``: rigid + expression ICP from the previous frame, no E2D; ``paper``, ``mesh``,
+``hybrid``: the tracker with ``tracker.landmarks`` regressor (the paper's shape regressor),
+mediapipe (the face mesh) or hybrid (the regressor where it agrees with the mesh); a method
+whose configuration is ours is not run twice; ``regressor``: the shape regressor alone (no
+refinement); ``mediapipe``: the face mesh's own 68 points alone, with the pose of the model
+fitted to them (eq. 7)."""
+
+LANDMARK_METHODS = {"paper": "regressor", "mesh": "mediapipe", "hybrid": "hybrid"}
 
 
 def _methods() -> tuple[str, ...]:
@@ -238,24 +256,37 @@ def _bench_recordings(
     return paths
 
 
+def _with_tracker(cfg: Config, **changes) -> Config:
+    return dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, **changes))
+
+
+def method_config(method: str, cfg: Config) -> Config:
+    """The configuration a tracker method runs with (``cfg`` for the others)."""
+    if method == "rgb_only":
+        return _with_tracker(cfg, use_3d=False)
+    if method in LANDMARK_METHODS:
+        return _with_tracker(cfg, landmarks=LANDMARK_METHODS[method])
+    return cfg
+
+
 def _track_method(method: str, rec, gt, model, reg, cfg: Config) -> tuple[list, dict]:
     """Run one method over a recording: per-frame (landmarks, R, T, e) or None; timings."""
     from recon.fitting import SubjectRig
+    from recon.mediapipe_landmarks import landmark_tools
     from recon.refine import prepare_cloud, refine
     from recon.tracker import TRACKED, TrackState, track_frame
 
     out, times = [], {"regress": [], "refine": [], "identity": [], "track": []}
-    if method in ("ours", "rgb_only"):
-        c = (
-            cfg
-            if method == "ours"
-            else dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, use_3d=False))
-        )
+    if method in ("ours", "rgb_only", *LANDMARK_METHODS):
+        c = method_config(method, cfg)
+        source, evidence = landmark_tools(c.tracker, reg)
         state = TrackState(SubjectRig(model))
         for i in range(len(rec)):
             fr = rec[i]
             t0 = time.perf_counter()
-            state, res = track_frame(state, fr.color, fr.depth_m, fr.camera, reg, c, i)
+            state, res = track_frame(
+                state, fr.color, fr.depth_m, fr.camera, reg, c, i, source, evidence
+            )
             dt = (time.perf_counter() - t0) * 1000
             for k in ("regress", "refine", "identity"):
                 times[k].append(res.timing_ms.get(k, 0.0))
@@ -282,15 +313,16 @@ def _track_method(method: str, rec, gt, model, reg, cfg: Config) -> tuple[list, 
         return out, times
     if method == "depth_only":
         # Rigid + expression point-to-plane ICP from the previous frame, no E2D; started (and
-        # restarted) like ours, from a detection and the regressor.
-        from recon.tracker import track_frame as tf
-
+        # restarted) as ours is, from its landmark source.
+        source, evidence = landmark_tools(cfg.tracker, reg)
         rig = SubjectRig(model)
         prev = None
         for i in range(len(rec)):
             fr = rec[i]
             if prev is None:
-                _, res = tf(TrackState(rig), fr.color, fr.depth_m, fr.camera, reg, cfg, i)
+                _, res = track_frame(
+                    TrackState(rig), fr.color, fr.depth_m, fr.camera, reg, cfg, i, source, evidence
+                )
                 prev = res.params if res.status == TRACKED else None
                 out.append(
                     None
@@ -311,36 +343,25 @@ def _track_method(method: str, rec, gt, model, reg, cfg: Config) -> tuple[list, 
             out.append((_model_landmarks(rig, p, fr.camera), p.R, p.T, p.e))
         return out, times
     if method == "mediapipe":
-        # mediapipe's own landmarks (mapped to 68 points) on a crop from the last frame's
-        # landmarks, or a detection; the pose comes from fitting the model to them (eq. 7).
-        from recon.detect import detect_face
-        from recon.fitting import FaceParams
-        from recon.landmark_fit import fit_landmarks
-        from recon.mediapipe_landmarks import MediapipeLandmarker
-        from recon.tracker import _gray
+        # The face mesh's own 68 points (tracked from its last frame's points, or a detection)
+        # and the pose of the model fitted to them; no refinement, no depth.
+        from recon.mediapipe_landmarks import MediapipeSource
 
-        lmk = MediapipeLandmarker()
+        source = MediapipeSource(cfg.tracker)
         rig = SubjectRig(model)
-        prev_lm, prev_p = None, None
+        last_l = None
         for i in range(len(rec)):
             fr = rec[i]
-            box = None
-            if prev_lm is not None:
-                box = (*prev_lm.min(0), *prev_lm.max(0))
-            else:
-                det = detect_face(_gray(fr.color), fr.depth_m, fr.camera)
-                box = det.box if det is not None else None
             t0 = time.perf_counter()
-            lm = lmk.landmarks_68(fr.color, box)
+            found = source(fr.color, None, rig, fr.camera, None, last_l)
             times["regress"].append((time.perf_counter() - t0) * 1000)
-            if lm is None:
+            if found is None or found.presence < cfg.tracker.min_presence:
                 out.append(None)
-                prev_lm = prev_p = None
+                last_l = None
                 continue
-            init = None if prev_p is None else FaceParams(prev_p.R, prev_p.T, prev_p.e)
-            fit, _ = fit_landmarks(rig, lm, fr.camera, init=init, iters=5)
-            prev_lm, prev_p = lm, fit.params
-            out.append((lm, fit.params.R, fit.params.T, fit.params.e))
+            p = found.params
+            last_l = found.landmarks_68
+            out.append((found.landmarks_68, p.R, p.T, p.e))
         return out, times
     raise ValueError(f"unknown tracking method {method!r}")
 
@@ -383,9 +404,14 @@ def bench_tracking(
         for g in gt.e:
             for k, v in zip(nz, expression_errors(np.zeros_like(g), g, active), strict=True):
                 nz[k].append(v)
+        ours_res: list = []  # "ours" runs first; a method with its configuration reuses it
         for m in methods:
-            res, t = _track_method(m, rec, gt, model, reg, cfg)
+            if m in LANDMARK_METHODS and method_config(m, cfg) == cfg:
+                res, t = ours_res, {}
+            else:
+                res, t = _track_method(m, rec, gt, model, reg, cfg)
             if m == "ours":
+                ours_res = res
                 for k in times:
                     times[k] += t[k]
             a = acc.setdefault(d, {}).setdefault(

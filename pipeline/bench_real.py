@@ -12,6 +12,16 @@ working directory; never copied into the project):
   divided by the outer-eye-corner distance, in per cent), ``wrong_tracked`` (frames reported
   ``tracked`` whose NME exceeds 10 %). ``training_with_face_landmarks.xml`` (18 faces) and
   ``testing_with_face_landmarks.xml`` (25) are also reported apart (``split``).
+- ``james`` and ``sfm`` (pipeline.bench_scans): a real person's textured scan (menpo3d's
+  james, rigid) and Surrey Face Model subjects (random shapes, its 6 expressions animated, a
+  painted albedo), put into the face model's frame by a rigid Procrustes of their landmarks
+  and rendered under the synthetic benchmark's motion and Kinect noise protocol at 1.5, 2.0
+  and 2.5 m (james: 2 motion seeds, sfm: 3 subjects, 60 frames each; cached under
+  ``OUT/data/real-james-*`` and ``real-sfm-*``). Each recording is tracked frame by frame from
+  a fresh state with depth. Reported per distance: ``rmse_px`` (over visible defined
+  landmarks, frames not lost), ``lost_pct``, ``nme_pct``, ``wrong_tracked``, ``rot_err_deg``
+  and ``trans_err_mm`` (medians after the best constant rotation and head-frame offset per
+  recording, as the faces have their own frames).
 - ``sven-truedepth``: the real iPhone TrueDepth recording, run through ``facerecon run``'s own
   path (track, filter, fuse). Reported: ``tracked_pct``; ``posed_depth_mm``, the median over
   tracked frames of the median distance along the camera ray between the fused face, posed by
@@ -22,8 +32,9 @@ working directory; never copied into the project):
 
 Methods: ``ours`` (the configuration as given: the product's default), ``regressor`` (the
 paper's shape regressor as the landmark source), ``mediapipe`` (for ``faces-68``: the face
-mesh network's own 68 points from the mediapipe source's run; for ``sven-truedepth``: the
-mediapipe source). A method whose configuration equals an earlier one's reuses its run.
+mesh network's own 68 points from the mediapipe source's run, also for ``james`` and ``sfm``;
+for ``sven-truedepth``: the mediapipe source). A method whose configuration equals an earlier
+one's reuses its run.
 """
 
 from __future__ import annotations
@@ -49,7 +60,7 @@ ENV_DATA_DIR = "FACERECON_DATA_DIR"
 FACE_WIDTHS_PX = (30, 40, 55, 80)
 WRONG_NME_PCT = 10.0
 """A frame reported ``tracked`` whose NME exceeds this is counted as wrong (issue target: none)."""
-REAL_METHODS = ("ours", "regressor", "mediapipe")
+REAL_METHODS = ("ours", "regressor", "mediapipe", "hybrid")
 
 
 def data_dir() -> Path:
@@ -66,7 +77,7 @@ def data_dir() -> Path:
 def _method_cfg(method: str, cfg: Config) -> Config:
     if method == "ours":
         return cfg
-    landmarks = {"regressor": "regressor", "mediapipe": "mediapipe"}[method]
+    landmarks = {"regressor": "regressor", "mediapipe": "mediapipe", "hybrid": "hybrid"}[method]
     return dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, landmarks=landmarks))
 
 
@@ -130,8 +141,9 @@ def face_frame(
 
 def nme_pct(pred: np.ndarray, true: np.ndarray) -> float:
     """Mean error over the inner 51 points (17-67) / outer-eye-corner distance, per cent."""
-    iod = float(np.linalg.norm(true[36] - true[45]))
-    return 100.0 * float(np.linalg.norm(pred[17:] - true[17:], axis=1).mean()) / iod
+    from recon.mediapipe_landmarks import landmark_disagreement_pct
+
+    return landmark_disagreement_pct(pred, true)
 
 
 def bench_faces68(cfg: Config, model, reg, progress: bool = True) -> dict:
@@ -151,7 +163,7 @@ def bench_faces68(cfg: Config, model, reg, progress: bool = True) -> dict:
         c = _method_cfg(method, cfg)
         key = json.dumps(dataclasses.asdict(c.tracker), sort_keys=True)
         if key not in runs:
-            source, evidence = landmark_tools(c.tracker)
+            source, evidence = landmark_tools(c.tracker, reg)
             r_used = reg if c.tracker.landmarks == "regressor" else None
             out = {}
             for (i, w), (rgb, _) in frames.items():
@@ -300,7 +312,11 @@ def bench_real(
     reg = ensure_regressor(cfg, model, progress=progress)
     real: dict = {"faces-68": bench_faces68(cfg, model, reg, progress)}
     if not quick:
+        from pipeline.bench_scans import bench_james, bench_sfm
+
         real["sven-truedepth"] = bench_sven(cfg, model, out, progress)
+        real["james"] = bench_james(cfg, model, reg, out, progress=progress)
+        real["sfm"] = bench_sfm(cfg, model, reg, out, progress=progress)
     return {"real": real, "default_landmarks": cfg.tracker.landmarks}
 
 
@@ -337,4 +353,12 @@ def md_real(r: dict) -> str:
                 f"{row['expected_mm']:.2f} |"
             )
         lines.append("")
+    from pipeline.bench_scans import md_scans
+
+    for name, label in (
+        ("james", "james (a real person's textured scan, rigid)"),
+        ("sfm", "sfm (Surrey Face Model subjects with expressions, painted albedo)"),
+    ):
+        if name in r["real"]:
+            lines += md_scans(label, r["real"][name])
     return "\n".join(lines)

@@ -198,10 +198,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     from pipeline.run import run_recording
 
     cfg = load_config(args.config, args.overrides, _extra(args))
-    if args.regressor and cfg.tracker.landmarks != "regressor":
+    if args.regressor and cfg.tracker.landmarks not in ("regressor", "hybrid"):
         raise ValueError(
-            f"--regressor is the landmark source of tracker.landmarks=regressor, but the "
-            f"configuration uses {cfg.tracker.landmarks!r}; add --set tracker.landmarks=regressor "
+            f"--regressor is used by tracker.landmarks=regressor or hybrid, but the "
+            f"configuration uses {cfg.tracker.landmarks!r}; add --set tracker.landmarks=hybrid "
             "or leave --regressor out"
         )
     observer = None

@@ -54,7 +54,7 @@ class RunSummary:
     seconds: float
 
 
-LANDMARK_SOURCES = ("regressor", "mediapipe")
+LANDMARK_SOURCES = ("regressor", "mediapipe", "hybrid")
 """The values of ``tracker.landmarks``."""
 
 TRACK_SECTIONS = ("model", "recording", "refine", "identity", "regressor", "tracker")
@@ -88,6 +88,10 @@ def _frame_record(
         "confidence": round(res.confidence, 4),
         "presence": None if np.isnan(res.presence) else round(res.presence, 4),
         "depth_agreement": None if np.isnan(res.depth_agreement) else round(res.depth_agreement, 4),
+        "evidence_nme_pct": (
+            None if np.isnan(res.evidence_nme_pct) else round(res.evidence_nme_pct, 3)
+        ),
+        "landmarks_by": res.landmarks_by,
     }
     if res.message:
         rec["message"] = res.message
@@ -262,11 +266,11 @@ def run_recording(
             )
             raise ValueError(f"{name} must be {what}, got {value!r}")
     reg = None
-    if cfg.tracker.landmarks == "regressor":
+    if cfg.tracker.landmarks in ("regressor", "hybrid"):
         reg = ensure_regressor(cfg, model, regressor_path, progress)
     from recon.mediapipe_landmarks import landmark_tools
 
-    source, evidence = landmark_tools(cfg.tracker)
+    source, evidence = landmark_tools(cfg.tracker, reg)
     fp = _fingerprint(recording, n, cfg, regressor_key(model, cfg))
     out.mkdir(parents=True, exist_ok=True)
     final = out / "track.json"

@@ -300,12 +300,17 @@ class TrackerConfig:
 
     landmarks: str = "mediapipe"
     """Landmark source for E2D: "mediapipe" (mediapipe's face-mesh network on the face's region,
-    trained on real faces; recon/mediapipe_landmarks.py) or "regressor" (the paper's 3D shape
-    regressor, trained on renders of the face model). Chosen by ``facerecon bench real`` and
-    ``bench tracking``: on real photographs (faces-68, 43 faces at 30-80 px) mediapipe finds
-    98 % at NME 4.5-4.9 %, the regressor 70-88 % at NME 29-37 %; on renders of the
-    model itself the regressor is the more precise (0.5-0.8 against 1.2-1.4 px, 1 against
-    3 degrees, validation renders); a user's recording is never a render."""
+    trained on real faces; recon/mediapipe_landmarks.py), "regressor" (the paper's 3D shape
+    regressor, trained on renders of the face model) or "hybrid" (the mesh detects, restarts
+    and checks; with a track the regressor's landmarks drive E2D where they agree with the
+    mesh's, ``hybrid_max_nme_pct``). Chosen by ``facerecon bench real`` and ``bench tracking``:
+    on real photographs (faces-68, 43 faces at 30-80 px) mediapipe finds 98 % at NME 4.5-4.9 %,
+    the regressor 70-88 % at NME 29-37 %. On renders of the model itself the regressor is the
+    more precise; validation split (5 subjects x 100 frames), RMSE (px) / lost (%) / median
+    rotation (deg) at 1.5 / 1.75 / 2.0 / 2.5 m: mediapipe 1.64 / 1.67 / 1.54 / 1.40, 1.2 / 1.0 /
+    2.4 / 5.4, 1.44 / 1.24 / 1.59 / 2.05; hybrid 2.09 / 1.49 / 1.19 / 1.07, 1.4 / 0.8 / 3.2 /
+    8.0, 1.87 / 1.80 / 1.56 / 1.89 (better far off, worse near, and it loses more). A user's
+    recording is never a render."""
     evidence: str = "mesh"
     """How a frame's fit is checked against the image: "mesh" (the face-mesh network's face
     presence on the tracked face's region; the mediapipe source's own) or "none" (the fit is
@@ -320,12 +325,30 @@ class TrackerConfig:
     """With depth, a frame is lost when fewer of its visible face vertices (with a depth
     measurement) than this share agree with the depth (a face on a screen or a photo, a fit
     beside the head). The frame's ``confidence`` is presence x agreement."""
+    max_evidence_nme_pct: float = 15.0
+    """A frame is lost when the fitted face's landmarks lie farther than this from the face
+    mesh's own 68 landmarks on the same region (inner-51 NME against the mesh's points, per
+    cent): the image shows a face there, but not where the fit put its features."""
     evidence_points: int = 300
     """Visible face vertices sampled for the depth agreement."""
     mesh_offsets: bool = True
     """Move the face mesh's 68 points by ``MP_68_OFFSET`` (recon/mediapipe_landmarks.py), where
     people annotate them on real photographs (measured on the training split of faces-68 by
     scripts/derive_mediapipe_offsets.py; False: the mesh points as mapped on renders)."""
+    mesh_fit_iters_tracking: int = 0
+    """With a track, the mediapipe source's P* is the last frame's refined (R, T, e) moved by
+    this many Gauss-Newton steps of eq. 7 towards the mesh's landmarks (its D then makes
+    ``Pi_p(S(P*)) + D`` the mesh's landmarks either way). A fresh fit to 68 landmarks each frame
+    is ~10 degrees off (pose and expression trade against each other in 2D), and the
+    refinement's data-fidelity term and 3 alternations of ICP pairs do not undo it. Measured
+    on validation renders (seed 200, 60 frames), RMSE (px) / median rotation (deg) / translation
+    (mm) at 1.5 / 2.0 / 2.5 m: 5 steps 1.40 / 1.22 / 1.25, 2.7 / 3.2 / 3.7, 4.3 / 5.6 / 8.0;
+    1 step 1.50 / 1.18 / 1.29, 2.5 / 2.6 / 3.0; **0: 1.14 / 0.97 / 1.02, 0.8 / 1.3 / 1.4,
+    2.1 / 2.6 / 4.0**. A restart (no track) fits 5 steps from the detection."""
+    hybrid_max_nme_pct: float = 12.0
+    """``landmarks`` "hybrid": with a track, the shape regressor's landmarks (one pass from the
+    last frame's pose) drive E2D when they lie within this of the face mesh's (inner-51 NME
+    against the mesh's points, per cent); else the mesh's do. A restart is always the mesh's."""
     mesh_roi_scale: float = 1.5
     """The face mesh's square region is this many times the face's extent (mediapipe's 1.5)."""
     detect_min_score: float = 0.5

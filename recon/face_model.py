@@ -337,6 +337,22 @@ def contour_landmark_indices(
     project: Callable[[np.ndarray], np.ndarray],
     rows: np.ndarray | None = None,
 ) -> np.ndarray:
+    """The 68 landmark vertices of ``model`` for a pose, with jaw points 0-16 on the silhouette
+    (:func:`silhouette_landmark_indices` with the model's landmarks and contour candidates)."""
+    return silhouette_landmark_indices(
+        model.landmark_idx, model.contour_candidates, V, R, T, project, rows
+    )
+
+
+def silhouette_landmark_indices(
+    landmark_idx: np.ndarray,
+    contour_candidates: Sequence[np.ndarray],
+    V: np.ndarray,
+    R: np.ndarray,
+    T: np.ndarray,
+    project: Callable[[np.ndarray], np.ndarray],
+    rows: np.ndarray | None = None,
+) -> np.ndarray:
     """The 68 landmark vertices for a pose, with jaw points 0-16 on the silhouette.
 
     For each jaw landmark the candidates run along a horizontal strip from the landmark's own
@@ -346,7 +362,9 @@ def contour_landmark_indices(
     outward image coordinate rises up to the silhouette and falls behind it).
 
     Args:
-        model: the face model.
+        landmark_idx: (68,) landmark vertices in iBUG order (jaw as in the frontal pose).
+        contour_candidates: 17 vertex arrays, one per jaw landmark
+            (:func:`build_contour_candidates`).
         V: (N_v, 3) current shape in the model frame (eq. 3), metres; or, with ``rows``, the
             shape of a vertex subset that holds every landmark and contour candidate.
         R, T: head pose (eq. 4).
@@ -356,15 +374,15 @@ def contour_landmark_indices(
     Returns:
         (68,) int64 vertex indices.
     """
-    idx = model.landmark_idx.copy()
+    idx = np.array(landmark_idx, np.int64)
     at = (lambda i: V[i]) if rows is None else (lambda i: V[rows[i]])
     R = np.asarray(R, np.float64)
     T = np.asarray(T, np.float64).reshape(3)
     origin = project(T[None])[0]
-    for k, cand in enumerate(model.contour_candidates):
+    for k, cand in enumerate(contour_candidates):
         if len(cand) < 2:
             continue
-        side = 1.0 if at(model.landmark_idx[k])[0] >= 0 else -1.0
+        side = 1.0 if at(landmark_idx[k])[0] >= 0 else -1.0
         lateral = project((T + R @ np.array([side * 0.05, 0.0, 0.0]))[None])[0] - origin
         norm = np.linalg.norm(lateral)
         if norm < 1e-9:

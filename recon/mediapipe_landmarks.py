@@ -179,17 +179,21 @@ class MediapipeSource:
     ``max_candidates`` detections and the one with the highest face presence is kept. With a
     track, the mesh runs on the ROI of the last frame's landmarks (its own, as mediapipe tracks:
     the refined model may sit a few pixels aside of them) and once more on the ROI of its own
-    points. Returns a :class:`Sourced` (P* with D, the 68 mesh landmarks, and the face
+    points. P*: without a track, the model fitted to the 68 points (eq. 7) and moved along the
+    ray to the measured depth (:func:`snap_to_depth`); with a track, the last frame's refined
+    pose and expression (``TrackerConfig.mesh_fit_iters_tracking``), its D carrying the mesh's
+    landmarks. Returns a :class:`Sourced` (P* with D, the 68 mesh landmarks, and the face
     presence) or None when no face is found.
     """
 
-    def __init__(self, tc, fit_iters: int = 5):
+    def __init__(self, tc, fit_iters: int = 5, regressor=None):
         from recon.face_mesh import FaceDetector, FaceMeshNet
 
         self.tc = tc
         self.net = FaceMeshNet()
         self.detector = FaceDetector(tc.detect_min_score, tc.detect_window_px)
         self.fit_iters = fit_iters
+        self.regressor = regressor
 
     def mesh(self, color: np.ndarray, last_l68: np.ndarray | None):
         """The best face mesh of a frame (:class:`recon.face_mesh.MeshResult`), or None."""
@@ -219,8 +223,18 @@ class MediapipeSource:
         if m is None:
             return None
         l68 = mesh_to_68(m.points, self.tc.mesh_offsets)
-        init = None if last_p is None else FaceParams(last_p.R, last_p.T, last_p.e)
-        res, _ = fit_landmarks(rig, l68, cam, init=init, iters=self.fit_iters)
+        if last_p is not None:  # a track: P* stays near the last pose (see mesh_fit_iters_tracking)
+            if self.regressor is not None:
+                p = self.regressor.predict(
+                    rig, cv2.cvtColor(color, cv2.COLOR_RGB2GRAY), cam, last_p
+                )
+                l_reg = rig.landmarks_2d(p, cam)
+                if landmark_disagreement_pct(l_reg, l68) <= self.tc.hybrid_max_nme_pct:
+                    return Sourced(p, l68, m.presence, "regressor")
+            init = FaceParams(last_p.R, last_p.T, last_p.e)
+            res, _ = fit_landmarks(rig, l68, cam, init=init, iters=self.tc.mesh_fit_iters_tracking)
+            return Sourced(res.params, l68, m.presence)
+        res, _ = fit_landmarks(rig, l68, cam, iters=self.fit_iters)
         p = res.params
         if depth_m is not None:
             p = snap_to_depth(rig, p, l68, depth_m, cam)
@@ -264,19 +278,36 @@ class Sourced:
     """What a landmark source found in a frame.
 
     Attributes:
-        params: P* = (R, T, e) with D, so that ``Pi_p(S(P*)) + D`` are the source's landmarks.
-        landmarks_68: (68, 2) the source's landmarks, frame pixels.
+        params: P* = (R, T, e) with D; ``Pi_p(S(P*)) + D`` are the landmarks l that drive E2D.
+        landmarks_68: (68, 2) the face mesh's 68 landmarks, frame pixels (the image evidence).
         presence: the image's evidence of a face there, 0-1 (the face mesh's presence).
+        by: what l is: "mesh" (the face mesh's landmarks) or "regressor" (the shape
+            regressor's, run from the last frame's pose and kept because it agrees with the mesh).
     """
 
     params: object
     landmarks_68: np.ndarray
     presence: float
+    by: str = "mesh"
+
+
+@dataclass(frozen=True)
+class MeshCheck:
+    """The face mesh's view of a fitted face's region.
+
+    Attributes:
+        presence: the face presence there, 0-1.
+        landmarks_68: (68, 2) the mesh's own 68 landmarks there, frame pixels.
+    """
+
+    presence: float
+    landmarks_68: np.ndarray
 
 
 class MeshEvidence:
-    """The tracker's image check for sources without their own: the face mesh's presence on
-    the region of the fitted face's 68 landmarks (one network run, a few milliseconds)."""
+    """The tracker's image check for sources without their own (the regressor): the face
+    mesh run once on the region of the fitted face's 68 landmarks (a few milliseconds), giving
+    the face presence there and the mesh's own 68 landmarks to compare the fit with."""
 
     def __init__(self, tc):
         from recon.face_mesh import FaceMeshNet
@@ -284,13 +315,27 @@ class MeshEvidence:
         self.tc = tc
         self.net = FaceMeshNet()
 
-    def __call__(self, color: np.ndarray, l68: np.ndarray) -> float:
-        return self.net.run(color, roi_from_68(l68, self.tc.mesh_roi_scale)).presence
+    def __call__(self, color: np.ndarray, l68: np.ndarray) -> MeshCheck:
+        r = self.net.run(color, roi_from_68(l68, self.tc.mesh_roi_scale))
+        return MeshCheck(r.presence, mesh_to_68(r.points, self.tc.mesh_offsets))
 
 
-def landmark_tools(tc):
+def landmark_disagreement_pct(a: np.ndarray, b: np.ndarray) -> float:
+    """How far two sets of 68 landmarks lie apart: the mean distance over the inner 51
+    (17-67) over ``b``'s outer-eye-corner distance (36-45), per cent (the NME of ``a`` if ``b``
+    were the truth)."""
+    iod = max(float(np.linalg.norm(b[45] - b[36])), 1e-6)
+    return 100.0 * float(np.linalg.norm(a[17:] - b[17:], axis=1).mean()) / iod
+
+
+def landmark_tools(tc, regressor=None):
     """The tracker's landmark source and image evidence for a :class:`TrackerConfig`:
-    (source or None for the regressor, evidence or None)."""
-    source = MediapipeSource(tc) if tc.landmarks == "mediapipe" else None
+    (source or None for the regressor alone, evidence or None). ``tc.landmarks`` "hybrid"
+    needs the ``regressor``."""
+    if tc.landmarks == "hybrid" and regressor is None:
+        raise ValueError("tracker.landmarks=hybrid needs the shape regressor; none was given")
+    source = None
+    if tc.landmarks in ("mediapipe", "hybrid"):
+        source = MediapipeSource(tc, regressor=regressor if tc.landmarks == "hybrid" else None)
     evidence = MeshEvidence(tc) if source is None and tc.evidence == "mesh" else None
     return source, evidence

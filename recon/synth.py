@@ -35,7 +35,7 @@ from recon import face_model as fm
 from recon.camera import PinholeCamera
 from recon.config import DepthNoiseConfig, SynthConfig
 from recon.geometry import head_rotation, vertex_normals
-from recon.render import render_mesh
+from recon.render import RenderResult, render_mesh
 
 # Shapes a recording animates, in order of preference; the ones a model has are used.
 EXPRESSION_POOL = (
@@ -92,7 +92,7 @@ class Scene:
 
     Attributes:
         camera: the colour (and registered depth) camera.
-        subject: the person.
+        subject: the person; None for a face that brings its own colours (recon.scans).
         light_dir_cam: (3,) unit vector the light travels along, camera frame.
         light_gain: diffuse light intensity factor.
         background_rgb: (H, W, 3) float32 background clutter image in [0, 1].
@@ -102,7 +102,7 @@ class Scene:
     """
 
     camera: PinholeCamera
-    subject: Subject
+    subject: Subject | None
     light_dir_cam: np.ndarray
     light_gain: float
     background_rgb: np.ndarray
@@ -234,7 +234,7 @@ def kinect_depth_noise(
 # Scene and motion
 
 
-def _smooth_signal(rng: np.random.Generator, t: np.ndarray, period_s: float) -> np.ndarray:
+def smooth_signal(rng: np.random.Generator, t: np.ndarray, period_s: float) -> np.ndarray:
     """A smooth signal in [-1, 1]: three sinusoids of random frequency and phase, normalised."""
     f = rng.uniform(0.5, 1.6, 3) / period_s
     a = rng.uniform(0.4, 1.0, 3)
@@ -243,9 +243,9 @@ def _smooth_signal(rng: np.random.Generator, t: np.ndarray, period_s: float) -> 
     return s / a.sum()
 
 
-def make_subject(model: fm.FaceModel, rng: np.random.Generator, cfg: SynthConfig) -> Subject:
-    """Draw identity weights and an albedo for a person."""
-    w_id = (rng.standard_normal(model.n_id) * cfg.identity_sigma).astype(np.float32)
+def draw_palette(rng: np.random.Generator) -> np.ndarray:
+    """A person's material colours: (7, 3) RGB in [0, 1], rows in ``face_model`` label order
+    (skin, lips, brows, sclera, iris, teeth, mouth)."""
     skin_tones = np.array(
         [
             [0.93, 0.76, 0.64],
@@ -262,7 +262,7 @@ def make_subject(model: fm.FaceModel, rng: np.random.Generator, cfg: SynthConfig
         np.array([[0.10, 0.07, 0.05], [0.25, 0.16, 0.09], [0.45, 0.33, 0.20], [0.20, 0.20, 0.20]])
     )
     iris = rng.choice(np.array([[0.25, 0.15, 0.08], [0.20, 0.35, 0.55], [0.25, 0.40, 0.25]]))
-    palette = np.array(
+    return np.array(
         [
             skin,  # SKIN
             skin * np.array([0.85, 0.55, 0.55]) + [0.08, 0, 0],  # LIPS
@@ -273,14 +273,27 @@ def make_subject(model: fm.FaceModel, rng: np.random.Generator, cfg: SynthConfig
             [0.35, 0.12, 0.12],  # MOUTH
         ]
     )
-    albedo = palette[model.labels].copy()
-    # Low-frequency skin variation: a few soft blobs over the neutral head, so that pixel
-    # differences carry texture as on real skin.
+
+
+def skin_variation(
+    points: np.ndarray, candidates: np.ndarray, rng: np.random.Generator
+) -> np.ndarray:
+    """Low-frequency skin variation at ``points`` (n, d), metres: 12 soft blobs (sigma 2 cm) of
+    random sign centred on points drawn from the indices ``candidates``; (n,) float64, mostly
+    within [-1.5, 1.5]. Pixel differences then carry texture, as on real skin."""
+    var = np.zeros(len(points))
+    for c in points[rng.choice(candidates, 12)]:
+        var += rng.uniform(-1, 1) * np.exp(-np.sum((points - c) ** 2, 1) / (2 * 0.02**2))
+    return var
+
+
+def make_subject(model: fm.FaceModel, rng: np.random.Generator, cfg: SynthConfig) -> Subject:
+    """Draw identity weights and an albedo for a person."""
+    w_id = (rng.standard_normal(model.n_id) * cfg.identity_sigma).astype(np.float32)
+    albedo = draw_palette(rng)[model.labels].copy()
     V = model.basis.neutral
     skin_mask = model.labels == fm.SKIN
-    var = np.zeros(len(V))
-    for c in V[rng.choice(np.flatnonzero(skin_mask), 12)]:
-        var += rng.uniform(-1, 1) * np.exp(-np.sum((V - c) ** 2, 1) / (2 * 0.02**2))
+    var = skin_variation(V, np.flatnonzero(skin_mask), rng)
     albedo[skin_mask] *= (1.0 + 0.08 * np.clip(var[skin_mask], -1.5, 1.5))[:, None]
     return Subject(w_id, np.clip(albedo, 0.0, 1.0).astype(np.float32))
 
@@ -317,8 +330,14 @@ def _background(rng: np.random.Generator, H: int, W: int) -> np.ndarray:
 def make_scene(model: fm.FaceModel, cfg: SynthConfig) -> Scene:
     """The fixed part of a recording, from the seed."""
     rng = np.random.default_rng([cfg.seed, 1])
-    cam = PinholeCamera.from_fov(cfg.camera.width, cfg.camera.height, cfg.camera.focal_px)
     subject = make_subject(model, rng, cfg)
+    return scene_around(subject, rng, cfg)
+
+
+def scene_around(subject: Subject | None, rng: np.random.Generator, cfg: SynthConfig) -> Scene:
+    """Camera, light, background clutter and wall for a recording of ``subject`` (None: a face
+    that brings its own colours, :mod:`recon.scans`), drawn from ``rng``."""
+    cam = PinholeCamera.from_fov(cfg.camera.width, cfg.camera.height, cfg.camera.focal_px)
     # Light from the camera's side of the head, up to ~60 degrees off the optical axis.
     d = np.array([rng.uniform(-0.8, 0.8), rng.uniform(-0.8, 0.5), 1.0])
     light = d / np.linalg.norm(d)
@@ -334,29 +353,39 @@ def make_scene(model: fm.FaceModel, cfg: SynthConfig) -> Scene:
     return Scene(cam, subject, light, float(rng.uniform(0.8, 1.15)), bg, wall, cos_wall, unit)
 
 
-def make_trajectory(model: fm.FaceModel, cfg: SynthConfig) -> Trajectory:
-    """Smooth head and expression motion over ``cfg.frames`` frames, from the seed."""
-    rng = np.random.default_rng([cfg.seed, 2])
-    n = cfg.frames
-    t = np.arange(n) / cfg.fps
+def head_motion(
+    rng: np.random.Generator, t: np.ndarray, cfg: SynthConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Smooth head motion at times ``t`` (N,), seconds: (yaw/pitch/roll (N, 3) degrees,
+    R (N, 3, 3), T (N, 3) metres), within the bounds of ``cfg``."""
     P = cfg.motion_period_s
     ypr = np.stack(
         [
-            cfg.max_yaw_deg * _smooth_signal(rng, t, P),
-            cfg.max_pitch_deg * _smooth_signal(rng, t, P),
-            cfg.max_roll_deg * _smooth_signal(rng, t, P),
+            cfg.max_yaw_deg * smooth_signal(rng, t, P),
+            cfg.max_pitch_deg * smooth_signal(rng, t, P),
+            cfg.max_roll_deg * smooth_signal(rng, t, P),
         ],
         axis=1,
     )
     R = np.stack([head_rotation(*np.radians(a)) for a in ypr])
     T = np.stack(
         [
-            cfg.lateral_motion_m * _smooth_signal(rng, t, P),
-            0.6 * cfg.lateral_motion_m * _smooth_signal(rng, t, P),
-            cfg.distance_m + cfg.depth_motion_m * _smooth_signal(rng, t, P),
+            cfg.lateral_motion_m * smooth_signal(rng, t, P),
+            0.6 * cfg.lateral_motion_m * smooth_signal(rng, t, P),
+            cfg.distance_m + cfg.depth_motion_m * smooth_signal(rng, t, P),
         ],
         axis=1,
     )
+    return ypr, R, T
+
+
+def make_trajectory(model: fm.FaceModel, cfg: SynthConfig) -> Trajectory:
+    """Smooth head and expression motion over ``cfg.frames`` frames, from the seed."""
+    rng = np.random.default_rng([cfg.seed, 2])
+    n = cfg.frames
+    t = np.arange(n) / cfg.fps
+    P = cfg.motion_period_s
+    ypr, R, T = head_motion(rng, t, cfg)
 
     names = list(model.expression_names)
     e = np.zeros((n, len(names)), np.float32)
@@ -365,11 +394,11 @@ def make_trajectory(model: fm.FaceModel, cfg: SynthConfig) -> Trajectory:
     for name in chosen:
         side = name[-2:] if name[-2:] in ("_L", "_R") else ""
         partner = name[:-2] + ("_R" if side == "_L" else "_L") if side else ""
-        base = _smooth_signal(rng, t, P)
+        base = smooth_signal(rng, t, P)
         e[:, names.index(name)] = np.clip(1.3 * base - 0.2, 0, 1)
         if partner in names and partner not in chosen:  # move pairs mostly together
             e[:, names.index(partner)] = np.clip(
-                1.3 * base - 0.2 + 0.2 * _smooth_signal(rng, t, P), 0, 1
+                1.3 * base - 0.2 + 0.2 * smooth_signal(rng, t, P), 0, 1
             )
     blinks = [names.index(b) for b in BLINKS if b in names]
     if blinks:
@@ -384,6 +413,92 @@ def make_trajectory(model: fm.FaceModel, cfg: SynthConfig) -> Trajectory:
 
 # --------------------------------------------------------------------------------------------
 # Rendering
+
+
+def shade_frame(
+    clean: RenderResult,
+    albedo: np.ndarray,
+    S: np.ndarray,
+    triangles: np.ndarray,
+    scene: Scene,
+    cfg: SynthConfig,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """The colour image: Lambertian shading of ``albedo`` with smooth vertex normals over the
+    background clutter, slight optical blur and sensor noise.
+
+    Args:
+        clean: the mesh rendered along the pixel centres.
+        albedo: (H, W, 3) float32 albedo in [0, 1] of the hit pixels (others are ignored).
+        S: (N, 3) vertices, camera frame, metres; triangles: (F, 3) the rendered triangles.
+        scene, cfg: the recording's light, background and noise settings.
+        rng: the frame's random generator (draws the sensor noise).
+
+    Returns:
+        (H, W, 3) uint8 RGB.
+    """
+    n_cam = vertex_normals(S, triangles).astype(np.float32)
+    normal = clean.interpolate(n_cam)
+    normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-6)
+    lambert = np.clip(-(normal @ scene.light_dir_cam.astype(np.float32)), 0.0, 1.0)
+    shade = np.float32(cfg.ambient) + np.float32((1.0 - cfg.ambient) * scene.light_gain) * lambert
+    rgb = np.where(clean.mask[..., None], albedo * shade[..., None], scene.background_rgb)
+    rgb = cv2.GaussianBlur(rgb, (0, 0), 0.6) * np.float32(255.0)
+    rgb += rng.standard_normal(rgb.shape, dtype=np.float32) * np.float32(cfg.color_noise_sigma)
+    return np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
+
+
+def sensor_depth(
+    S: np.ndarray,
+    triangles: np.ndarray,
+    clean: RenderResult,
+    scene: Scene,
+    cfg: SynthConfig,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Noiseless and sensor depth of the mesh in front of the wall.
+
+    The sensor depth ray-casts again along jittered pixel rays (lateral noise) and applies
+    :func:`kinect_depth_noise` (or equals the noiseless depth when ``cfg.noise`` is disabled).
+
+    Returns:
+        (depth_true_m, depth_m): (H, W) float32 metres; the sensor's 0 where it gives none.
+    """
+    cam = scene.camera
+    depth_true = np.where(clean.mask, clean.depth_m, scene.background_depth_m).astype(np.float32)
+    if not cfg.noise.enabled:
+        return depth_true, depth_true.copy()
+    offsets = rng.standard_normal((cam.height, cam.width, 2), dtype=np.float32)
+    jit = render_mesh(S, triangles, cam, pixel_offsets=offsets * cfg.noise.lateral_sigma_px)
+    z = np.where(jit.mask, jit.depth_m, scene.background_depth_m)
+    cos_head = np.abs(np.sum(jit.normal_cam * scene.rays_unit, axis=-1))
+    cos_inc = np.where(jit.mask, cos_head, scene.background_cos)
+    return depth_true, kinect_depth_noise(z, cos_inc, cam.fx, cfg.noise, rng)
+
+
+LANDMARK_TOL_M = 0.01
+"""A landmark is occluded when the surface seen at its pixel is nearer than it by more than this."""
+SILHOUETTE_TOL_M = 0.03
+"""The same for silhouette (jaw) points, which graze the surface."""
+
+
+def landmark_visibility(
+    lm_cam: np.ndarray, uv: np.ndarray, clean: RenderResult, tol_m: np.ndarray
+) -> np.ndarray:
+    """(L,) bool: landmark inside the image and not occluded.
+
+    Args:
+        lm_cam: (L, 3) landmark points, camera frame, metres.
+        uv: (L, 2) their pixels.
+        clean: the mesh rendered along the pixel centres.
+        tol_m: (L,) occlusion tolerance per landmark, metres.
+    """
+    H, W = clean.depth_m.shape
+    px = np.round(uv).astype(int)
+    inside = (px[:, 0] >= 0) & (px[:, 0] < W) & (px[:, 1] >= 0) & (px[:, 1] < H)
+    pc = np.clip(px, 0, [W - 1, H - 1])
+    d_at = clean.depth_m[pc[:, 1], pc[:, 0]]
+    return inside & ((d_at <= 0) | (d_at > lm_cam[:, 2] - tol_m))
 
 
 def render_frame(
@@ -405,47 +520,19 @@ def render_frame(
 
     clean = render_mesh(S, tris, cam)
     hit = clean.mask
-    # Colour: Lambertian shading of the albedo with smooth (interpolated) vertex normals.
-    n_cam = vertex_normals(S, tris).astype(np.float32)
-    albedo = clean.interpolate(scene.subject.albedo)
-    normal = clean.interpolate(n_cam)
-    normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-6)
-    lambert = np.clip(-(normal @ scene.light_dir_cam.astype(np.float32)), 0.0, 1.0)
-    shade = np.float32(cfg.ambient) + np.float32((1.0 - cfg.ambient) * scene.light_gain) * lambert
-    rgb = np.where(hit[..., None], albedo * shade[..., None], scene.background_rgb)
-    rgb = cv2.GaussianBlur(rgb, (0, 0), 0.6) * np.float32(255.0)
-    rgb += rng.standard_normal(rgb.shape, dtype=np.float32) * np.float32(cfg.color_noise_sigma)
-    color = np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
-
-    depth_true = np.where(hit, clean.depth_m, scene.background_depth_m).astype(np.float32)
+    color = shade_frame(clean, clean.interpolate(scene.subject.albedo), S, tris, scene, cfg, rng)
     mask = np.zeros(cam.shape, np.uint8)
     near = clean.nearest_vertex()
     is_face = np.zeros(model.n_vertices, bool)
     is_face[model.sets.face] = True
     mask[hit] = np.where(is_face[near[hit]], MASK_FACE, MASK_HEAD)
-
-    if cfg.noise.enabled:
-        offsets = rng.standard_normal((cam.height, cam.width, 2), dtype=np.float32)
-        jit = render_mesh(S, tris, cam, pixel_offsets=offsets * cfg.noise.lateral_sigma_px)
-        z = np.where(jit.mask, jit.depth_m, scene.background_depth_m)
-        cos_head = np.abs(np.sum(jit.normal_cam * scene.rays_unit, axis=-1))
-        cos_inc = np.where(jit.mask, cos_head, scene.background_cos)
-        depth = kinect_depth_noise(z, cos_inc, cam.fx, cfg.noise, rng)
-    else:
-        depth = depth_true.copy()
+    depth_true, depth = sensor_depth(S, tris, clean, scene, cfg, rng)
 
     lm_idx = fm.contour_landmark_indices(model, V, R, T, cam.project)
     lm_cam = S[lm_idx].astype(np.float64)
     uv = cam.project(lm_cam)
-    px = np.round(uv).astype(int)
-    inside = (px[:, 0] >= 0) & (px[:, 0] < cam.width) & (px[:, 1] >= 0) & (px[:, 1] < cam.height)
-    pc = np.clip(px, 0, [cam.width - 1, cam.height - 1])
-    d_at = clean.depth_m[pc[:, 1], pc[:, 0]]
-    # Occluded when the surface seen at the landmark's pixel is nearer than the landmark by more
-    # than a tolerance; silhouette (jaw) points graze the surface, so theirs is looser.
-    tol = np.full(len(lm_idx), 0.01)
-    tol[fm.JAW] = 0.03
-    vis = inside & ((d_at <= 0) | (d_at > lm_cam[:, 2] - tol))
+    tol = np.full(len(lm_idx), LANDMARK_TOL_M)
+    tol[fm.JAW] = SILHOUETTE_TOL_M
     return SynthFrame(
         index=index,
         timestamp_s=float(traj.timestamps_s[index]),
@@ -457,7 +544,7 @@ def render_frame(
         T=T,
         e=e,
         landmarks_2d=uv,
-        landmark_visible=vis,
+        landmark_visible=landmark_visibility(lm_cam, uv, clean, tol),
         landmark_vertex=lm_idx,
     )
 

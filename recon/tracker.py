@@ -15,10 +15,11 @@ For each frame:
    (landmark RMSE, scaled to 2 m), when too few ICP pairs are found, or when the point-to-plane
    residual is too large; and, since a fit can agree with itself and be wrong, when the
    evidence disagrees with it: the image's face presence on the fitted face's region (the face
-   mesh network, :mod:`recon.face_mesh`) is below ``min_presence``, or too few of the fitted
-   face's visible vertices agree with the measured depth (:func:`depth_agreement`). The next
-   frame then restarts from the detector. Each frame gets a ``confidence``, presence x depth
-   agreement.
+   mesh network, :mod:`recon.face_mesh`) is below ``min_presence``, the face mesh's own
+   landmarks there lie more than ``max_evidence_nme_pct`` from the fitted ones, or too few of
+   the fitted face's visible vertices agree with the measured depth (:func:`depth_agreement`).
+   The next frame then restarts from the detector. Each frame gets a ``confidence``, presence x
+   depth agreement.
 
 The state between frames is a frozen :class:`TrackState`; :func:`track_frame` is
 ``(state, frame, model, cfg) -> (state, result)``.
@@ -52,7 +53,7 @@ from recon.refine import (
 from recon.regressor import ShapeRegressor
 
 if TYPE_CHECKING:
-    from recon.mediapipe_landmarks import Sourced
+    from recon.mediapipe_landmarks import MeshCheck, Sourced
 
 TRACKED, LOST, NO_FACE = "tracked", "lost", "no_face"
 
@@ -63,8 +64,10 @@ landmarks l, or None) and
 returning a :class:`recon.mediapipe_landmarks.Sourced` (P* with D, and the face presence) or
 None when it finds no face."""
 
-Evidence = Callable[[np.ndarray, np.ndarray], float]
-"""The image's face presence (0-1) on the region of 68 landmarks: ``evidence(rgb, l68)``."""
+Evidence = Callable[[np.ndarray, np.ndarray], "MeshCheck"]
+"""The image's view of the region of 68 landmarks, ``evidence(rgb, l68)``: a
+:class:`recon.mediapipe_landmarks.MeshCheck` (face presence 0-1 and the face mesh's own 68
+landmarks there)."""
 
 
 @dataclass(frozen=True)
@@ -117,6 +120,11 @@ class FrameResult:
         presence: the image's face presence on the fitted face, 0-1 (nan: not checked).
         depth_agreement: share of the fitted face's visible vertices with a depth
             measurement that agree with it, 0-1 (nan: no depth).
+        landmarks_by: what drove E2D: "mesh" (the face mesh's landmarks), "regressor" (the
+            shape regressor's), or "" (no landmarks).
+        evidence_nme_pct: how far the fitted face's landmarks lie from the face mesh's own
+            there (:func:`recon.mediapipe_landmarks.landmark_disagreement_pct`), per cent
+            (nan: not checked).
         confidence: presence x depth agreement (a factor not measured counts as 1; 0 when no
             face was found).
     """
@@ -138,6 +146,8 @@ class FrameResult:
     pairs: IcpPairs | None = None
     presence: float = float("nan")
     depth_agreement: float = float("nan")
+    evidence_nme_pct: float = float("nan")
+    landmarks_by: str = ""
     confidence: float = 0.0
 
 
@@ -312,12 +322,14 @@ def track_frame(
     timing["regress"] = timing["refine"] = 0.0
     found = None
     presence = float("nan")
+    mesh_l68 = None  # the face mesh's own 68 landmarks, where the image was looked at
+    by = "regressor" if landmark_source is None else "mesh"
     if landmark_source is not None:
         t0 = time.perf_counter()
         sourced = landmark_source(color, depth_m, rig, cam, state.last_p, state.last_l)
         timing["regress"] = (time.perf_counter() - t0) * 1000
         if sourced is not None:
-            presence = sourced.presence
+            presence, mesh_l68, by = sourced.presence, sourced.landmarks_68, sourced.by
             found = _refine_from(sourced.params, rig, depth_m, cam, cfg, prev, use_3d, rng, timing)
     elif regressor is not None and not restarted:
         found = _regress_refine(
@@ -357,8 +369,14 @@ def track_frame(
         reasons.append("pose diverged")
     t0 = time.perf_counter()
     self_consistent = not reasons
-    if np.isnan(presence) and evidence is not None and not reasons:
-        presence = float(evidence(color, fit))
+    if mesh_l68 is None and evidence is not None and not reasons:
+        check = evidence(color, fit)
+        presence, mesh_l68 = float(check.presence), check.landmarks_68
+    disagree = float("nan")
+    if mesh_l68 is not None and not reasons:
+        from recon.mediapipe_landmarks import landmark_disagreement_pct
+
+        disagree = landmark_disagreement_pct(fit, mesh_l68)
     agree = float("nan")
     if depth_m is not None and not reasons:
         agree = depth_agreement(
@@ -369,6 +387,8 @@ def track_frame(
         reasons.append(f"face presence {presence:.2f} in the image")
     if agree < tc.min_depth_agreement:
         reasons.append(f"{100 * agree:.0f} % of the face agrees with the depth")
+    if disagree > tc.max_evidence_nme_pct:
+        reasons.append(f"the face mesh's landmarks lie {disagree:.0f} % (NME) from the fit")
     confidence = (
         float(np.nan_to_num(presence, nan=1.0) * np.nan_to_num(agree, nan=1.0))
         if self_consistent
@@ -391,6 +411,8 @@ def track_frame(
                 cloud=cloud,
                 presence=presence,
                 depth_agreement=agree,
+                evidence_nme_pct=disagree,
+                landmarks_by=by,
                 confidence=confidence,
             ),
         )
@@ -439,5 +461,7 @@ def track_frame(
         pairs=res.pairs,
         presence=presence,
         depth_agreement=agree,
+        evidence_nme_pct=disagree,
+        landmarks_by=by,
         confidence=confidence,
     )

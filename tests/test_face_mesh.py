@@ -160,6 +160,53 @@ def test_a_real_photograph_is_tracked_within_ten_percent(ict_model):
         assert nme_pct(res.landmarks_2d, gt) < 10.0
 
 
+def test_a_fit_away_from_the_mesh_landmarks_is_lost(ict_model):
+    """The fitted face's landmarks are compared with the face mesh's own on the same region:
+    on a real photograph they agree (a few per cent); a bound below that loses the frame and
+    says why."""
+    import dataclasses
+
+    face = [f for f in load_faces68(data_dir() / "faces-68") if f.split == "testing"][0]
+    rgb, _ = face_frame(face, 55)
+    cam = PinholeCamera(525.0, 525.0, 319.5, 239.5, 640, 480)
+    cfg = Config()
+    source, evidence = landmark_tools(cfg.tracker)
+    _, res = track_frame(
+        TrackState(SubjectRig(ict_model)), rgb, None, cam, None, cfg, 0, source, evidence
+    )
+    assert res.status == TRACKED
+    assert 0.0 < res.evidence_nme_pct < cfg.tracker.max_evidence_nme_pct
+    assert res.evidence_nme_pct == pytest.approx(
+        nme_pct(res.landmarks_2d, res.tracked_2d), rel=1e-9
+    )
+    strict = dataclasses.replace(
+        cfg,
+        tracker=dataclasses.replace(cfg.tracker, max_evidence_nme_pct=res.evidence_nme_pct / 2),
+    )
+    _, res2 = track_frame(
+        TrackState(SubjectRig(ict_model)), rgb, None, cam, None, strict, 0, source, evidence
+    )
+    assert res2.status != TRACKED and "NME" in res2.message
+
+
+def test_a_track_keeps_the_last_pose_as_p_star(render, ict_model):
+    """With a track, the mediapipe source's P* is the last frame's pose and expression (no
+    per-frame landmark fit), its D carrying the mesh's landmarks."""
+    from recon.fitting import FaceParams
+
+    f = render[0]
+    cam = PinholeCamera.from_fov(640, 480, 525.0)
+    source, _ = landmark_tools(TrackerConfig())
+    rig = SubjectRig(ict_model)
+    first = source(f.color, f.depth_m, rig, cam, None)
+    last = FaceParams(first.params.R, first.params.T, first.params.e)
+    nxt = source(render[1].color, render[1].depth_m, rig, cam, last, first.landmarks_68)
+    np.testing.assert_array_equal(nxt.params.R, last.R)
+    np.testing.assert_array_equal(nxt.params.T, last.T)
+    assert landmark_rmse(rig.landmarks_2d(nxt.params, cam), nxt.landmarks_68) < 1e-6
+    assert landmark_rmse(nxt.landmarks_68, render[1].landmarks_2d, render[1].landmark_visible) < 4
+
+
 def test_nme_is_the_inner_error_over_the_eye_corner_distance():
     true = np.zeros((68, 2))
     true[36], true[45] = (0.0, 0.0), (50.0, 0.0)

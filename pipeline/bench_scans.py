@@ -1,0 +1,387 @@
+"""The ``james`` and ``sfm`` parts of ``bench real``: faces that are not the tracker's face
+model, rendered under the synthetic benchmark's protocol (:mod:`recon.scan_render`).
+
+- ``james``: menpo3d's textured scan of a real person (``james/``), rigid, its own texture;
+  2 motion seeds x 60 frames per distance (``quick``: 1 x 30).
+- ``sfm``: Surrey Face Model subjects (``sfm/``): random shapes, the 6 expression blendshapes
+  animated, a painted albedo; 3 subjects x 60 frames per distance (``quick``: 1 x 30). iBUG
+  points 61 and 65 (the inner mouth corners, 0-based 60 and 64) are not defined on the SFM and
+  are left out of every metric; its jaw points are placed on the outline contour
+  (:func:`recon.scans.sfm_jaw_vertices`) and slide onto the silhouette.
+
+Recordings are written (once, then reused) under ``OUT/data/real-james-d<distance>_s<seed>``
+and ``OUT/data/real-sfm-d<distance>_s<seed>`` in the project's folder format with ground truth
+(``facerecon run`` reads them). Each method tracks each recording frame by frame from a fresh
+state, depth given. Reported per distance (1.5, 2.0, 2.5 m) and method:
+
+- ``rmse_px``: mean over frames that are not lost of the landmark RMSE over the visible defined
+  landmarks; a frame is lost when it is not reported ``tracked`` or its RMSE exceeds
+  ``recon.metrics.LOST_RMSE_PX``; ``lost_pct``;
+- ``nme_pct``: mean over tracked frames of the mean error of the visible defined inner points
+  (17-67) over the true outer-eye-corner distance, per cent; ``wrong_tracked``: tracked frames
+  whose NME exceeds ``bench_real.WRONG_NME_PCT``;
+- ``rot_err_deg``: median over tracked frames of the rotation error after the best constant
+  rotation offset per recording (the face's own frame is not the model's: Q maximises
+  ``sum trace(Q^T R_track^T R_true)``, from the SVD of ``sum R_track^T R_true``);
+- ``trans_err_mm``: median over tracked frames of the translation error after the best constant
+  offset in the head frame per recording (``T_true ~ T_track + R_true d``, least squares).
+
+Methods as the rest of ``bench real`` (``bench_real.REAL_METHODS``; ``mediapipe`` scores the
+mediapipe source's own points, ``FrameResult.tracked_2d``); a method whose tracker configuration
+equals an earlier one's reuses its run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from pipeline.bench_real import REAL_METHODS, WRONG_NME_PCT, _method_cfg, data_dir
+from pipeline.config import to_dict
+from pipeline.io import GT_DEPTH_SCALE, load_ground_truth, open_recording
+from pipeline.synthesize import prepare_truth_folder, write_truth_frames
+from recon import face_model as fm
+from recon import metrics, scans
+from recon.config import Config
+from recon.scan_render import render_scan_frame, scan_scene, scan_trajectory
+
+log = logging.getLogger(__name__)
+
+SCAN_DISTANCES_M = (1.5, 2.0, 2.5)
+JAMES_SEEDS = (300, 301)
+"""Motion (and scene) seeds of the james recordings: apart from the synthetic splits (100-104,
+200-204) and the regressor's training seeds (1000 on)."""
+SFM_SEEDS = (310, 311, 312)
+"""Seeds of the SFM subjects (shape, colours, motion, scene)."""
+SCAN_FRAMES = 60
+QUICK_FRAMES = 30
+
+
+# --------------------------------------------------------------------------------------------
+# Loading
+
+
+def read_texture(path: Path) -> np.ndarray:
+    """An 8-bit texture image as (H, W, 3) float32 RGB in [0, 1]."""
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise FileNotFoundError(f"cannot read the texture image {path}")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB).astype(np.float32) / np.float32(255.0)
+
+
+def load_james(folder: Path, model: fm.FaceModel) -> scans.Scan:
+    """menpo3d's james scan (``james.obj``, ``james.jpg``, ``james.ljson``) in the model frame."""
+    V, tris, uv = scans.parse_obj_textured((folder / "james.obj").read_bytes())
+    lm = scans.parse_ljson((folder / "james.ljson").read_text())
+    if lm.shape != (scans.N_LANDMARKS, 3):
+        raise ValueError(f"{folder / 'james.ljson'}: expected 68 3D points, got {lm.shape}")
+    return scans.make_james(V, tris, uv, read_texture(folder / "james.jpg"), lm, model)
+
+
+@dataclasses.dataclass(frozen=True)
+class SfmFiles:
+    """The Surrey Face Model's parts as eos ships them (``sfm/``).
+
+    Attributes:
+        shape_model: the shape PCA model, millimetres.
+        expression_names: the 6 blendshapes' names.
+        expression_deltas_mm: (6, N, 3) their vertex offsets at weight 1, millimetres.
+        ibug_vertex: (68,) vertex per iBUG landmark, -1 undefined.
+        contours: (right, left) outline contour vertices.
+    """
+
+    shape_model: scans.PcaShapeModel
+    expression_names: tuple[str, ...]
+    expression_deltas_mm: np.ndarray
+    ibug_vertex: np.ndarray
+    contours: tuple[np.ndarray, np.ndarray]
+
+
+def load_sfm(folder: Path) -> SfmFiles:
+    """Parse ``sfm_shape_3448.bin``, ``expression_blendshapes_3448.bin``, ``ibug_to_sfm.txt``
+    and ``sfm_model_contours.json``, checking that they fit together."""
+    shape = scans.parse_eos_shape_model((folder / "sfm_shape_3448.bin").read_bytes())
+    names, deltas = scans.parse_eos_blendshapes(
+        (folder / "expression_blendshapes_3448.bin").read_bytes()
+    )
+    n = len(shape.mean)
+    if deltas.shape[1] != n:
+        raise ValueError(f"{folder}: blendshapes of {deltas.shape[1]} vertices, model of {n}")
+    ibug = scans.parse_ibug_to_sfm((folder / "ibug_to_sfm.txt").read_text())
+    contours = scans.parse_sfm_contours((folder / "sfm_model_contours.json").read_text())
+    if ibug.max() >= n or max(c.max() for c in contours) >= n:
+        raise ValueError(f"{folder}: landmark or contour vertices beyond the model's {n}")
+    return SfmFiles(shape, names, deltas, ibug, contours)
+
+
+def sfm_subject(sfm: SfmFiles, model: fm.FaceModel, seed: int) -> scans.Scan:
+    """The SFM subject of ``seed`` in the model frame."""
+    return scans.make_sfm_subject(
+        sfm.shape_model,
+        sfm.expression_names,
+        sfm.expression_deltas_mm,
+        sfm.ibug_vertex,
+        sfm.contours,
+        model,
+        np.random.default_rng([seed, 4]),
+        f"sfm-{seed}",
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Recordings
+
+
+def write_scan_recording(
+    out: Path, scan: scans.Scan, cfg: Config, source: str, progress: bool = False
+) -> Path:
+    """Render ``scan`` under ``cfg.synth`` into ``out`` (project format with ``gt/``), reusing
+    the frames already there for the same settings."""
+    sc = cfg.synth
+    meta = {
+        "generator": "facerecon bench real",
+        "scan": scan.name,
+        "source": source,
+        "frames": sc.frames,
+        "seed": sc.seed,
+        "distance_m": sc.distance_m,
+        "expression_names": list(scan.expression_names),
+        "identity": [float(x) for x in scan.coefficients],
+        "defined": scan.defined.tolist(),
+        "gt_depth_units_per_m": GT_DEPTH_SCALE,
+        "synth": to_dict(sc),
+    }
+    scene, traj = scan_scene(sc), scan_trajectory(scan, sc)
+    prepare_truth_folder(out, meta, overwrite=True)
+    write_truth_frames(
+        out,
+        scene.camera,
+        traj.timestamps_s,
+        lambda todo: (render_scan_frame(scan, scene, traj, i, sc) for i in todo),
+        cfg.recording.depth_scale,
+        progress,
+    )
+    return out
+
+
+def scan_recordings(
+    kind: str, cfg: Config, model: fm.FaceModel, out: Path, quick: bool, progress: bool
+) -> list[Path]:
+    """The recordings of ``kind`` ("james" or "sfm"), written under ``out/data`` when missing."""
+    folder = data_dir() / kind
+    seeds = {"james": JAMES_SEEDS, "sfm": SFM_SEEDS}[kind]
+    seeds, n_frames = (seeds[:1], QUICK_FRAMES) if quick else (seeds, SCAN_FRAMES)
+    sfm = load_sfm(folder) if kind == "sfm" else None
+    james = load_james(folder, model) if kind == "james" else None
+    paths = []
+    for seed in seeds:
+        scan = james if sfm is None else sfm_subject(sfm, model, seed)
+        for d in SCAN_DISTANCES_M:
+            sc = dataclasses.replace(cfg.synth, frames=n_frames, distance_m=d, seed=seed)
+            p = out / "data" / f"real-{kind}-d{d:g}_s{seed}"
+            paths.append(
+                write_scan_recording(
+                    p, scan, dataclasses.replace(cfg, synth=sc), str(folder), progress
+                )
+            )
+    return paths
+
+
+# --------------------------------------------------------------------------------------------
+# Metrics
+
+
+def nme_visible_pct(pred: np.ndarray, true: np.ndarray, visible: np.ndarray) -> float:
+    """Mean error of the visible inner points (17-67) / true outer-eye-corner distance, per
+    cent (``bench_real.nme_pct`` restricted to the landmarks a render can score)."""
+    iod = float(np.linalg.norm(true[36] - true[45]))
+    inner = np.zeros(len(true), bool)
+    inner[17:] = True
+    sel = inner & np.asarray(visible, bool)
+    if not sel.any() or not np.isfinite(iod) or iod <= 0:
+        return float("nan")
+    return 100.0 * float(np.linalg.norm(pred[sel] - true[sel], axis=1).mean()) / iod
+
+
+def best_rotation_offset(R_track: np.ndarray, R_true: np.ndarray) -> np.ndarray:
+    """The constant rotation Q minimising ``sum ||R_track Q - R_true||_F^2`` over frames
+    (N, 3, 3): the chordal mean of ``R_track^T R_true`` (SVD projection onto SO(3))."""
+    M = np.einsum("nji,njk->ik", R_track, R_true)
+    U, _, Vt = np.linalg.svd(M)
+    return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+
+
+def best_head_offset(R_true: np.ndarray, T_track: np.ndarray, T_true: np.ndarray) -> np.ndarray:
+    """The constant head-frame offset d (3,) minimising ``sum ||T_track + R_true d - T_true||^2``
+    over frames, metres."""
+    return np.einsum("nji,nj->i", R_true, T_true - T_track) / len(T_true)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackedFrame:
+    """What a method gave for one frame.
+
+    Attributes:
+        status: the tracker's status ("tracked", "lost", "no_face").
+        landmarks_2d: (68, 2) the fitted model's landmarks, pixels, or None.
+        source_2d: (68, 2) the landmark source's own points (``FrameResult.tracked_2d``), or None.
+        R, T: (3, 3) and (3,) metres, the tracked head pose, or None.
+    """
+
+    status: str
+    landmarks_2d: np.ndarray | None
+    source_2d: np.ndarray | None
+    R: np.ndarray | None
+    T: np.ndarray | None
+
+
+def _track_recordings(
+    paths: list[Path], cfg: Config, model: fm.FaceModel, reg, progress: bool
+) -> dict[str, list[list[TrackedFrame]]]:
+    """Per method, per recording, per frame: the track from a fresh state, depth given (runs
+    with equal tracker configurations are shared)."""
+    from tqdm import tqdm
+
+    from recon.fitting import SubjectRig
+    from recon.mediapipe_landmarks import landmark_tools
+    from recon.tracker import TrackState, track_frame
+
+    recs = [open_recording(p) for p in paths]
+    runs: dict = {}
+    out: dict = {}
+    bar = tqdm(total=len(REAL_METHODS) * sum(len(r) for r in recs), disable=not progress)
+    for method in REAL_METHODS:
+        c = _method_cfg(method, cfg)
+        key = json.dumps(dataclasses.asdict(c.tracker), sort_keys=True)
+        if key not in runs:
+            source, evidence = landmark_tools(c.tracker, reg)
+            r_used = reg if c.tracker.landmarks == "regressor" else None
+            per_rec = []
+            for rec in recs:
+                state, frames = TrackState(SubjectRig(model)), []
+                for fr in rec:
+                    args = (fr.color, fr.depth_m, fr.camera, r_used, c, fr.index, source)
+                    state, res = track_frame(state, *args, evidence)
+                    p = res.params
+                    frames.append(
+                        TrackedFrame(
+                            res.status,
+                            res.landmarks_2d,
+                            res.tracked_2d,
+                            None if p is None else np.asarray(p.R),
+                            None if p is None else np.asarray(p.T),
+                        )
+                    )
+                    bar.update()
+                per_rec.append(frames)
+            runs[key] = per_rec
+        else:
+            bar.update(sum(len(r) for r in recs))
+        out[method] = runs[key]
+    bar.close()
+    return out
+
+
+def scan_metrics(paths: list[Path], tracks: dict[str, list[list[TrackedFrame]]]) -> dict:
+    """``{"<distance>": {"<method>": metrics}}`` (module docstring) from the tracks of
+    :func:`_track_recordings` on ``paths``."""
+    from recon.tracker import TRACKED
+
+    gts = [load_ground_truth(p) for p in paths]
+    table: dict = {}
+    for method, per_rec in tracks.items():
+        own = method == "mediapipe"  # the network's own points, not the fitted model's
+        acc: dict = {}
+        for gt, frames in zip(gts, per_rec, strict=True):
+            a = acc.setdefault(
+                f"{gt.meta['distance_m']:g}",
+                {"rmse": [], "nme": [], "wrong": 0, "rot": [], "trans": [], "frames": 0},
+            )
+            a["frames"] += len(frames)
+            ok = [i for i, f in enumerate(frames) if f.status == TRACKED]
+            for i, f in enumerate(frames):
+                if f.status != TRACKED:
+                    a["rmse"].append(np.nan)
+                    continue
+                lm = f.source_2d if own else f.landmarks_2d
+                vis = gt.landmark_visible[i]
+                a["rmse"].append(metrics.landmark_rmse(lm, gt.landmarks_2d[i], vis))
+                e = nme_visible_pct(lm, gt.landmarks_2d[i], vis)
+                a["nme"].append(e)
+                a["wrong"] += int(e > WRONG_NME_PCT)
+            if len(ok) >= 2:
+                R_tr = np.stack([frames[i].R for i in ok])
+                T_tr = np.stack([frames[i].T for i in ok])
+                R_gt, T_gt = gt.R[ok], gt.T[ok]
+                Q = best_rotation_offset(R_tr, R_gt)
+                a["rot"] += [
+                    metrics.rotation_error_deg(R @ Q, G) for R, G in zip(R_tr, R_gt, strict=True)
+                ]
+                d = best_head_offset(R_gt, T_tr, T_gt)
+                a["trans"] += list(1000.0 * np.linalg.norm(T_tr + R_gt @ d - T_gt, axis=1))
+        for dist, a in acc.items():
+            r = np.asarray(a["rmse"], np.float64)
+            kept = np.isfinite(r) & (r <= metrics.LOST_RMSE_PX)
+            lost = 100.0 * (1.0 - kept.sum() / max(a["frames"], 1))
+            table.setdefault(dist, {})[method] = {
+                "frames": a["frames"],
+                "rmse_px": float(np.mean(r[kept])) if kept.any() else float("nan"),
+                "lost_pct": float(lost),
+                "tracked_pct": 100.0 * float(np.isfinite(r).sum()) / max(a["frames"], 1),
+                "nme_pct": float(np.nanmean(a["nme"])) if a["nme"] else float("nan"),
+                "wrong_tracked": int(a["wrong"]),
+                "rot_err_deg": float(np.median(a["rot"])) if a["rot"] else float("nan"),
+                "trans_err_mm": float(np.median(a["trans"])) if a["trans"] else float("nan"),
+            }
+    return table
+
+
+def _bench_scans(kind: str, cfg, model, reg, out: Path, quick: bool, progress: bool) -> dict:
+    paths = scan_recordings(kind, cfg, model, out, quick, progress)
+    tracks = _track_recordings(paths, cfg, model, reg, progress)
+    return {
+        "recordings": len(paths),
+        "frames_per_recording": len(open_recording(paths[0])),
+        "distances": scan_metrics(paths, tracks),
+    }
+
+
+def bench_james(
+    cfg: Config, model: fm.FaceModel, reg, out: Path, quick: bool = False, progress: bool = True
+) -> dict:
+    """The james part of ``bench real`` (module docstring)."""
+    return _bench_scans("james", cfg, model, reg, out, quick, progress)
+
+
+def bench_sfm(
+    cfg: Config, model: fm.FaceModel, reg, out: Path, quick: bool = False, progress: bool = True
+) -> dict:
+    """The sfm part of ``bench real`` (module docstring)."""
+    return _bench_scans("sfm", cfg, model, reg, out, quick, progress)
+
+
+def md_scans(name: str, r: dict) -> list[str]:
+    """Markdown lines for one scan data set's result: rows method x distance."""
+    lines = [
+        f"### {name}: {r['recordings']} recordings x {r['frames_per_recording']} frames "
+        "(rendered, Kinect noise)",
+        "",
+        "| method | distance | RMSE (px) | NME % | lost % | rot err (deg) | trans err (mm) "
+        "| tracked with NME > 10 % |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    methods = list(next(iter(r["distances"].values())))
+    for m in methods:
+        for d, row in r["distances"].items():
+            x = row[m]
+            lines.append(
+                f"| {m} | {d} m | {x['rmse_px']:.2f} | {x['nme_pct']:.2f} | {x['lost_pct']:.1f} "
+                f"| {x['rot_err_deg']:.2f} | {x['trans_err_mm']:.1f} | {x['wrong_tracked']} |"
+            )
+    lines.append("")
+    return lines
