@@ -22,6 +22,8 @@ working directory; never copied into the project):
   landmarks, frames not lost), ``lost_pct``, ``nme_pct``, ``wrong_tracked``, ``rot_err_deg``
   and ``trans_err_mm`` (medians after the best constant rotation and head-frame offset per
   recording, as the faces have their own frames).
+- ``close``: ICT-FaceKit test subjects rendered at 0.6 / 0.9 / 1.2 m (close range: phones,
+  RealSense D4xx, desk Kinects), :func:`bench_close`.
 - ``sven-truedepth``: the real iPhone TrueDepth recording, run through ``facerecon run``'s own
   path (track, filter, fuse). Reported: ``tracked_pct``; ``posed_depth_mm``, the median over
   tracked frames of the median distance along the camera ray between the fused face, posed by
@@ -299,6 +301,60 @@ def bench_sven(cfg: Config, model, out: Path, progress: bool = True) -> dict:
 
 
 # --------------------------------------------------------------------------------------------
+# close range
+
+CLOSE_DISTANCES_M = (0.6, 0.9, 1.2)
+"""Head distances of the close-range renders: phones, RealSense D4xx and desk Kinects."""
+CLOSE_METHODS = ("ours", "regressor", "hybrid")
+
+
+def bench_close(cfg: Config, model, reg, out: Path, progress: bool = True) -> dict:
+    """ICT-FaceKit test subjects (the synthetic benchmark's seeds 100-101, 60 frames each)
+    rendered at 0.6 / 0.9 / 1.2 m under its protocol, tracked from a fresh state: RMSE (frames
+    not lost), lost %, median rotation and translation error, per distance and method."""
+    from pipeline.bench import _track_method
+    from pipeline.io import load_ground_truth, open_recording
+    from pipeline.synthesize import write_synthetic_recording
+    from recon import metrics
+
+    true_model = fm.load_face_model(cfg.model, n_identity=cfg.synth.n_identity, progress=False)
+    res: dict = {}
+    for d in CLOSE_DISTANCES_M:
+        acc: dict = {}
+        for seed in (100, 101):
+            scfg = dataclasses.replace(cfg.synth, frames=60, distance_m=d, seed=seed)
+            path = out / "data" / f"close-d{d:g}_s{seed}"
+            write_synthetic_recording(
+                path, true_model, dataclasses.replace(cfg, synth=scfg), progress=False
+            )
+            rec, gt = open_recording(path), load_ground_truth(path)
+            for method in CLOSE_METHODS:
+                c = _method_cfg(method, cfg)
+                frames, _ = _track_method("ours", rec, gt, model, reg, c)
+                a = acc.setdefault(method, {"rmse": [], "rot": [], "trans": []})
+                for i, r in enumerate(frames):
+                    if r is None:
+                        a["rmse"].append(np.nan)
+                        continue
+                    lm, R, T, _ = r
+                    a["rmse"].append(
+                        metrics.landmark_rmse(lm, gt.landmarks_2d[i], gt.landmark_visible[i])
+                    )
+                    a["rot"].append(metrics.rotation_error_deg(R, gt.R[i]))
+                    a["trans"].append(metrics.translation_error_mm(T, gt.T[i]))
+        for method, a in acc.items():
+            r = np.asarray(a["rmse"])
+            ok = np.isfinite(r) & (r <= metrics.LOST_RMSE_PX)
+            res.setdefault(f"{d:g}", {})[method] = {
+                "rmse_px": float(np.mean(r[ok])) if ok.any() else float("nan"),
+                "lost_pct": metrics.lost_percent(r),
+                "rot_err_deg": float(np.median(a["rot"])) if a["rot"] else float("nan"),
+                "trans_err_mm": float(np.median(a["trans"])) if a["trans"] else float("nan"),
+            }
+    return res
+
+
+# --------------------------------------------------------------------------------------------
 
 
 def bench_real(
@@ -317,6 +373,7 @@ def bench_real(
         real["sven-truedepth"] = bench_sven(cfg, model, out, progress)
         real["james"] = bench_james(cfg, model, reg, out, progress=progress)
         real["sfm"] = bench_sfm(cfg, model, reg, out, progress=progress)
+        real["close"] = bench_close(cfg, model, reg, out, progress)
     return {"real": real, "default_landmarks": cfg.tracker.landmarks}
 
 
@@ -352,6 +409,23 @@ def md_real(r: dict) -> str:
                 f"| {m} | {row['tracked_pct']:.1f} | {row['posed_depth_mm']:.2f} | "
                 f"{row['expected_mm']:.2f} |"
             )
+        lines.append("")
+    close = r["real"].get("close")
+    if close:
+        lines += [
+            "### close range (ICT-FaceKit test subjects at 0.6-1.2 m): RMSE px / lost % / "
+            "rotation deg / translation mm",
+            "",
+            "| method | " + " | ".join(f"{d} m" for d in close) + " |",
+            "| --- |" + " --- |" * len(close),
+        ]
+        for m in next(iter(close.values())):
+            cells = [
+                f"{row[m]['rmse_px']:.2f} / {row[m]['lost_pct']:.1f} / "
+                f"{row[m]['rot_err_deg']:.2f} / {row[m]['trans_err_mm']:.1f}"
+                for row in close.values()
+            ]
+            lines.append(f"| {m} | " + " | ".join(cells) + " |")
         lines.append("")
     from pipeline.bench_scans import md_scans
 

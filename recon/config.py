@@ -169,6 +169,18 @@ class RefineConfig:
     / 6.2; 1.5 m 1.19 / 1.15 / 1.28 / 1.95 and 2.6 / 3.5 / 5.0 / 5.9; 1.25 m 1.19 / 1.23 / 1.52
     / 2.25. The depth at 2.5 m (noise ~10 mm a pixel, Open3D normals ~30 deg off) is worth less
     than the paper's w3D gives it."""
+    e2d_ref_m: float = 1.5
+    """For heads nearer than this, E2D's weight is scaled by ``(T_z / e2d_ref_m)^2``: a
+    landmark error of a given share of the face is (e2d_ref_m / T_z) times more pixels there,
+    and without the scaling the landmarks outweigh a depth that is more precise nearer, not
+    less (0: constant, as the paper, whose tests start at 1.5 m). Nothing changes from
+    e2d_ref_m on. Measured on close-range validation renders (seeds 200-201, 60 frames),
+    RMSE (px) / median rotation (deg) / translation (mm) at 0.6 / 0.9 / 1.2 m: 0: 3.92 / 2.28 /
+    1.61, 1.58 / 1.31 / 0.84, 5.8 / 2.5 / 2.2; 1.0: 3.63 / 2.23, 1.42 / 1.36, 3.7 / 2.0;
+    **1.5: 3.26 / 2.08 / 1.53, 1.13 / 1.79 / 0.85, 2.8 / 1.8 / 1.9**; sven-truedepth (0.3-0.5
+    m): 0: 97.8 % tracked, fused face 3.37 mm from each frame's depth and 2.48 mm from
+    ``Expected.ply``; 1.0: 92.2 %, 3.63, 1.95; 1.5: 92.2 %, 2.69, 1.36 (its first, profile
+    frames are lost by ``tracker.max_evidence_nme_pct``)."""
     projective_iters: int = 1
     """The last this many alternations pair each vertex with the depth on its own camera ray
     (the mean over ``projective_radius_px``) and the model's normal, instead of its nearest
@@ -327,8 +339,20 @@ class TrackerConfig:
     beside the head). The frame's ``confidence`` is presence x agreement."""
     max_evidence_nme_pct: float = 15.0
     """A frame is lost when the fitted face's landmarks lie farther than this from the face
-    mesh's own 68 landmarks on the same region (inner-51 NME against the mesh's points, per
-    cent): the image shows a face there, but not where the fit put its features."""
+    mesh's own 68 landmarks on the same region
+    (``recon.mediapipe_landmarks.landmark_disagreement_pct``: inner-51 NME against the mesh's
+    points, per cent): the image shows a face there, but not where the fit put its features.
+    With the mesh as the source the fit lies 5-11 % from it on validation renders at
+    1.5-2.5 m, and more where it turns to a profile (on sven-truedepth at 0.4 m, the first,
+    profile frames: 19-21 %; they are lost, and the fused face lies 1.36 mm from
+    ``Expected.ply`` against 4.72 mm when the mesh source is not checked). For the regressor it
+    is a blunt check: the mesh's own 68 points lie 7-10 % from the model's landmark definitions
+    on renders, so the regressor, right there, is 8-19 % from them, as far as it is on real
+    faces where it is wrong. Measured with the regressor source (faces-68, all widths: 135
+    frames it would report tracked, 132 of them over 10 % NME; one validation render per
+    distance at 1.5 / 2.0 / 2.5 m): bound 12 %: 8 wrong kept, renders lose 20 / 43 / 36 %;
+    **15 %: 17 wrong kept, renders lose 2 / 20 / 5 %**; 20 %: 36 kept, renders lose none.
+    Eyes, nose and mouth alone separate no better."""
     evidence_points: int = 300
     """Visible face vertices sampled for the depth agreement."""
     mesh_offsets: bool = True

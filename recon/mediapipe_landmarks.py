@@ -323,7 +323,8 @@ class MeshEvidence:
 def landmark_disagreement_pct(a: np.ndarray, b: np.ndarray) -> float:
     """How far two sets of 68 landmarks lie apart: the mean distance over the inner 51
     (17-67) over ``b``'s outer-eye-corner distance (36-45), per cent (the NME of ``a`` if ``b``
-    were the truth)."""
+    were the truth). On a head turned towards a profile the eye corners close up and the same
+    pixel distance counts for more: the check is stricter where 68 landmarks say least."""
     iod = max(float(np.linalg.norm(b[45] - b[36])), 1e-6)
     return 100.0 * float(np.linalg.norm(a[17:] - b[17:], axis=1).mean()) / iod
 

@@ -491,7 +491,8 @@ def refine(
         cfg: weights and iteration counts.
         star: theta* of eq. 11 (the regressor's raw output); None drops the alpha terms.
         prev: (theta_(t-1), theta_(t-2)); None drops the beta terms.
-        w2d: weight of E2D (1; 0 gives the depth-only baseline).
+        w2d: weight of E2D (1; 0 gives the depth-only baseline), scaled by
+            ``(T_z / cfg.e2d_ref_m)^2`` for heads nearer than ``e2d_ref_m``.
         use_3d: False drops E3D (the RGB-only baseline).
         rng: random generator for the ICP samples.
     """
@@ -508,6 +509,8 @@ def refine(
     pairs = no_pairs
     lm_rows = rig.landmark_rows(p.e, p.R, p.T, cam)
     targets = _PoseTargets.of(star, prev)
+    if cfg.e2d_ref_m > 0 and 0 < float(p.T[2]) < cfg.e2d_ref_m:
+        w2d = w2d * (float(p.T[2]) / cfg.e2d_ref_m) ** 2  # E2D in pixels at e2d_ref_m
     k3d_nearest = depth_noise_weight(cfg.noise_ref_m, float(p.T[2]), cap=1.0)
     k3d_proj = k3d_nearest
     if cfg.projective_noise_ref_m > 0:

@@ -14,6 +14,7 @@ from recon.fitting import SubjectRig
 from recon.mediapipe_landmarks import (
     MP_68_OFFSET,
     MP_TO_68,
+    landmark_disagreement_pct,
     landmark_tools,
     mesh_to_68,
     roi_from_68,
@@ -177,7 +178,7 @@ def test_a_fit_away_from_the_mesh_landmarks_is_lost(ict_model):
     assert res.status == TRACKED
     assert 0.0 < res.evidence_nme_pct < cfg.tracker.max_evidence_nme_pct
     assert res.evidence_nme_pct == pytest.approx(
-        nme_pct(res.landmarks_2d, res.tracked_2d), rel=1e-9
+        landmark_disagreement_pct(res.landmarks_2d, res.tracked_2d), rel=1e-9
     )
     strict = dataclasses.replace(
         cfg,

@@ -144,6 +144,10 @@ def test_cli_run(recording, tmp_path, tiny_regressor_file):
             "model.n_identity=5",
             "--set",
             "tracker.landmarks=regressor",
+            # The procedural stand-in head is no face to the face mesh (presence 0.1-0.9 from
+            # frame to frame); the evidence checks have their own tests on ICT renders.
+            "--set",
+            "tracker.evidence=none",
             "-q",
         ]
     )
@@ -182,7 +186,7 @@ def test_cli_run(recording, tmp_path, tiny_regressor_file):
     # Run again: the finished track is not redone, but the new recording still holds every
     # frame (re-logged from the track's records).
     args = ["run", str(recording), "--out", str(out), "--regressor", str(tiny_regressor_file)]
-    reg_src = ["--set", "tracker.landmarks=regressor"]
+    reg_src = ["--set", "tracker.landmarks=regressor", "--set", "tracker.evidence=none"]
     assert main([*args, "--set", "model.n_identity=5", *reg_src, "-q"]) == 0
     again = _rrd_frames(out / "run.rrd")
     assert again["/world/camera/image/rgb"] == all_frames
