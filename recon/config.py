@@ -319,10 +319,12 @@ class TrackerConfig:
     on real photographs (faces-68, 43 faces at 30-80 px) mediapipe finds 98 % at NME 4.5-4.9 %,
     the regressor 70-88 % at NME 29-37 %. On renders of the model itself the regressor is the
     more precise; validation split (5 subjects x 100 frames), RMSE (px) / lost (%) / median
-    rotation (deg) at 1.5 / 1.75 / 2.0 / 2.5 m: mediapipe 1.64 / 1.67 / 1.54 / 1.40, 1.2 / 1.0 /
-    2.4 / 5.4, 1.44 / 1.24 / 1.59 / 2.05; hybrid 2.09 / 1.49 / 1.19 / 1.07, 1.4 / 0.8 / 3.2 /
-    8.0, 1.87 / 1.80 / 1.56 / 1.89 (better far off, worse near, and it loses more). A user's
-    recording is never a render."""
+    rotation (deg) at 1.5 / 1.75 / 2.0 / 2.5 m: mediapipe 1.23 / 1.36 / 1.27 / 1.19, 1.2 / 1.0 /
+    2.4 / 5.8, 1.81 / 1.75 / 1.54 / 1.64; hybrid (measured with the expression carried over,
+    which cost the mesh source 0.3-0.4 px) 2.09 / 1.49 / 1.19 / 1.07, 1.4 / 0.8 / 3.2 / 8.0,
+    1.87 / 1.80 / 1.56 / 1.89. On the out-of-model renders of ``bench real`` (james, sfm) the
+    hybrid is the less precise and lets wrong frames through; a user's recording is never a
+    render."""
     evidence: str = "mesh"
     """How a frame's fit is checked against the image: "mesh" (the face-mesh network's face
     presence on the tracked face's region; the mediapipe source's own) or "none" (the fit is
@@ -360,15 +362,22 @@ class TrackerConfig:
     people annotate them on real photographs (measured on the training split of faces-68 by
     scripts/derive_mediapipe_offsets.py; False: the mesh points as mapped on renders)."""
     mesh_fit_iters_tracking: int = 0
-    """With a track, the mediapipe source's P* is the last frame's refined (R, T, e) moved by
-    this many Gauss-Newton steps of eq. 7 towards the mesh's landmarks (its D then makes
-    ``Pi_p(S(P*)) + D`` the mesh's landmarks either way). A fresh fit to 68 landmarks each frame
-    is ~10 degrees off (pose and expression trade against each other in 2D), and the
-    refinement's data-fidelity term and 3 alternations of ICP pairs do not undo it. Measured
-    on validation renders (seed 200, 60 frames), RMSE (px) / median rotation (deg) / translation
-    (mm) at 1.5 / 2.0 / 2.5 m: 5 steps 1.40 / 1.22 / 1.25, 2.7 / 3.2 / 3.7, 4.3 / 5.6 / 8.0;
-    1 step 1.50 / 1.18 / 1.29, 2.5 / 2.6 / 3.0; **0: 1.14 / 0.97 / 1.02, 0.8 / 1.3 / 1.4,
-    2.1 / 2.6 / 4.0**. A restart (no track) fits 5 steps from the detection."""
+    """With a track, the mediapipe source's P* is the last frame's refined (R, T) with a neutral
+    expression, moved by this many Gauss-Newton steps of eq. 7 towards the mesh's landmarks
+    (its D then makes ``Pi_p(S(P*)) + D`` the mesh's landmarks either way). A fresh fit to 68
+    landmarks each frame is ~10 degrees off (pose and expression trade against each other in
+    2D), and the refinement's data-fidelity term and 3 alternations of ICP pairs do not undo
+    it. Measured on validation renders (seed 200, 60 frames), RMSE (px) / median rotation (deg)
+    / translation (mm) at 1.5 / 2.0 / 2.5 m: 5 steps 1.40 / 1.22 / 1.25, 2.7 / 3.2 / 3.7, 4.3 /
+    5.6 / 8.0; 1 step 1.50 / 1.18 / 1.29, 2.5 / 2.6 / 3.0; **0: 1.14 / 0.97 / 1.02, 0.8 / 1.3 /
+    1.4, 2.1 / 2.6 / 4.0**. The expression is not carried over: started from (and pulled
+    towards, ``alpha_e``) the last frame's, it drifted to explain the mesh's landmark biases
+    (expression MAE 0.21-0.34 on 7 validation recordings against 0.03 for always neutral);
+    from neutral, 0.03-0.07, with RMSE 0.78-1.02 against 0.96-1.49 px. Validation split (5 x
+    100 frames), RMSE / median rotation / translation at 1.5 / 1.75 / 2.0 / 2.5 m: carried
+    over 1.64 / 1.67 / 1.54 / 1.40, 1.44 / 1.24 / 1.59 / 2.05, 2.3 / 2.4 / 2.8 / 4.6; **neutral
+    1.23 / 1.36 / 1.27 / 1.19, 1.81 / 1.75 / 1.54 / 1.64, 1.9 / 2.1 / 2.2 / 4.0**. A restart
+    (no track) fits 5 steps from the detection."""
     hybrid_max_nme_pct: float = 12.0
     """``landmarks`` "hybrid": with a track, the shape regressor's landmarks (one pass from the
     last frame's pose) drive E2D when they lie within this of the face mesh's (inner-51 NME

@@ -181,8 +181,8 @@ class MediapipeSource:
     the refined model may sit a few pixels aside of them) and once more on the ROI of its own
     points. P*: without a track, the model fitted to the 68 points (eq. 7) and moved along the
     ray to the measured depth (:func:`snap_to_depth`); with a track, the last frame's refined
-    pose and expression (``TrackerConfig.mesh_fit_iters_tracking``), its D carrying the mesh's
-    landmarks. Returns a :class:`Sourced` (P* with D, the 68 mesh landmarks, and the face
+    pose with a neutral expression (``TrackerConfig.mesh_fit_iters_tracking``), its D carrying
+    the mesh's landmarks. Returns a :class:`Sourced` (P* with D, the 68 mesh landmarks, and the face
     presence) or None when no face is found.
     """
 
@@ -231,7 +231,8 @@ class MediapipeSource:
                 l_reg = rig.landmarks_2d(p, cam)
                 if landmark_disagreement_pct(l_reg, l68) <= self.tc.hybrid_max_nme_pct:
                     return Sourced(p, l68, m.presence, "regressor")
-            init = FaceParams(last_p.R, last_p.T, last_p.e)
+            # The expression starts (and is pulled back, alpha_e) from neutral each frame.
+            init = FaceParams(last_p.R, last_p.T, np.zeros_like(np.asarray(last_p.e)))
             res, _ = fit_landmarks(rig, l68, cam, init=init, iters=self.tc.mesh_fit_iters_tracking)
             return Sourced(res.params, l68, m.presence)
         res, _ = fit_landmarks(rig, l68, cam, iters=self.fit_iters)
