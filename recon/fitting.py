@@ -203,7 +203,7 @@ def landmark_terms(
     p: FaceParams,
     l_px: np.ndarray,
     cam: PinholeCamera,
-    weight: float | np.ndarray = 1.0,
+    weight: float = 1.0,
     need: str = "pe",
 ) -> Terms:
     """Eq. 9: ``sqrt(weight / N_l) (Pi_p(R V_i + T) - l_i)``.
@@ -214,13 +214,13 @@ def landmark_terms(
         p: current parameters.
         l_px: (L, 2) target landmarks.
         cam: camera.
-        weight: term weight, or (L,) one per landmark.
+        weight: term weight.
         need: which Jacobians to build: "p" pose, "e" expression (others come back empty).
     """
     R = np.asarray(p.R, np.float64)
     S = V @ R.T + np.asarray(p.T, np.float64)
     iz = 1.0 / S[:, 2]
-    s = np.repeat(np.broadcast_to(np.sqrt(np.asarray(weight, np.float64) / len(V)), len(V)), 2)
+    s = np.sqrt(weight / len(V))
     r = np.empty((len(V), 2))
     r[:, 0] = cam.fx * S[:, 0] * iz + cam.cx - l_px[:, 0]
     r[:, 1] = cam.fy * S[:, 1] * iz + cam.cy - l_px[:, 1]
@@ -241,10 +241,10 @@ def landmark_terms(
         J_pose[:, 1, :3] = _cross(V, Rb)
         J_pose[:, 0, 3:] = a
         J_pose[:, 1, 3:] = b
-        J_pose = J_pose.reshape(-1, 6) * s[:, None]
+        J_pose = J_pose.reshape(-1, 6) * s
     if "e" in need:
         J_e = np.stack([np.einsum("lc,elc->le", Ra, dB), np.einsum("lc,elc->le", Rb, dB)], axis=1)
-        J_e = J_e.reshape(-1, dB.shape[0]) * s[:, None]
+        J_e = J_e.reshape(-1, dB.shape[0]) * s
     return Terms(r.reshape(-1) * s, J_pose, J_e)
 
 
