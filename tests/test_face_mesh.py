@@ -1,6 +1,7 @@
 """The face-mesh network and detector run directly, and the tracker's evidence checks: a
 frame is `tracked` only when the image (and the depth) agree with the fit."""
 
+import cv2
 import numpy as np
 import pytest
 
@@ -221,3 +222,33 @@ def test_nme_is_the_inner_error_over_the_eye_corner_distance():
 def test_tracker_config_names_its_evidence_defaults():
     tc = TrackerConfig()
     assert tc.landmarks == "mediapipe" and tc.evidence == "mesh" and 0 < tc.min_presence < 1
+
+
+def test_hybrid_uses_the_regressor_only_where_it_agrees_with_the_mesh(proc_model, tiny_regressor):
+    """``landmarks=hybrid``: a restart is always the mesh's; with a track the regressor's
+    landmarks (one pass from the last pose) drive E2D where they lie within
+    ``hybrid_max_nme_pct`` of the mesh's, else the mesh's do. It needs the regressor."""
+    import dataclasses
+
+    from recon.fitting import FaceParams
+
+    _, _, it = synth.synthesize(proc_model, SynthConfig(frames=1, distance_m=1.2, seed=5))
+    f = next(it)
+    cam = PinholeCamera.from_fov(640, 480, 525.0)
+    reg = tiny_regressor[3]
+    tc = dataclasses.replace(TrackerConfig(), landmarks="hybrid")
+    with pytest.raises(ValueError, match="regressor"):
+        landmark_tools(tc)
+    rig = SubjectRig(proc_model)
+    last = FaceParams(f.R, f.T, np.zeros_like(f.e))
+    for bound, by in ((1e9, "regressor"), (0.0, "mesh")):
+        source, _ = landmark_tools(dataclasses.replace(tc, hybrid_max_nme_pct=bound), reg)
+        assert source(f.color, f.depth_m, rig, cam, None).by == "mesh"  # a restart
+        found = source(f.color, f.depth_m, rig, cam, last, rig.landmarks_2d(last, cam))
+        assert found.by == by
+        if by == "regressor":  # P* is the regressor's pass from the last pose
+            want = reg.predict(rig, cv2.cvtColor(f.color, cv2.COLOR_RGB2GRAY), cam, last)
+            np.testing.assert_allclose(found.params.R, want.R)
+        else:  # the last pose, D carrying the mesh's landmarks
+            np.testing.assert_array_equal(found.params.R, last.R)
+            assert landmark_rmse(rig.landmarks_2d(found.params, cam), found.landmarks_68) < 1e-6
