@@ -16,7 +16,8 @@ state, depth given. Reported per distance (1.5, 2.0, 2.5 m) and method:
 
 - ``rmse_px``: mean over frames that are not lost of the landmark RMSE over the visible defined
   landmarks; a frame is lost when it is not reported ``tracked`` or its RMSE exceeds
-  ``recon.metrics.LOST_RMSE_PX``; ``lost_pct``;
+  ``recon.metrics.LOST_RMSE_PX``; ``rmse_inner_px``, the same over the inner 51 (no jaw: the
+  scan's annotated jaw points against the model's silhouette points); ``lost_pct``;
 - ``nme_pct``: mean over tracked frames of the mean error of the visible defined inner points
   (17-67) over the true outer-eye-corner distance, per cent; ``wrong_tracked``: tracked frames
   whose NME exceeds ``bench_real.WRONG_NME_PCT``;
@@ -300,17 +301,25 @@ def scan_metrics(paths: list[Path], tracks: dict[str, list[list[TrackedFrame]]])
         for gt, frames in zip(gts, per_rec, strict=True):
             a = acc.setdefault(
                 f"{gt.meta['distance_m']:g}",
-                {"rmse": [], "nme": [], "wrong": 0, "rot": [], "trans": [], "frames": 0},
+                {
+                    **{k: [] for k in ("rmse", "inner", "nme", "rot", "trans")},
+                    "wrong": 0,
+                    "frames": 0,
+                },
             )
             a["frames"] += len(frames)
             ok = [i for i, f in enumerate(frames) if f.status == TRACKED]
             for i, f in enumerate(frames):
                 if f.status != TRACKED:
                     a["rmse"].append(np.nan)
+                    a["inner"].append(np.nan)
                     continue
                 lm = f.source_2d if own else f.landmarks_2d
                 vis = gt.landmark_visible[i]
                 a["rmse"].append(metrics.landmark_rmse(lm, gt.landmarks_2d[i], vis))
+                inner = vis.copy()
+                inner[:17] = False  # the jaw: an annotation's points against a silhouette
+                a["inner"].append(metrics.landmark_rmse(lm, gt.landmarks_2d[i], inner))
                 e = nme_visible_pct(lm, gt.landmarks_2d[i], vis)
                 a["nme"].append(e)
                 a["wrong"] += int(e > WRONG_NME_PCT)
@@ -331,6 +340,9 @@ def scan_metrics(paths: list[Path], tracks: dict[str, list[list[TrackedFrame]]])
             table.setdefault(dist, {})[method] = {
                 "frames": a["frames"],
                 "rmse_px": float(np.mean(r[kept])) if kept.any() else float("nan"),
+                "rmse_inner_px": (
+                    float(np.mean(np.asarray(a["inner"])[kept])) if kept.any() else float("nan")
+                ),
                 "lost_pct": float(lost),
                 "tracked_pct": 100.0 * float(np.isfinite(r).sum()) / max(a["frames"], 1),
                 "nme_pct": float(np.nanmean(a["nme"])) if a["nme"] else float("nan"),
@@ -371,16 +383,17 @@ def md_scans(name: str, r: dict) -> list[str]:
         f"### {name}: {r['recordings']} recordings x {r['frames_per_recording']} frames "
         "(rendered, Kinect noise)",
         "",
-        "| method | distance | RMSE (px) | NME % | lost % | rot err (deg) | trans err (mm) "
-        "| tracked with NME > 10 % |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| method | distance | RMSE (px) | RMSE inner 51 (px) | NME % | lost % | rot err (deg) "
+        "| trans err (mm) | tracked with NME > 10 % |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     methods = list(next(iter(r["distances"].values())))
     for m in methods:
         for d, row in r["distances"].items():
             x = row[m]
             lines.append(
-                f"| {m} | {d} m | {x['rmse_px']:.2f} | {x['nme_pct']:.2f} | {x['lost_pct']:.1f} "
+                f"| {m} | {d} m | {x['rmse_px']:.2f} | {x['rmse_inner_px']:.2f} "
+                f"| {x['nme_pct']:.2f} | {x['lost_pct']:.1f} "
                 f"| {x['rot_err_deg']:.2f} | {x['trans_err_mm']:.1f} | {x['wrong_tracked']} |"
             )
     lines.append("")
