@@ -17,6 +17,7 @@ so a finished track is never half-written. The resolved config goes to ``OUT/con
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
@@ -61,7 +62,9 @@ TRACK_SECTIONS = ("model", "recording", "refine", "identity", "regressor", "trac
 """The config sections the track depends on (the later stages have their own fingerprint)."""
 
 
-def _fingerprint(recording: Path, n_frames: int, cfg: Config, reg_key: str) -> str:
+def _fingerprint(
+    recording: Path, n_frames: int, cfg: Config, reg_key: str, identity: list | None = None
+) -> str:
     c = to_dict(cfg)
     blob = json.dumps(
         {
@@ -69,6 +72,7 @@ def _fingerprint(recording: Path, n_frames: int, cfg: Config, reg_key: str) -> s
             "frames": n_frames,
             "config": {k: c[k] for k in TRACK_SECTIONS},
             "regressor": reg_key,
+            "identity": identity,
         },
         sort_keys=True,
     )
@@ -271,7 +275,19 @@ def run_recording(
     from recon.mediapipe_landmarks import landmark_tools
 
     source, evidence = landmark_tools(cfg.tracker, reg)
-    fp = _fingerprint(recording, n, cfg, regressor_key(model, cfg))
+    user_cfg, identity = cfg, None
+    if cfg.tracker.second_pass and cfg.identity.enabled:
+        # First pass into OUT/pass1 (the identity adapts, resumable on its own), then this
+        # track with its final identity, fixed, from the first frame.
+        first = dataclasses.replace(
+            cfg, tracker=dataclasses.replace(cfg.tracker, second_pass=False)
+        )
+        log.info("first pass (the identity adapts) into %s", out / "pass1")
+        run_recording(recording, out / "pass1", first, regressor_path, progress)
+        identity = json.loads((out / "pass1" / "track.json").read_text())["identity"]
+        cfg = dataclasses.replace(cfg, identity=dataclasses.replace(cfg.identity, enabled=False))
+        log.info("second pass with the first pass's identity, fixed")
+    fp = _fingerprint(recording, n, cfg, regressor_key(model, cfg), identity)
     out.mkdir(parents=True, exist_ok=True)
     final = out / "track.json"
     if final.is_file():
@@ -285,10 +301,14 @@ def run_recording(
                 return RunSummary(out, n, r["tracked"], r["lost"], r["no_face"], 0, 0.0)
         except json.JSONDecodeError:
             pass
-    save_config(cfg, out / "config.yaml")
+    save_config(user_cfg, out / "config.yaml")
     partial = out / "track.partial.jsonl"
     recs = _read_partial(partial, fp)
-    state = _restore_state(model, recs) if recs else TrackState(SubjectRig(model))
+    if recs:
+        state = _restore_state(model, recs)
+    else:
+        w0 = None if identity is None else np.asarray(identity, np.float32)
+        state = TrackState(SubjectRig(model, w0))
     if recs:
         log.info("resuming %s after frame %d of %d", out, len(recs) - 1, n)
     if observer is not None:

@@ -361,6 +361,15 @@ class TrackerConfig:
     """Move the face mesh's 68 points by ``MP_68_OFFSET`` (recon/mediapipe_landmarks.py), where
     people annotate them on real photographs (measured on the training split of faces-68 by
     scripts/derive_mediapipe_offsets.py; False: the mesh points as mapped on renders)."""
+    second_pass: bool = False
+    """``facerecon run`` tracks the recording twice: first with the identity adapting (into
+    ``OUT/pass1/``, resumable on its own), then from the first frame again with the first
+    pass's final identity fixed; ``OUT/track.json`` is the second. The frames tracked while
+    the identity was still adapting are otherwise fused with a face shape they were not
+    tracked with. Measured on sven-truedepth: the fused face, posed by each frame's track,
+    2.86 -> 1.41 mm from that frame's depth, 2.51 -> 1.28 mm from ``Expected.ply`` (medians;
+    frames tracked unchanged, 82 of 90). Off by default until the synthetic suites are
+    measured with it; it doubles the tracking time."""
     mesh_fit_iters_tracking: int = 0
     """With a track, the mediapipe source's P* is the last frame's refined (R, T) with a neutral
     expression, moved by this many Gauss-Newton steps of eq. 7 towards the mesh's landmarks

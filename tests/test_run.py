@@ -234,3 +234,34 @@ def test_unknown_choices_are_refused_with_the_valid_ones(
         run_mod.run_recording(
             recording, tmp_path / "o", cfg, str(tiny_regressor_file), progress=False
         )
+
+
+def test_second_pass_tracks_again_with_the_first_pass_identity(
+    recording, tmp_path, tiny_regressor_file
+):
+    """``tracker.second_pass``: OUT/pass1 holds the track with the identity adapting; the
+    track in OUT is made again from the first frame with that track's final identity, fixed."""
+    over = [
+        "model.n_identity=5",
+        "tracker.landmarks=regressor",
+        "tracker.evidence=none",  # the procedural head is no face to the face mesh
+    ]
+    cfg = load_config(overrides=[*over, "tracker.second_pass=true"])
+    out = tmp_path / "o"
+    s = run_mod.run_recording(recording, out, cfg, str(tiny_regressor_file), progress=False)
+    first = json.loads((out / "pass1" / "track.json").read_text())
+    second = json.loads((out / "track.json").read_text())
+    assert s.frames == 8 and s.processed == 8 and len(second["frames"]) == 8
+    assert second["identity"] == first["identity"] and any(first["identity"])
+    # The first pass is the plain run's track; the identity moved there and not in the second.
+    plain = run_mod.run_recording(
+        recording, tmp_path / "p", load_config(overrides=over), str(tiny_regressor_file), False
+    )
+    assert plain.tracked == first["run"]["tracked"]
+    assert json.loads((tmp_path / "p" / "track.json").read_text())["identity"] == first["identity"]
+    assert all(f.get("identity_delta", 0.0) == 0.0 for f in second["frames"])
+    assert any(f.get("identity_delta", 0.0) > 0.0 for f in first["frames"])
+    assert load_config(overrides=[]).tracker.second_pass is False
+    # Done is done: a second call redoes neither pass.
+    again = run_mod.run_recording(recording, out, cfg, str(tiny_regressor_file), progress=False)
+    assert again.processed == 0 and again.tracked == s.tracked
