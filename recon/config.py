@@ -368,8 +368,10 @@ class TrackerConfig:
     the identity was still adapting are otherwise fused with a face shape they were not
     tracked with. Measured on sven-truedepth: the fused face, posed by each frame's track,
     2.86 -> 1.41 mm from that frame's depth, 2.51 -> 1.28 mm from ``Expected.ply`` (medians;
-    frames tracked unchanged, 82 of 90). Off by default until the synthetic suites are
-    measured with it; it doubles the tracking time."""
+    frames tracked unchanged, 82 of 90). On the synthetic validation split it does not help
+    (RMSE 1.23 / 1.36 / 1.27 / 1.19 -> 1.24 / 1.37 / 1.29 / 1.22 px, median rotation 1.81 /
+    1.75 / 1.54 / 1.64 -> 2.06 / 2.18 / 1.83 / 1.62 deg at 1.5 / 1.75 / 2.0 / 2.5 m), so it is
+    off by default; it doubles the tracking time."""
     mesh_fit_iters_tracking: int = 0
     """With a track, the mediapipe source's P* is the last frame's refined (R, T) with a neutral
     expression, moved by this many Gauss-Newton steps of eq. 7 towards the mesh's landmarks
