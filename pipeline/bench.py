@@ -290,8 +290,9 @@ def _track_method(method: str, rec, gt, model, reg, cfg: Config) -> tuple[list, 
             dt = (time.perf_counter() - t0) * 1000
             for k in ("regress", "refine", "identity"):
                 times[k].append(res.timing_ms.get(k, 0.0))
-            if state.identity_done or not c.identity.enabled:
-                times["track"].append(dt - res.timing_ms.get("identity", 0.0))
+            # Tracking with the identity fixed: every frame, less its identity step (which is
+            # 0 once the identity is done; counting only those frames left ~1 a recording).
+            times["track"].append(dt - res.timing_ms.get("identity", 0.0))
             if res.status == TRACKED:
                 p = res.params
                 out.append((res.landmarks_2d, p.R, p.T, p.e))
