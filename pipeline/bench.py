@@ -367,6 +367,37 @@ def _track_method(method: str, rec, gt, model, reg, cfg: Config) -> tuple[list, 
     raise ValueError(f"unknown tracking method {method!r}")
 
 
+def add_frame_errors(acc: dict, res: list, gt) -> None:
+    """Append to ``acc``'s lists each frame's landmark RMSE (``"rmse"``, nan where the method
+    gave nothing), rotation (``"rot"``, deg) and translation (``"trans"``, mm) error against the
+    ground truth ``gt``; ``res`` holds per frame (landmarks, R, T, e) or None."""
+    from recon import metrics
+
+    for i, r in enumerate(res):
+        if r is None:
+            acc["rmse"].append(np.nan)
+            continue
+        lm, R, T, _ = r
+        acc["rmse"].append(metrics.landmark_rmse(lm, gt.landmarks_2d[i], gt.landmark_visible[i]))
+        acc["rot"].append(metrics.rotation_error_deg(R, gt.R[i]))
+        acc["trans"].append(metrics.translation_error_mm(T, gt.T[i]))
+
+
+def frame_error_row(acc: dict) -> dict:
+    """The table row of :func:`add_frame_errors`' lists: mean RMSE over frames not lost,
+    lost %, median rotation and translation error."""
+    from recon import metrics
+
+    r = np.asarray(acc["rmse"])
+    ok = np.isfinite(r) & (r <= metrics.LOST_RMSE_PX)
+    return {
+        "rmse_px": float(np.mean(r[ok])) if ok.any() else float("nan"),
+        "lost_pct": metrics.lost_percent(r),
+        "rot_err_deg": float(np.median(acc["rot"])) if acc["rot"] else float("nan"),
+        "trans_err_mm": float(np.median(acc["trans"])) if acc["trans"] else float("nan"),
+    }
+
+
 def _model_landmarks(rig, p, cam) -> np.ndarray:
     from recon.fitting import FaceParams
 
@@ -385,7 +416,6 @@ def bench_tracking(
 
     from pipeline.io import load_ground_truth, open_recording
     from pipeline.train import ensure_regressor
-    from recon import metrics
 
     out = Path(out or "out/bench")
     model = fm.load_face_model(cfg.model, progress=progress)
@@ -419,17 +449,11 @@ def bench_tracking(
                 m, {"rmse": [], "rot": [], "trans": [], "expr": [], "expr_active": []}
             )
             n_rot, n_trans = len(a["rot"]), len(a["trans"])
+            add_frame_errors(a, res, gt)
             for i, r in enumerate(res):
                 if r is None:
-                    a["rmse"].append(np.nan)
                     continue
-                lm, R, T, e = r
-                a["rmse"].append(
-                    metrics.landmark_rmse(lm, gt.landmarks_2d[i], gt.landmark_visible[i])
-                )
-                a["rot"].append(metrics.rotation_error_deg(R, gt.R[i]))
-                a["trans"].append(metrics.translation_error_mm(T, gt.T[i]))
-                mae, mae_active = expression_errors(e, gt.e[i], active)
+                mae, mae_active = expression_errors(r[3], gt.e[i], active)
                 a["expr"].append(mae)
                 a["expr_active"].append(mae_active)
             if m == "ours" and len(a["rot"]) > n_rot:
@@ -443,12 +467,8 @@ def bench_tracking(
     for d, methods in acc.items():
         for m, a in methods.items():
             r = np.asarray(a["rmse"])
-            ok = np.isfinite(r) & (r <= metrics.LOST_RMSE_PX)
             table.setdefault(d, {})[m] = {
-                "rmse_px": float(np.mean(r[ok])) if ok.any() else float("nan"),
-                "lost_pct": metrics.lost_percent(r),
-                "rot_err_deg": float(np.median(a["rot"])) if a["rot"] else float("nan"),
-                "trans_err_mm": float(np.median(a["trans"])) if a["trans"] else float("nan"),
+                **frame_error_row(a),
                 "expr_mae": float(np.mean(a["expr"])) if a["expr"] else float("nan"),
                 "expr_mae_active": (
                     float(np.mean(a["expr_active"])) if a["expr_active"] else float("nan")

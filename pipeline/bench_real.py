@@ -35,8 +35,8 @@ working directory; never copied into the project):
 Methods: ``ours`` (the configuration as given: the product's default), ``regressor`` (the
 paper's shape regressor as the landmark source), ``mediapipe`` (for ``faces-68``: the face
 mesh network's own 68 points from the mediapipe source's run, also for ``james`` and ``sfm``;
-for ``sven-truedepth``: the mediapipe source). A method whose configuration equals an earlier
-one's reuses its run.
+for ``sven-truedepth``: the mediapipe source), ``hybrid`` (``tracker.landmarks=hybrid``). A
+method whose configuration equals an earlier one's reuses its run.
 """
 
 from __future__ import annotations
@@ -74,6 +74,29 @@ def data_dir() -> Path:
             "folder that holds faces-68/, sven-truedepth/, james/ and sfm/"
         )
     return p
+
+
+def run_methods(cfg: Config, reg, run_one, frames: int, progress: bool = True) -> dict:
+    """``{method: run_one(config, source, evidence, bar)}`` for every method of
+    ``REAL_METHODS``, each distinct tracker configuration run once (a method whose tracker
+    configuration equals an earlier one's gets its result); ``run_one`` tracks ``frames``
+    frames with ``recon.tracker.track_frame(..., reg, config, ..., source, evidence)`` and
+    ticks ``bar`` once a frame."""
+    from tqdm import tqdm
+
+    from recon.mediapipe_landmarks import landmark_tools
+
+    configs = {m: _method_cfg(m, cfg) for m in REAL_METHODS}
+    keys = {
+        m: json.dumps(dataclasses.asdict(c.tracker), sort_keys=True) for m, c in configs.items()
+    }
+    bar = tqdm(total=len(set(keys.values())) * frames, disable=not progress)
+    runs: dict = {}
+    for m, c in configs.items():
+        if keys[m] not in runs:
+            runs[keys[m]] = run_one(c, *landmark_tools(c.tracker, reg), bar)
+    bar.close()
+    return {m: runs[keys[m]] for m in REAL_METHODS}
 
 
 def _method_cfg(method: str, cfg: Config) -> Config:
@@ -149,35 +172,26 @@ def nme_pct(pred: np.ndarray, true: np.ndarray) -> float:
 
 
 def bench_faces68(cfg: Config, model, reg, progress: bool = True) -> dict:
-    from tqdm import tqdm
-
     from recon.fitting import SubjectRig
-    from recon.mediapipe_landmarks import landmark_tools
     from recon.tracker import TRACKED, TrackState, track_frame
 
     faces = load_faces68(data_dir() / "faces-68")
     cam = PinholeCamera(525.0, 525.0, 319.5, 239.5, 640, 480)
-    runs = {}  # configuration -> per (face, width): (status, model landmarks, source landmarks)
     res: dict = {}
-    bar = tqdm(total=len(REAL_METHODS) * len(faces) * len(FACE_WIDTHS_PX), disable=not progress)
     frames = {(i, w): face_frame(f, w) for i, f in enumerate(faces) for w in FACE_WIDTHS_PX}
-    for method in REAL_METHODS:
-        c = _method_cfg(method, cfg)
-        key = json.dumps(dataclasses.asdict(c.tracker), sort_keys=True)
-        if key not in runs:
-            source, evidence = landmark_tools(c.tracker, reg)
-            r_used = reg if c.tracker.landmarks == "regressor" else None
-            out = {}
-            for (i, w), (rgb, _) in frames.items():
-                _, fr = track_frame(
-                    TrackState(SubjectRig(model)), rgb, None, cam, r_used, c, i, source, evidence
-                )
-                out[(i, w)] = (fr.status, fr.landmarks_2d, fr.tracked_2d)
-                bar.update()
-            runs[key] = out
-        else:
-            bar.update(len(frames))
-        out = runs[key]
+
+    def run_one(c, source, evidence, bar) -> dict:
+        """Per (face, width): (status, model landmarks, source landmarks)."""
+        out = {}
+        for (i, w), (rgb, _) in frames.items():
+            _, fr = track_frame(
+                TrackState(SubjectRig(model)), rgb, None, cam, reg, c, i, source, evidence
+            )
+            out[(i, w)] = (fr.status, fr.landmarks_2d, fr.tracked_2d)
+            bar.update()
+        return out
+
+    for method, out in run_methods(cfg, reg, run_one, len(frames), progress).items():
         own = method == "mediapipe"  # the network's own points, not the fitted model's
         for split in ("all", "training", "testing"):
             row = {}
@@ -201,7 +215,6 @@ def bench_faces68(cfg: Config, model, reg, progress: bool = True) -> dict:
                     "wrong_tracked": int(wrong),
                 }
             res.setdefault(split, {})[method] = row
-    bar.close()
     return res
 
 
@@ -312,10 +325,9 @@ def bench_close(cfg: Config, model, reg, out: Path, progress: bool = True) -> di
     """ICT-FaceKit test subjects (the synthetic benchmark's seeds 100-101, 60 frames each)
     rendered at 0.6 / 0.9 / 1.2 m under its protocol, tracked from a fresh state: RMSE (frames
     not lost), lost %, median rotation and translation error, per distance and method."""
-    from pipeline.bench import _track_method
+    from pipeline.bench import _track_method, add_frame_errors, frame_error_row
     from pipeline.io import load_ground_truth, open_recording
     from pipeline.synthesize import write_synthetic_recording
-    from recon import metrics
 
     true_model = fm.load_face_model(cfg.model, n_identity=cfg.synth.n_identity, progress=False)
     res: dict = {}
@@ -329,28 +341,11 @@ def bench_close(cfg: Config, model, reg, out: Path, progress: bool = True) -> di
             )
             rec, gt = open_recording(path), load_ground_truth(path)
             for method in CLOSE_METHODS:
-                c = _method_cfg(method, cfg)
-                frames, _ = _track_method("ours", rec, gt, model, reg, c)
-                a = acc.setdefault(method, {"rmse": [], "rot": [], "trans": []})
-                for i, r in enumerate(frames):
-                    if r is None:
-                        a["rmse"].append(np.nan)
-                        continue
-                    lm, R, T, _ = r
-                    a["rmse"].append(
-                        metrics.landmark_rmse(lm, gt.landmarks_2d[i], gt.landmark_visible[i])
-                    )
-                    a["rot"].append(metrics.rotation_error_deg(R, gt.R[i]))
-                    a["trans"].append(metrics.translation_error_mm(T, gt.T[i]))
-        for method, a in acc.items():
-            r = np.asarray(a["rmse"])
-            ok = np.isfinite(r) & (r <= metrics.LOST_RMSE_PX)
-            res.setdefault(f"{d:g}", {})[method] = {
-                "rmse_px": float(np.mean(r[ok])) if ok.any() else float("nan"),
-                "lost_pct": metrics.lost_percent(r),
-                "rot_err_deg": float(np.median(a["rot"])) if a["rot"] else float("nan"),
-                "trans_err_mm": float(np.median(a["trans"])) if a["trans"] else float("nan"),
-            }
+                frames, _ = _track_method("ours", rec, gt, model, reg, _method_cfg(method, cfg))
+                add_frame_errors(
+                    acc.setdefault(method, {"rmse": [], "rot": [], "trans": []}), frames, gt
+                )
+        res[f"{d:g}"] = {method: frame_error_row(a) for method, a in acc.items()}
     return res
 
 

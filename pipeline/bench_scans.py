@@ -35,14 +35,13 @@ equals an earlier one's reuses its run.
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from pipeline.bench_real import REAL_METHODS, WRONG_NME_PCT, _method_cfg, data_dir
+from pipeline.bench_real import WRONG_NME_PCT, data_dir, run_methods
 from pipeline.config import to_dict
 from pipeline.io import GT_DEPTH_SCALE, load_ground_truth, open_recording
 from pipeline.synthesize import prepare_truth_folder, write_truth_frames
@@ -246,46 +245,33 @@ def _track_recordings(
 ) -> dict[str, list[list[TrackedFrame]]]:
     """Per method, per recording, per frame: the track from a fresh state, depth given (runs
     with equal tracker configurations are shared)."""
-    from tqdm import tqdm
-
     from recon.fitting import SubjectRig
-    from recon.mediapipe_landmarks import landmark_tools
     from recon.tracker import TrackState, track_frame
 
     recs = [open_recording(p) for p in paths]
-    runs: dict = {}
-    out: dict = {}
-    bar = tqdm(total=len(REAL_METHODS) * sum(len(r) for r in recs), disable=not progress)
-    for method in REAL_METHODS:
-        c = _method_cfg(method, cfg)
-        key = json.dumps(dataclasses.asdict(c.tracker), sort_keys=True)
-        if key not in runs:
-            source, evidence = landmark_tools(c.tracker, reg)
-            r_used = reg if c.tracker.landmarks == "regressor" else None
-            per_rec = []
-            for rec in recs:
-                state, frames = TrackState(SubjectRig(model)), []
-                for fr in rec:
-                    args = (fr.color, fr.depth_m, fr.camera, r_used, c, fr.index, source)
-                    state, res = track_frame(state, *args, evidence)
-                    p = res.params
-                    frames.append(
-                        TrackedFrame(
-                            res.status,
-                            res.landmarks_2d,
-                            res.tracked_2d,
-                            None if p is None else np.asarray(p.R),
-                            None if p is None else np.asarray(p.T),
-                        )
+
+    def run_one(c, source, evidence, bar) -> list[list[TrackedFrame]]:
+        per_rec = []
+        for rec in recs:
+            state, frames = TrackState(SubjectRig(model)), []
+            for fr in rec:
+                args = (fr.color, fr.depth_m, fr.camera, reg, c, fr.index, source)
+                state, res = track_frame(state, *args, evidence)
+                p = res.params
+                frames.append(
+                    TrackedFrame(
+                        res.status,
+                        res.landmarks_2d,
+                        res.tracked_2d,
+                        None if p is None else np.asarray(p.R),
+                        None if p is None else np.asarray(p.T),
                     )
-                    bar.update()
-                per_rec.append(frames)
-            runs[key] = per_rec
-        else:
-            bar.update(sum(len(r) for r in recs))
-        out[method] = runs[key]
-    bar.close()
-    return out
+                )
+                bar.update()
+            per_rec.append(frames)
+        return per_rec
+
+    return run_methods(cfg, reg, run_one, sum(len(r) for r in recs), progress)
 
 
 def scan_metrics(paths: list[Path], tracks: dict[str, list[list[TrackedFrame]]]) -> dict:

@@ -178,9 +178,11 @@ class RefineConfig:
     RMSE (px) / median rotation (deg) / translation (mm) at 0.6 / 0.9 / 1.2 m: 0: 3.92 / 2.28 /
     1.61, 1.58 / 1.31 / 0.84, 5.8 / 2.5 / 2.2; 1.0: 3.63 / 2.23, 1.42 / 1.36, 3.7 / 2.0;
     **1.5: 3.26 / 2.08 / 1.53, 1.13 / 1.79 / 0.85, 2.8 / 1.8 / 1.9**; sven-truedepth (0.3-0.5
-    m): 0: 97.8 % tracked, fused face 3.37 mm from each frame's depth and 2.48 mm from
+    m), measured with the mesh source's expression still carried over from frame to frame: 0:
+    97.8 % tracked, fused face 3.37 mm from each frame's depth and 2.48 mm from
     ``Expected.ply``; 1.0: 92.2 %, 3.63, 1.95; 1.5: 92.2 %, 2.69, 1.36 (its first, profile
-    frames are lost by ``tracker.max_evidence_nme_pct``)."""
+    frames are lost by ``tracker.max_evidence_nme_pct``); 1.5 with the neutral expression of
+    ``mesh_fit_iters_tracking``: 91.1 %, 2.86, 2.51 (``bench real``)."""
     projective_iters: int = 1
     """The last this many alternations pair each vertex with the depth on its own camera ray
     (the mean over ``projective_radius_px``) and the model's normal, instead of its nearest
@@ -346,8 +348,10 @@ class TrackerConfig:
     points, per cent): the image shows a face there, but not where the fit put its features.
     With the mesh as the source the fit lies 5-11 % from it on validation renders at
     1.5-2.5 m, and more where it turns to a profile (on sven-truedepth at 0.4 m, the first,
-    profile frames: 19-21 %; they are lost, and the fused face lies 1.36 mm from
-    ``Expected.ply`` against 4.72 mm when the mesh source is not checked). For the regressor it
+    profile frames: 19-21 %; they are lost; measured with the expression still carried over
+    from frame to frame, the fused face then lay 1.36 mm from ``Expected.ply``, and 4.72 mm with
+    the mesh source's frames not checked and the disagreement taken over the face's box size
+    instead of the eye corners). For the regressor it
     is a blunt check: the mesh's own 68 points lie 7-10 % from the model's landmark definitions
     on renders, so the regressor, right there, is 8-19 % from them, as far as it is on real
     faces where it is wrong. Measured with the regressor source (faces-68, all widths: 135
@@ -374,21 +378,21 @@ class TrackerConfig:
     off by default; it doubles the tracking time."""
     mesh_fit_iters_tracking: int = 0
     """With a track, the mediapipe source's P* is the last frame's refined (R, T) with a neutral
-    expression, moved by this many Gauss-Newton steps of eq. 7 towards the mesh's landmarks
-    (its D then makes ``Pi_p(S(P*)) + D`` the mesh's landmarks either way). A fresh fit to 68
+    expression, moved by this many Gauss-Newton steps of eq. 7 towards the mesh's landmarks (its
+    D then makes ``Pi_p(S(P*)) + D`` the mesh's landmarks either way). A fresh fit to 68
     landmarks each frame is ~10 degrees off (pose and expression trade against each other in
-    2D), and the refinement's data-fidelity term and 3 alternations of ICP pairs do not undo
-    it. Measured on validation renders (seed 200, 60 frames), RMSE (px) / median rotation (deg)
-    / translation (mm) at 1.5 / 2.0 / 2.5 m: 5 steps 1.40 / 1.22 / 1.25, 2.7 / 3.2 / 3.7, 4.3 /
-    5.6 / 8.0; 1 step 1.50 / 1.18 / 1.29, 2.5 / 2.6 / 3.0; **0: 1.14 / 0.97 / 1.02, 0.8 / 1.3 /
-    1.4, 2.1 / 2.6 / 4.0**. The expression is not carried over: started from (and pulled
-    towards, ``alpha_e``) the last frame's, it drifted to explain the mesh's landmark biases
-    (expression MAE 0.21-0.34 on 7 validation recordings against 0.03 for always neutral);
-    from neutral, 0.03-0.07, with RMSE 0.78-1.02 against 0.96-1.49 px. Validation split (5 x
-    100 frames), RMSE / median rotation / translation at 1.5 / 1.75 / 2.0 / 2.5 m: carried
-    over 1.64 / 1.67 / 1.54 / 1.40, 1.44 / 1.24 / 1.59 / 2.05, 2.3 / 2.4 / 2.8 / 4.6; **neutral
-    1.23 / 1.36 / 1.27 / 1.19, 1.81 / 1.75 / 1.54 / 1.64, 1.9 / 2.1 / 2.2 / 4.0**. A restart
-    (no track) fits 5 steps from the detection."""
+    2D), and the refinement's data-fidelity term and 3 alternations of ICP pairs do not undo it.
+    Measured on validation renders (seed 200, 60 frames; the expression then carried over), RMSE
+    (px) / median rotation (deg) / translation (mm) at 1.5 / 2.0 / 2.5 m: 5 steps 1.40 / 1.22 /
+    1.25, 2.7 / 3.2 / 3.7, 4.3 / 5.6 / 8.0; 1 step 1.50 / 1.18 / 1.29, 2.5 / 2.6 / 3.0; **0:
+    1.14 / 0.97 / 1.02, 0.8 / 1.3 / 1.4, 2.1 / 2.6 / 4.0**. The expression is not carried over:
+    started from (and pulled towards, ``alpha_e``) the last frame's, it drifted to explain the
+    mesh's landmark biases (expression MAE 0.21-0.34 on 7 validation recordings against 0.03 for
+    always neutral); from neutral, 0.03-0.07, with RMSE 0.78-1.02 against 0.96-1.49 px.
+    Validation split (5 x 100 frames), RMSE / median rotation / translation at 1.5 / 1.75 / 2.0
+    / 2.5 m: carried over 1.64 / 1.67 / 1.54 / 1.40, 1.44 / 1.24 / 1.59 / 2.05, 2.3 / 2.4 / 2.8
+    / 4.6; **neutral 1.23 / 1.36 / 1.27 / 1.19, 1.81 / 1.75 / 1.54 / 1.64, 1.9 / 2.1 / 2.2 /
+    4.0**. A restart (no track) fits 5 steps from the detection."""
     hybrid_max_nme_pct: float = 12.0
     """``landmarks`` "hybrid": with a track, the shape regressor's landmarks (one pass from the
     last frame's pose) drive E2D when they lie within this of the face mesh's (inner-51 NME
