@@ -256,6 +256,75 @@ def _bench_recordings(
     return paths
 
 
+PERFORMANCE_SEED_OFFSET = 50
+"""Performance recording s of a split has seed ``SPLIT_SEEDS[split] + 50 + s``."""
+
+
+def _performance_recordings(cfg: Config, out: Path, quick: bool, split: str = "test") -> list[Path]:
+    """Recordings of a split with performances (``synth.expression_motion`` "performance"),
+    cached under ``out/data``: 3 subjects x 150 frames (5 s) per distance (``quick``: 1 x 60)."""
+    from pipeline.synthesize import write_synthetic_recording
+
+    _check_split(split)
+    n_subj, n_frames = (1, 60) if quick else (3, 150)
+    true_model = fm.load_face_model(cfg.model, n_identity=cfg.synth.n_identity, progress=False)
+    paths = []
+    for d in DISTANCES_M:
+        for s in range(n_subj):
+            seed = SPLIT_SEEDS[split] + PERFORMANCE_SEED_OFFSET + s
+            scfg = dataclasses.replace(
+                cfg.synth,
+                frames=n_frames,
+                distance_m=d,
+                seed=seed,
+                expression_motion="performance",
+            )
+            p = out / "data" / f"d{d:g}_p{seed}"
+            write_synthetic_recording(
+                p, true_model, dataclasses.replace(cfg, synth=scfg), progress=False
+            )
+            paths.append(p)
+    return paths
+
+
+def bench_expressions(
+    cfg: Config, model, reg, paths: list[Path], progress: bool = True
+) -> tuple[dict, dict]:
+    """``ours`` on the performance recordings ``paths``: (per distance
+    :func:`pipeline.bench_expr.expression_table`, per distance the moved-weight MAE of ours and
+    of always answering neutral)."""
+    from tqdm import tqdm
+
+    from pipeline.bench_expr import expression_table
+    from pipeline.io import load_ground_truth, open_recording
+
+    names = list(model.expression_names)
+    acc: dict = {}
+    for path in tqdm(paths, desc="bench expressions", disable=not progress):
+        rec, gt = open_recording(path), load_ground_truth(path)
+        a = acc.setdefault(
+            f"{gt.meta['distance_m']:g}", {"tracked": [], "true": [], "mae": [], "neutral": []}
+        )
+        res, _ = _track_method("ours", rec, gt, model, reg, cfg)
+        active = moved_weights(gt.e)
+        for i, r in enumerate(res):
+            a["neutral"].append(expression_errors(np.zeros_like(gt.e[i]), gt.e[i], active)[1])
+            if r is None:
+                continue
+            a["tracked"].append(np.asarray(r[3], np.float64))
+            a["true"].append(np.asarray(gt.e[i], np.float64))
+            a["mae"].append(expression_errors(r[3], gt.e[i], active)[1])
+    table = {d: expression_table(a["tracked"], a["true"], names) for d, a in acc.items()}
+    mae = {
+        d: {
+            "ours": float(np.mean(a["mae"])) if a["mae"] else float("nan"),
+            "neutral": float(np.mean(a["neutral"])),
+        }
+        for d, a in acc.items()
+    }
+    return table, mae
+
+
 def _with_tracker(cfg: Config, **changes) -> Config:
     return dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, **changes))
 
@@ -463,6 +532,9 @@ def bench_tracking(
                 }
             bar.update()
     bar.close()
+    expressions, perf_mae = bench_expressions(
+        cfg, model, reg, _performance_recordings(cfg, out, quick, split), progress
+    )
     table: dict = {}
     for d, methods in acc.items():
         for m, a in methods.items():
@@ -492,6 +564,8 @@ def bench_tracking(
             d: {k: float(np.mean(v)) for k, v in nz.items()} for d, nz in neutral.items()
         },
         "per_subject_ours": per_subject,
+        "expressions": expressions,
+        "expr_mae_active_performance": perf_mae,
         "recordings": len(paths),
         "split": split,
         "frames_per_recording": len(open_recording(paths[0])),
@@ -554,6 +628,20 @@ def _md_tracking(r: dict) -> str:
             vals = ", ".join(f"{d} m {v[key]:.3f}" for d, v in ref.items())
             lines += ["", f"Always neutral (every weight 0), for reference: {vals}."]
         lines.append("")
+    perf = r.get("expressions")
+    if perf:
+        from pipeline.bench_expr import md_expressions
+
+        lines += md_expressions(
+            "Expressions (ours) on the performance recordings (talking, smiles, blinks, brows)",
+            perf,
+        )
+        mae = r.get("expr_mae_active_performance", {})
+        if mae:
+            vals = ", ".join(
+                f"{d} m {v['ours']:.3f} (neutral {v['neutral']:.3f})" for d, v in mae.items()
+            )
+            lines += [f"Moved-weight MAE on them: {vals}.", ""]
     per = r.get("per_subject_ours")
     if per:
         lines += ["### Per recording (ours): median rotation (deg) / translation (mm) error", ""]

@@ -103,7 +103,12 @@ class SynthConfig:
     motion_period_s: float = 4.0
     """Typical period of the head and expression motion, seconds."""
     expressions_active: int = 6
-    """Expression shapes that move in a recording (drawn per recording)."""
+    """Expression shapes that move in a recording (drawn per recording; ``expression_motion``
+    "random")."""
+    expression_motion: str = "random"
+    """How the expression moves: "random" (``expressions_active`` shapes on smooth random
+    curves, with blinks) or "performance" (what a person does: talking, held smiles, blinks of
+    100-300 ms, brow raises and frowns; :func:`recon.synth.performance_expressions`)."""
     background_distance_m: float = 1.0
     """Distance of the background wall behind the head centre, metres."""
     color_noise_sigma: float = 3.0
@@ -376,6 +381,10 @@ class TrackerConfig:
     (RMSE 1.23 / 1.36 / 1.27 / 1.19 -> 1.24 / 1.37 / 1.29 / 1.22 px, median rotation 1.81 /
     1.75 / 1.54 / 1.64 -> 2.06 / 2.18 / 1.83 / 1.62 deg at 1.5 / 1.75 / 2.0 / 2.5 m), so it is
     off by default; it doubles the tracking time."""
+    expr_start: str = "neutral"
+    """With a track, where the refinement's expression starts: "neutral" (P*'s, all 0 with the
+    mediapipe source) or "previous" (the last frame's refined weights; P*, which ``alpha_e``
+    pulls towards, stays as the source gives it)."""
     mesh_fit_iters_tracking: int = 0
     """With a track, the mediapipe source's P* is the last frame's refined (R, T) with a neutral
     expression, moved by this many Gauss-Newton steps of eq. 7 towards the mesh's landmarks (its

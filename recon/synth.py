@@ -68,6 +68,8 @@ EXPRESSION_POOL = (
     "eyeWide_R",
 )
 BLINKS = ("eyeBlink_L", "eyeBlink_R")
+EXPRESSION_MOTIONS = ("random", "performance")
+"""The choices of ``synth.expression_motion``."""
 
 # Mask values of the ground-truth label images.
 MASK_BACKGROUND, MASK_FACE, MASK_HEAD = 0, 1, 2
@@ -379,15 +381,12 @@ def head_motion(
     return ypr, R, T
 
 
-def make_trajectory(model: fm.FaceModel, cfg: SynthConfig) -> Trajectory:
-    """Smooth head and expression motion over ``cfg.frames`` frames, from the seed."""
-    rng = np.random.default_rng([cfg.seed, 2])
-    n = cfg.frames
-    t = np.arange(n) / cfg.fps
-    P = cfg.motion_period_s
-    ypr, R, T = head_motion(rng, t, cfg)
-
-    names = list(model.expression_names)
+def random_expressions(
+    rng: np.random.Generator, t: np.ndarray, names: list[str], cfg: SynthConfig
+) -> np.ndarray:
+    """(N, N_e) weights: ``cfg.expressions_active`` shapes of the pool on smooth random
+    curves (left/right partners mostly together), and blinks every 2-5 s."""
+    n, P = len(t), cfg.motion_period_s
     e = np.zeros((n, len(names)), np.float32)
     pool = [x for x in EXPRESSION_POOL if x in names]
     chosen = list(rng.choice(pool, size=min(cfg.expressions_active, len(pool)), replace=False))
@@ -408,6 +407,125 @@ def make_trajectory(model: fm.FaceModel, cfg: SynthConfig) -> Trajectory:
             for b in blinks:
                 e[:, b] = np.maximum(e[:, b], pulse)
             t_blink += rng.uniform(2.0, 5.0)
+    return e
+
+
+PERFORMANCE_SHAPES = (
+    "jawOpen", "mouthFunnel", "mouthPucker", "mouthClose", "mouthLeft", "mouthRight",
+    "mouthSmile_L", "mouthSmile_R", "eyeBlink_L", "eyeBlink_R", "browInnerUp_L",
+    "browInnerUp_R", "browOuterUp_L", "browOuterUp_R", "browDown_L", "browDown_R",
+)  # fmt: skip
+"""The shapes :func:`performance_expressions` moves (those of them the model has)."""
+
+
+def _bump(t: np.ndarray, start: float, rise: float, hold: float, fall: float) -> np.ndarray:
+    """0 -> 1 -> 0 over [start, start + rise + hold + fall] with raised-cosine ramps."""
+    u = np.zeros_like(t)
+    a, b, c, d = start, start + rise, start + rise + hold, start + rise + hold + fall
+    up = (t >= a) & (t < b)
+    u[up] = 0.5 - 0.5 * np.cos(np.pi * (t[up] - a) / max(rise, 1e-6))
+    u[(t >= b) & (t <= c)] = 1.0
+    dn = (t > c) & (t <= d)
+    u[dn] = 0.5 + 0.5 * np.cos(np.pi * (t[dn] - c) / max(fall, 1e-6))
+    return u
+
+
+def performance_expressions(
+    rng: np.random.Generator, t: np.ndarray, names: list[str]
+) -> np.ndarray:
+    """(N, N_e) weights of a performance a person gives, at times ``t`` (seconds):
+
+    - talking: bursts of 1.5-4 s (pauses of 0.5-2 s) in which each syllable (2-5 Hz) opens the
+      jaw by 0.15-0.5; about one syllable in four is rounded (``mouthFunnel`` or
+      ``mouthPucker`` 0.3-0.7) and one in six closes the lips (``mouthClose``); the mouth
+      drifts sideways (``mouthLeft`` / ``mouthRight`` up to 0.3) now and then;
+    - smiles held for 1-3 s (0.3 s ramps), 0.4-1.0, both sides within 15 % of each other;
+    - blinks of 100-300 ms every 2-6 s, both eyes, to 1.0;
+    - brow raises (``browInnerUp`` and ``browOuterUp``, 0.4-0.9, held 0.5-1.5 s) and frowns
+      (``browDown`` 0.3-0.8), one every 2-4 s on average, never both at once.
+    """
+    n = len(t)
+    e = np.zeros((n, len(names)), np.float64)
+    end = float(t[-1]) + 1.0 if n else 0.0
+
+    def add(name: str, curve: np.ndarray) -> None:
+        if name in names:
+            k = names.index(name)
+            e[:, k] = np.maximum(e[:, k], curve)
+
+    # Talking.
+    s = rng.uniform(-1.0, 0.5)
+    while s < end:
+        burst = rng.uniform(1.5, 4.0)
+        f = rng.uniform(2.0, 5.0)
+        k = 0
+        while k / f < burst:
+            t0 = s + k / f
+            open_ = rng.uniform(0.15, 0.5)
+            period = 1.0 / f
+            add("jawOpen", open_ * _bump(t, t0, 0.4 * period, 0.1 * period, 0.5 * period))
+            r = rng.uniform()
+            if r < 0.25:
+                shape = "mouthFunnel" if rng.uniform() < 0.5 else "mouthPucker"
+                add(
+                    shape,
+                    rng.uniform(0.3, 0.7) * _bump(t, t0, 0.4 * period, 0.2 * period, 0.4 * period),
+                )
+            elif r < 0.42:
+                add(
+                    "mouthClose",
+                    rng.uniform(0.2, 0.5) * _bump(t, t0, 0.3 * period, 0.2 * period, 0.5 * period),
+                )
+            k += 1
+            f = float(np.clip(f + rng.normal(0.0, 0.3), 2.0, 5.0))
+        if rng.uniform() < 0.4:
+            side = "mouthLeft" if rng.uniform() < 0.5 else "mouthRight"
+            add(side, rng.uniform(0.1, 0.3) * _bump(t, s, 0.3, burst - 0.6, 0.3))
+        s += burst + rng.uniform(0.5, 2.0)
+    # Smiles.
+    s = rng.uniform(-1.0, 2.0)
+    while s < end:
+        hold, amp = rng.uniform(1.0, 3.0), rng.uniform(0.4, 1.0)
+        u = _bump(t, s, 0.3, hold, 0.3)
+        add("mouthSmile_L", amp * rng.uniform(0.85, 1.0) * u)
+        add("mouthSmile_R", amp * rng.uniform(0.85, 1.0) * u)
+        s += hold + 0.6 + rng.uniform(1.0, 4.0)
+    # Blinks.
+    s = rng.uniform(0.0, 2.0)
+    while s < end:
+        dur = rng.uniform(0.1, 0.3)
+        u = _bump(t, s, 0.4 * dur, 0.1 * dur, 0.5 * dur)
+        add("eyeBlink_L", u)
+        add("eyeBlink_R", u)
+        s += rng.uniform(2.0, 6.0)
+    # Brows.
+    s = rng.uniform(0.0, 2.0)
+    while s < end:
+        hold = rng.uniform(0.5, 1.5)
+        u = _bump(t, s, 0.2, hold, 0.3)
+        if rng.uniform() < 0.6:
+            amp = rng.uniform(0.4, 0.9)
+            for name in ("browInnerUp_L", "browInnerUp_R", "browOuterUp_L", "browOuterUp_R"):
+                add(name, amp * rng.uniform(0.85, 1.0) * u)
+        else:
+            amp = rng.uniform(0.3, 0.8)
+            add("browDown_L", amp * u)
+            add("browDown_R", amp * u)
+        s += hold + 0.5 + rng.uniform(1.0, 3.0)
+    return np.clip(e, 0.0, 1.0).astype(np.float32)
+
+
+def make_trajectory(model: fm.FaceModel, cfg: SynthConfig) -> Trajectory:
+    """Smooth head and expression motion over ``cfg.frames`` frames, from the seed."""
+    rng = np.random.default_rng([cfg.seed, 2])
+    t = np.arange(cfg.frames) / cfg.fps
+    ypr, R, T = head_motion(rng, t, cfg)
+
+    names = list(model.expression_names)
+    if cfg.expression_motion == "performance":
+        e = performance_expressions(np.random.default_rng([cfg.seed, 3]), t, names)
+    else:
+        e = random_expressions(rng, t, names, cfg)
     return Trajectory(t, R, T, np.clip(e, 0, 1), ypr)
 
 
@@ -562,6 +680,11 @@ def check_synth_config(cfg: SynthConfig) -> None:
         )
     if cfg.n_identity < 1:
         raise ValueError(f"synth.n_identity must be at least 1, got {cfg.n_identity}")
+    if cfg.expression_motion not in EXPRESSION_MOTIONS:
+        raise ValueError(
+            f"synth.expression_motion must be one of {list(EXPRESSION_MOTIONS)}, "
+            f"got {cfg.expression_motion!r}"
+        )
 
 
 def synthesize(

@@ -212,12 +212,16 @@ Found = tuple[FaceParams, np.ndarray, DepthCloud | None, RefineResult]
 """P*, the landmarks l it gives, the cropped cloud and the refinement from it."""
 
 
-def _refine_from(p_star, rig, depth_m, cam, cfg, prev, use_3d, rng, timing) -> Found:
+def _refine_from(p_star, rig, depth_m, cam, cfg, prev, use_3d, rng, timing, last_e=None) -> Found:
+    """Refine from P* (``last_e``: the expression to start from instead of P*'s)."""
     t0 = time.perf_counter()
     l_px = rig.landmarks_2d(p_star, cam, with_d=cfg.tracker.landmarks_with_d)
     cloud = prepare_cloud(depth_m, cam, rig, p_star, cfg.refine) if use_3d else None
+    init = p_star
+    if last_e is not None:
+        init = FaceParams(p_star.R, p_star.T, np.asarray(last_e), p_star.D)
     res = refine(
-        rig, cam, cloud, p_star, l_px, cfg.refine, star=p_star, prev=prev, use_3d=use_3d, rng=rng
+        rig, cam, cloud, init, l_px, cfg.refine, star=p_star, prev=prev, use_3d=use_3d, rng=rng
     )
     timing["refine"] += (time.perf_counter() - t0) * 1000
     return p_star, l_px, cloud, res
@@ -330,7 +334,12 @@ def track_frame(
         timing["regress"] = (time.perf_counter() - t0) * 1000
         if sourced is not None:
             presence, mesh_l68, by = sourced.presence, sourced.landmarks_68, sourced.by
-            found = _refine_from(sourced.params, rig, depth_m, cam, cfg, prev, use_3d, rng, timing)
+            last_e = None
+            if tc.expr_start == "previous" and state.last_p is not None:
+                last_e = state.last_p.e
+            found = _refine_from(
+                sourced.params, rig, depth_m, cam, cfg, prev, use_3d, rng, timing, last_e
+            )
     elif regressor is not None and not restarted:
         found = _regress_refine(
             state.last_p, 1, rig, gray, depth_m, cam, regressor, cfg, prev, use_3d, rng, timing

@@ -138,6 +138,54 @@ def test_bad_settings_are_rejected(proc_model):
         synth.synthesize(proc_model, SynthConfig(frames=0))
     with pytest.raises(ValueError, match="range"):
         synth.synthesize(proc_model, SynthConfig(distance_m=0.2))
+    with pytest.raises(ValueError, match="expression_motion"):
+        synth.synthesize(proc_model, SynthConfig(expression_motion="dance"))
+
+
+def _runs(x: np.ndarray) -> list[tuple[int, int]]:
+    """(start, length) of the runs where x is True."""
+    d = np.diff(np.r_[0, x.astype(int), 0])
+    starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+    return list(zip(starts, ends - starts, strict=True))
+
+
+def test_performance_gives_blinks_held_smiles_and_syllables():
+    names = list(synth.PERFORMANCE_SHAPES) + ["cheekPuff_L"]
+    t = np.arange(0, 60.0, 0.001)  # 60 s at 1 kHz: durations to the millisecond
+    e = synth.performance_expressions(np.random.default_rng(5), t, names)
+    again = synth.performance_expressions(np.random.default_rng(5), t, names)
+    np.testing.assert_array_equal(e, again)
+    assert e.min() >= 0 and e.max() <= 1
+    assert not e[:, names.index("cheekPuff_L")].any()  # only the performance shapes move
+    col = {n: e[:, names.index(n)] for n in names}
+    # Blinks: both eyes, to 1, 100-300 ms long (the bump's support), every 2-6 s.
+    np.testing.assert_array_equal(col["eyeBlink_L"], col["eyeBlink_R"])
+    blinks = _runs(col["eyeBlink_L"] > 0)
+    assert 9 <= len(blinks) <= 31
+    assert all(95 <= n <= 305 for _, n in blinks)
+    assert col["eyeBlink_L"].max() == pytest.approx(1.0, abs=0.02)
+    # Smiles: held at least a second at their top.
+    smiles = [r for r in _runs(col["mouthSmile_L"] > 0) if r[0] > 0 and r[0] + r[1] < len(t)]
+    assert smiles and all(n >= 1000 for _, n in smiles)
+    # Talking: jaw syllables at 2-5 Hz within bursts.
+    jaw = col["jawOpen"] > 0
+    syll = _runs(jaw)
+    assert len(syll) > 60
+    gaps = np.diff([s for s, _ in syll]) / 1000.0
+    within = gaps[gaps < 0.5]
+    assert within.size > 30 and within.min() >= 0.19 and within.max() <= 0.51
+    assert 0.15 <= col["jawOpen"].max() <= 0.5
+    # Brow raises and frowns never at once.
+    assert not np.any((col["browInnerUp_L"] > 0) & (col["browDown_L"] > 0))
+    assert (col["browInnerUp_L"] > 0).any() and (col["browDown_L"] > 0).any()
+
+
+def test_performance_recording_is_the_random_one_but_for_the_expression(proc_model, small_cfg):
+    perf = dataclasses.replace(small_cfg, frames=90, expression_motion="performance")
+    a = synth.make_trajectory(proc_model, dataclasses.replace(small_cfg, frames=90))
+    b = synth.make_trajectory(proc_model, perf)
+    np.testing.assert_array_equal(a.R, b.R)  # the same head motion
+    assert not np.array_equal(a.e, b.e)
 
 
 def test_frontal_face_shows_every_inner_landmark(proc_model):
