@@ -163,6 +163,12 @@ class RefineConfig:
     """Laplacian smoothness weight on e (the paper: 0)."""
     e_ridge: float = 0.0
     """Extra ridge on the e step (0: the paper's setting), per unit weight^2."""
+    e_symmetry: float = 10.0
+    """Weight on ``(e_L - e_R)^2`` for every left/right pair of weights (``*_L`` / ``*_R``):
+    faces mostly move both halves together (0: the halves are free). Validation performance
+    recordings at 2 m (with the blink reading), median channel correlation 0.21 -> 0.23, brow
+    and smile halves closer to each other; with ``alpha_e`` 1: 0.40, but ``jawOpen`` then sits
+    at 0.16 when the mouth is shut."""
     noise_ref_m: float = 1.5
     """Both w3D hold up to this head distance and are scaled by ``(noise_ref_m / T_z)^4``
     beyond, 1 / sigma^2 for depth noise growing as z^2, as the identity's depth term is (0:
@@ -381,6 +387,18 @@ class TrackerConfig:
     (RMSE 1.23 / 1.36 / 1.27 / 1.19 -> 1.24 / 1.37 / 1.29 / 1.22 px, median rotation 1.81 /
     1.75 / 1.54 / 1.64 -> 2.06 / 2.18 / 1.83 / 1.62 deg at 1.5 / 1.75 / 2.0 / 2.5 m), so it is
     off by default; it doubles the tracking time."""
+    read_blinks: bool = True
+    """With the mediapipe source, read each eye's closure from the image (:mod:`recon.eyes`,
+    where the refined face's eyes lie when open): its reading replaces the refined
+    ``eyeBlink_L/R``. The landmarks do not see blinks at these distances."""
+    blink_window: int = 45
+    """Frames of the track whose median eye contrast is the open eye's."""
+    blink_min_frames: int = 8
+    """No blink reading before the track has this many frames."""
+    blink_floor: float = 0.25
+    """Contrast drops (share of the open eye's) up to this read as 0."""
+    blink_ceiling: float = 0.2
+    """Contrast drops within this of 1 read as 1 (a closed eye keeps some contrast)."""
     expr_start: str = "neutral"
     """With a track, where the refinement's expression starts: "neutral" (P*'s, all 0 with the
     mediapipe source) or "previous" (the last frame's refined weights; P*, which ``alpha_e``

@@ -310,14 +310,32 @@ def _pose_reg(p: FaceParams, tgt: _PoseTargets, cfg: RefineConfig) -> Terms:
     return Terms(r, J, np.zeros((len(r), 0)))
 
 
+def symmetric_pairs(names) -> np.ndarray:
+    """(P, 2) indices of the ``*_L`` / ``*_R`` pairs among expression ``names``."""
+    names = list(names)
+    out = [
+        (i, names.index(n[:-2] + "_R"))
+        for i, n in enumerate(names)
+        if n.endswith("_L") and n[:-2] + "_R" in names
+    ]
+    return np.array(out, np.int64).reshape(-1, 2)
+
+
 def _expr_reg(
     p: FaceParams,
     star: FaceParams | None,
     prev: tuple[FaceParams, FaceParams] | None,
     cfg: RefineConfig,
+    pairs: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     n = len(p.e)
     rs, Js = [], []
+    if pairs is not None and len(pairs) and cfg.e_symmetry > 0:
+        D = np.zeros((len(pairs), n))
+        D[np.arange(len(pairs)), pairs[:, 0]] = 1.0
+        D[np.arange(len(pairs)), pairs[:, 1]] = -1.0
+        rs.append(np.sqrt(cfg.e_symmetry) * (D @ p.e))
+        Js.append(np.sqrt(cfg.e_symmetry) * D)
     if star is not None and cfg.alpha_e > 0:
         rs.append(np.sqrt(cfg.alpha_e) * (p.e - star.e))
         Js.append(np.sqrt(cfg.alpha_e) * np.eye(n))
@@ -509,6 +527,7 @@ def refine(
     pairs = no_pairs
     lm_rows = rig.landmark_rows(p.e, p.R, p.T, cam)
     targets = _PoseTargets.of(star, prev)
+    sym = symmetric_pairs(rig.model.expression_names) if cfg.e_symmetry > 0 else None
     if cfg.e2d_ref_m > 0 and 0 < float(p.T[2]) < cfg.e2d_ref_m:
         w2d = w2d * (float(p.T[2]) / cfg.e2d_ref_m) ** 2  # E2D in pixels at e2d_ref_m
     k3d_nearest = depth_noise_weight(cfg.noise_ref_m, float(p.T[2]), cap=1.0)
@@ -553,7 +572,7 @@ def refine(
             terms = _data_terms(lm, fit, p, l_px, pairs, cam, w2d, k3d * cfg.w3d_expr, "e")
             if not terms:
                 break
-            r_reg, J_reg = _expr_reg(p, star, prev, cfg)
+            r_reg, J_reg = _expr_reg(p, star, prev, cfg, sym)
             J = np.concatenate([t.J_e for t in terms] + [J_reg])
             r = np.concatenate([t.r for t in terms] + [r_reg])
             H = J.T @ J

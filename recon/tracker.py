@@ -84,6 +84,8 @@ class TrackState:
         run_length: frames tracked since the track last (re)started, this one included.
         last_l: (68, 2) the last tracked frame's landmarks l (the landmark source's, pixels),
             where a source tracks its own region of interest from; None: no track.
+        eye_history: the track's last frames' (right, left) eye contrasts
+            (:func:`recon.eyes.eye_contrasts`), oldest first.
     """
 
     rig: SubjectRig
@@ -94,6 +96,7 @@ class TrackState:
     identity_energy: IdentityEnergy | None = None
     run_length: int = 0
     last_l: np.ndarray | None = None
+    eye_history: tuple[tuple[float, float], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -227,6 +230,31 @@ def _refine_from(p_star, rig, depth_m, cam, cfg, prev, use_3d, rng, timing, last
     return p_star, l_px, cloud, res
 
 
+def _with_blinks(p, gray, rig, cam, state, tc):
+    """The refined ``p`` with its ``eyeBlink_R/L`` set to the eyes' readings from the image
+    (:mod:`recon.eyes`: where the fitted eyes lie when open, against the track's
+    ``eye_history``), and this frame's contrasts."""
+    from recon.eyes import blink_weight, eye_contrasts
+
+    names = list(rig.model.expression_names)
+    idx = [names.index(n) for n in ("eyeBlink_R", "eyeBlink_L") if n in names]
+    e = np.array(p.e, np.float64)
+    e_open = e.copy()
+    e_open[idx] = 0.0
+    now = eye_contrasts(gray, rig.landmarks_2d(FaceParams(p.R, p.T, e_open), cam, with_d=False))
+    for k, (name, c) in enumerate(zip(("eyeBlink_R", "eyeBlink_L"), now, strict=True)):
+        w = blink_weight(
+            c,
+            [h[k] for h in state.eye_history],
+            tc.blink_min_frames,
+            tc.blink_floor,
+            tc.blink_ceiling,
+        )
+        if w is not None and name in names:
+            e[names.index(name)] = w
+    return FaceParams(p.R, p.T, e.astype(np.asarray(p.e).dtype), p.D), now
+
+
 def _regress_refine(
     start, passes, rig, gray, depth_m, cam, regressor, cfg, prev, use_3d, rng, timing
 ) -> Found:
@@ -325,6 +353,7 @@ def track_frame(
     prev = (state.history[0], state.history[1]) if len(state.history) >= 2 else None
     timing["regress"] = timing["refine"] = 0.0
     found = None
+    eyes_now = None
     presence = float("nan")
     mesh_l68 = None  # the face mesh's own 68 landmarks, where the image was looked at
     by = "regressor" if landmark_source is None else "mesh"
@@ -348,7 +377,9 @@ def track_frame(
         found = _restart(rig, gray, depth_m, cam, regressor, cfg, use_3d, rng, timing)
     if found is None:
         return (
-            dataclasses.replace(state, last_p=None, history=(), run_length=0, last_l=None),
+            dataclasses.replace(
+                state, last_p=None, history=(), run_length=0, last_l=None, eye_history=()
+            ),
             FrameResult(NO_FACE, restarted=restarted, timing_ms=timing, message="no face found"),
         )
     p_star, l_px, cloud, res = found
@@ -405,7 +436,9 @@ def track_frame(
     )
     if reasons:
         return (
-            dataclasses.replace(state, last_p=None, history=(), run_length=0, last_l=None),
+            dataclasses.replace(
+                state, last_p=None, history=(), run_length=0, last_l=None, eye_history=()
+            ),
             FrameResult(
                 LOST,
                 raw=p_star,
@@ -425,6 +458,9 @@ def track_frame(
                 confidence=confidence,
             ),
         )
+
+    if tc.read_blinks and landmark_source is not None:
+        p, eyes_now = _with_blinks(p, gray, rig, cam, state, tc)
 
     # 3. Identity adaptation.
     t0 = time.perf_counter()
@@ -451,6 +487,7 @@ def track_frame(
         None if id_done else id_energy,
         run_length,
         l_px,
+        () if eyes_now is None else (*state.eye_history, eyes_now)[-tc.blink_window :],
     )
     out = fit  # the refined model's landmarks (the paper's Fig. 1a); D only steers the regressor
     return state, FrameResult(

@@ -1,0 +1,124 @@
+"""Eye closure read from the image: what a blink looks like, not where the eyelid landmarks are.
+
+At Kinect distances the eyelids' landmarks move by 1-3 px in a blink and no landmark source we
+have follows them (the face mesh's eye aperture correlates -0.26..+0.07 with the true blink on the
+benchmark's performance renders at 2 m). What does change is the eye's look: open, its opening
+shows the eyeball (sclera, iris, lashes) against the skin around it; closed, the eyelid's skin
+covers it. So:
+
+- :func:`eye_contrast`: for one eye, where its opening lies when open (the model's eye landmarks
+  with the blink weights at 0), the mean absolute difference of the grey level inside the
+  opening from the skin just above and below the eye, over the skin's level: ~0 closed;
+- :class:`BlinkReader`: per eye, the contrast against the track's own open-eye level (the
+  median over its last ``window`` frames: blinks are a small share of the time), mapped to a
+  blink weight in [0, 1]; no reading (None) until the track has ``min_frames`` frames.
+
+The tracker adds each reading as an observation of the ``eyeBlink_L/R`` weights in the
+refinement's expression step (``refine.w_blink``), in place of the pull towards P*.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import cv2
+import numpy as np
+
+RIGHT_EYE = np.arange(36, 42)
+"""iBUG landmarks of the subject's right eye (image left): corners 36 (outer) and 39."""
+LEFT_EYE = np.arange(42, 48)
+"""The subject's left eye: corners 42 (inner) and 45 (outer)."""
+
+
+def _sample(gray: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Bilinear grey levels at (N, 2) pixel points (x, y); nan outside the image."""
+    pts = np.asarray(pts, np.float32).reshape(-1, 1, 2)
+    h, w = gray.shape
+    inside = (pts[:, 0, 0] >= 0) & (pts[:, 0, 0] <= w - 1) & (pts[:, 0, 1] >= 0)
+    inside &= pts[:, 0, 1] <= h - 1
+    v = cv2.remap(gray.astype(np.float32), pts[:, :, 0], pts[:, :, 1], cv2.INTER_LINEAR).reshape(-1)
+    v[~inside] = np.nan
+    return v
+
+
+def eye_contrast(gray: np.ndarray, eye: np.ndarray) -> float:
+    """How much the eye's opening differs from the skin around it (see module docstring).
+
+    Args:
+        gray: (H, W) grey image.
+        eye: (6, 2) the eye's iBUG landmarks when open, in iBUG order (corner, two upper-lid
+            points, corner, two lower-lid points), pixels.
+
+    Returns:
+        mean |I_inside - skin| / skin, or nan when the eye is too small (under 3 px wide) or
+        outside the image.
+    """
+    eye = np.asarray(eye, np.float64)
+    a, b = eye[0], eye[3]
+    width = float(np.linalg.norm(b - a))
+    if not np.isfinite(width) or width < 3.0:
+        return float("nan")
+    u = (b - a) / width
+    n = np.array([-u[1], u[0]])  # towards the lower lid (y down in the image)
+    centre = 0.5 * (a + b)
+    upper = 0.5 * (eye[1] + eye[2])
+    lower = 0.5 * (eye[4] + eye[5])
+    h_up = max(float(np.dot(centre - upper, n)), 0.08 * width)
+    h_lo = max(float(np.dot(lower - centre, n)), 0.08 * width)
+    # Inside: a grid over the middle of the opening (away from the corners and the lid lines).
+    s = np.linspace(-0.3, 0.3, 7) * width
+    t = np.linspace(-0.5, 0.5, 3)
+    inside = [centre + si * u + (ti * (h_lo if ti > 0 else h_up)) * n for si in s for ti in t]
+    # Skin: a row above the upper lid (below the brow) and a row below the lower lid.
+    sk = np.linspace(-0.35, 0.35, 7) * width
+    skin = [centre + si * u - (h_up + 0.3 * width) * n for si in sk]
+    skin += [centre + si * u + (h_lo + 0.3 * width) * n for si in sk]
+    vi, vs = _sample(gray, np.array(inside)), _sample(gray, np.array(skin))
+    if np.isnan(vi).any() or np.isnan(vs).all():
+        return float("nan")
+    level = float(np.nanmedian(vs))
+    if level <= 1.0:
+        return float("nan")
+    return float(np.mean(np.abs(vi - level)) / level)
+
+
+def blink_weight(c: float, history, min_frames: int, floor: float, ceiling: float):
+    """One eye's blink weight from its contrast ``c`` and the track's earlier contrasts of it
+    (``history``): ``clip((1 - c / c_open - floor) / (1 - floor - ceiling), 0, 1)`` with
+    ``c_open`` their median (blinks are a small share of the time); None (no reading) with
+    fewer than ``min_frames`` earlier values or no contrast. ``floor`` keeps the
+    frame-to-frame wobble of an open eye at 0, ``ceiling`` lets a closed eye (which keeps some
+    contrast: lashes, the lid's crease) reach 1."""
+    h = [x for x in history if np.isfinite(x)]
+    if not np.isfinite(c) or len(h) < min_frames:
+        return None
+    c_open = float(np.median(h))
+    if c_open <= 1e-6:
+        return None
+    x = 1.0 - c / c_open
+    return float(np.clip((x - floor) / (1.0 - floor - ceiling), 0.0, 1.0))
+
+
+def eye_contrasts(gray: np.ndarray, l68: np.ndarray) -> tuple[float, float]:
+    """(right eye, left eye) :func:`eye_contrast` from a frame's 68 landmarks."""
+    return eye_contrast(gray, l68[RIGHT_EYE]), eye_contrast(gray, l68[LEFT_EYE])
+
+
+class BlinkReader:
+    """:func:`blink_weight` for both eyes over a track, keeping the last ``window`` contrasts
+    (the tracker keeps them in its state instead)."""
+
+    def __init__(
+        self, window: int = 45, min_frames: int = 8, floor: float = 0.25, ceiling: float = 0.2
+    ):
+        self.min_frames, self.floor, self.ceiling = min_frames, floor, ceiling
+        self.history: tuple[deque, deque] = (deque(maxlen=window), deque(maxlen=window))
+
+    def read(self, gray: np.ndarray, l68_open: np.ndarray) -> tuple[float | None, float | None]:
+        """(right eye, left eye) blink weights of a frame, or None where there is no reading,
+        from the eyes' landmarks when open (68, 2)."""
+        out = []
+        for c, hist in zip(eye_contrasts(gray, l68_open), self.history, strict=True):
+            out.append(blink_weight(c, hist, self.min_frames, self.floor, self.ceiling))
+            hist.append(c)
+        return out[0], out[1]

@@ -1,0 +1,67 @@
+import cv2
+import numpy as np
+import pytest
+
+from recon.eyes import LEFT_EYE, RIGHT_EYE, BlinkReader, blink_weight, eye_contrast, eye_contrasts
+
+
+def _eye_landmarks(cx: float, cy: float, w: float) -> np.ndarray:
+    """iBUG order: corner, two upper-lid points, corner, two lower-lid points."""
+    h = 0.35 * w
+    return np.array(
+        [
+            [cx - w / 2, cy],
+            [cx - w / 6, cy - h / 2],
+            [cx + w / 6, cy - h / 2],
+            [cx + w / 2, cy],
+            [cx + w / 6, cy + h / 2],
+            [cx - w / 6, cy + h / 2],
+        ]
+    )
+
+
+def _face(open_eye: bool, w: float = 12.0) -> tuple[np.ndarray, np.ndarray]:
+    img = np.full((120, 160), 150, np.uint8)  # skin
+    lm = np.zeros((68, 2))
+    lm[RIGHT_EYE] = _eye_landmarks(60, 60, w)
+    lm[LEFT_EYE] = _eye_landmarks(100, 60, w)
+    if open_eye:
+        for c in (60, 100):
+            cv2.ellipse(img, (c, 60), (int(w / 2), int(0.2 * w)), 0, 0, 360, 235, -1)  # sclera
+            cv2.circle(img, (c, 60), int(0.2 * w), 40, -1)  # iris
+    return img, lm
+
+
+def test_open_eye_has_contrast_a_closed_one_none():
+    img, lm = _face(True)
+    c_open = eye_contrast(img, lm[RIGHT_EYE])
+    assert c_open > 0.3
+    shut, _ = _face(False)
+    assert eye_contrast(shut, lm[RIGHT_EYE]) == pytest.approx(0.0, abs=1e-6)
+    assert np.isnan(eye_contrast(img, lm[RIGHT_EYE] * 0.1))  # under 3 px wide
+    assert np.isnan(eye_contrast(img, lm[RIGHT_EYE] + 1000))  # outside the image
+    r, left = eye_contrasts(img, lm)
+    assert r == pytest.approx(left, rel=1e-6)
+
+
+def test_blink_weight_against_the_tracks_open_eye():
+    assert blink_weight(0.5, [0.5] * 7, 8, 0.25, 0.2) is None  # too few frames yet
+    assert blink_weight(float("nan"), [0.5] * 8, 8, 0.25, 0.2) is None
+    assert blink_weight(0.5, [0.5] * 8, 8, 0.25, 0.2) == 0.0  # as open as usual
+    assert blink_weight(0.45, [0.5] * 8, 8, 0.25, 0.2) == 0.0  # wobble under the floor
+    assert blink_weight(0.0, [0.5] * 8, 8, 0.25, 0.2) == 1.0
+    assert blink_weight(0.05, [0.5] * 8, 8, 0.25, 0.2) == 1.0  # within the ceiling
+    half = 1 - (0.25 + 0.5 * (1 - 0.25 - 0.2))  # contrast share that reads 0.5
+    assert blink_weight(half * 0.5, [0.5] * 8, 8, 0.25, 0.2) == pytest.approx(0.5)
+
+
+def test_reader_sees_a_blink_in_a_sequence():
+    reader = BlinkReader(window=20, min_frames=5)
+    open_img, lm = _face(True)
+    shut, _ = _face(False)
+    seq = [open_img] * 10 + [shut, shut] + [open_img] * 3
+    w = [reader.read(img, lm) for img in seq]
+    assert w[0] == (None, None)
+    assert all(x == (0.0, 0.0) for x in w[5:10])
+    assert w[10] == (1.0, 1.0) and w[11] == (1.0, 1.0)
+    assert w[14] == (0.0, 0.0)  # the blink does not move the open eye's median
