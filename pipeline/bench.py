@@ -700,7 +700,7 @@ def run_bench(
     kw = {} if suite == "foundation" else {"out": out, "split": split}
     path = out / "bench.json"
     old = json.loads(path.read_text()) if path.is_file() else {}
-    if suite != "foundation" and old.get("split", "test") != split:
+    if suite != "foundation" and old and old.get("split", "test") != split:
         raise ValueError(
             f"{path} holds the {old.get('split', 'test')!r} split; write the {split!r} split "
             "to another folder"

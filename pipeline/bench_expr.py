@@ -20,11 +20,9 @@ from __future__ import annotations
 
 import numpy as np
 
-PERFORMANCE_CHANNELS = (
-    "jawOpen", "mouthSmile_L", "mouthSmile_R", "mouthFunnel", "mouthPucker", "eyeBlink_L",
-    "eyeBlink_R", "browInnerUp_L", "browInnerUp_R", "browOuterUp_L", "browOuterUp_R",
-    "browDown_L", "browDown_R", "mouthLeft", "mouthRight", "mouthClose",
-)  # fmt: skip
+from recon import face_model as fm
+
+PERFORMANCE_CHANNELS = fm.PERFORMANCE_WEIGHTS
 """The weights that carry a performance (those the model has are scored)."""
 
 MIN_TRUE_STD = 0.01

@@ -231,6 +231,7 @@ class TrackedFrame:
         landmarks_2d: (68, 2) the fitted model's landmarks, pixels, or None.
         source_2d: (68, 2) the landmark source's own points (``FrameResult.tracked_2d``), or None.
         R, T: (3, 3) and (3,) metres, the tracked head pose, or None.
+        e: (N_e,) the tracked expression weights, or None.
     """
 
     status: str
@@ -238,6 +239,7 @@ class TrackedFrame:
     source_2d: np.ndarray | None
     R: np.ndarray | None
     T: np.ndarray | None
+    e: np.ndarray | None = None
 
 
 def _track_recordings(
@@ -265,6 +267,7 @@ def _track_recordings(
                         res.tracked_2d,
                         None if p is None else np.asarray(p.R),
                         None if p is None else np.asarray(p.T),
+                        None if p is None else np.asarray(p.e, np.float64),
                     )
                 )
                 bar.update()
@@ -274,7 +277,48 @@ def _track_recordings(
     return run_methods(cfg, reg, run_one, sum(len(r) for r in recs), progress)
 
 
-def scan_metrics(paths: list[Path], tracks: dict[str, list[list[TrackedFrame]]]) -> dict:
+SFM_EXPRESSION_READS = {
+    "happiness -> smile": ("happiness", ("mouthSmile_L", "mouthSmile_R")),
+    "surprise -> jawOpen": ("surprise", ("jawOpen",)),
+    "surprise -> brows up": (
+        "surprise",
+        ("browInnerUp_L", "browInnerUp_R", "browOuterUp_L", "browOuterUp_R"),
+    ),
+}
+"""What an SFM expression should drive: (its name, the tracked weights whose mean it should
+move), scored as the correlation over the tracked frames of a distance."""
+
+
+def expression_reads(
+    names: list[str], gts: list, per_rec: list[list[TrackedFrame]]
+) -> dict[str, float]:
+    """Correlation of each :data:`SFM_EXPRESSION_READS` pair over the tracked frames of the
+    recordings ``gts`` (their ``meta["expression_names"]`` say which true weight is which)."""
+    from recon.tracker import TRACKED
+
+    out = {}
+    for label, (true_name, tracked_names) in SFM_EXPRESSION_READS.items():
+        xs, ys = [], []
+        for gt, frames in zip(gts, per_rec, strict=True):
+            tn = list(gt.meta.get("expression_names", []))
+            if true_name not in tn or not all(n in names for n in tracked_names):
+                continue
+            k = [names.index(n) for n in tracked_names]
+            for i, f in enumerate(frames):
+                if f.e is not None and f.status == TRACKED:
+                    xs.append(float(np.mean(f.e[k])))
+                    ys.append(float(gt.e[i][tn.index(true_name)]))
+        x, y = np.asarray(xs), np.asarray(ys)
+        ok = len(x) > 2 and x.std() > 1e-9 and y.std() > 1e-9
+        out[label] = float(np.corrcoef(x, y)[0, 1]) if ok else float("nan")
+    return out
+
+
+def scan_metrics(
+    paths: list[Path],
+    tracks: dict[str, list[list[TrackedFrame]]],
+    expression_names: list[str] | None = None,
+) -> dict:
     """``{"<distance>": {"<method>": metrics}}`` (module docstring) from the tracks of
     :func:`_track_recordings` on ``paths``."""
     from recon.tracker import TRACKED
@@ -319,6 +363,13 @@ def scan_metrics(paths: list[Path], tracks: dict[str, list[list[TrackedFrame]]])
                 ]
                 d = best_head_offset(R_gt, T_tr, T_gt)
                 a["trans"] += list(1000.0 * np.linalg.norm(T_tr + R_gt @ d - T_gt, axis=1))
+        reads: dict = {}
+        if expression_names is not None:
+            for dist in acc:
+                sel = [k for k, gt in enumerate(gts) if f"{gt.meta['distance_m']:g}" == dist]
+                reads[dist] = expression_reads(
+                    expression_names, [gts[k] for k in sel], [per_rec[k] for k in sel]
+                )
         for dist, a in acc.items():
             r = np.asarray(a["rmse"], np.float64)
             kept = np.isfinite(r) & (r <= metrics.LOST_RMSE_PX)
@@ -336,6 +387,8 @@ def scan_metrics(paths: list[Path], tracks: dict[str, list[list[TrackedFrame]]])
                 "rot_err_deg": float(np.median(a["rot"])) if a["rot"] else float("nan"),
                 "trans_err_mm": float(np.median(a["trans"])) if a["trans"] else float("nan"),
             }
+            if any(np.isfinite(v) for v in reads.get(dist, {}).values()):
+                table[dist][method]["expression_corr"] = reads[dist]
     return table
 
 
@@ -345,7 +398,7 @@ def _bench_scans(kind: str, cfg, model, reg, out: Path, quick: bool, progress: b
     return {
         "recordings": len(paths),
         "frames_per_recording": len(open_recording(paths[0])),
-        "distances": scan_metrics(paths, tracks),
+        "distances": scan_metrics(paths, tracks, list(model.expression_names)),
     }
 
 
@@ -383,4 +436,22 @@ def md_scans(name: str, r: dict) -> list[str]:
                 f"| {x['rot_err_deg']:.2f} | {x['trans_err_mm']:.1f} | {x['wrong_tracked']} |"
             )
     lines.append("")
+    reads = [
+        (m, d, row[m]["expression_corr"])
+        for m in methods
+        for d, row in r["distances"].items()
+        if "expression_corr" in row[m]
+    ]
+    if reads:
+        labels = list(reads[0][2])
+        lines += [
+            "Expressions: correlation of the true expression with the tracked weights it "
+            "should drive (mean of them), over the tracked frames:",
+            "",
+            "| method | distance | " + " | ".join(labels) + " |",
+            "| --- | --- |" + " --- |" * len(labels),
+        ]
+        for m, d, x in reads:
+            lines.append(f"| {m} | {d} m | " + " | ".join(f"{x[k]:.2f}" for k in labels) + " |")
+        lines.append("")
     return lines

@@ -222,6 +222,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         progress=not args.quiet,
         observer=observer,
     )
+    if observer is not None:
+        _log_truth(observer, args.recording)
     fps = s.processed / s.seconds if s.seconds > 0 else float("nan")
     log.info(
         "track: %s/track.json: %d frames, %d tracked, %d lost, %d without a face "
@@ -257,6 +259,23 @@ def cmd_run(args: argparse.Namespace) -> int:
         log.info("report: %s", write_report(args.recording, args.out))
     _close_observer(observer, time.perf_counter() - t_run)
     return 0
+
+
+def _log_truth(observer, recording) -> None:
+    """A synthetic recording's true expression curves into the rerun recording."""
+    import numpy as np
+
+    from pipeline.io import load_ground_truth, open_recording
+
+    if not Path(recording).is_dir():
+        return
+    gt = load_ground_truth(recording)
+    if gt is None or not gt.expression_names:
+        return
+    t = np.asarray(getattr(open_recording(recording), "timestamps", []), np.float64)
+    if len(t) != len(gt.e):
+        t = np.full(len(gt.e), np.nan)
+    observer.expression_truth(t, gt.e, gt.expression_names)
 
 
 def _close_observer(observer, run_s: float) -> None:

@@ -117,6 +117,30 @@ def _depth_vis(depth_m: np.ndarray, lo: float, hi: float) -> np.ndarray:
     return img
 
 
+PERFORMANCE_PLOT = ("jawOpen", "mouthSmile_L", "eyeBlink_L", "browInnerUp_L", "browDown_L")
+"""The performance channels the report plots (with the truth, for synthetic recordings)."""
+
+
+def _performance_plot(recording, track: dict, idx, E: np.ndarray, bad) -> list[str]:
+    """The performance channels' tracked curves, and for a synthetic recording (``gt/``)
+    their true ones: one chart per channel."""
+    from pipeline.io import load_ground_truth
+
+    names = list(track["expressions"])
+    gt = load_ground_truth(recording) if Path(recording).is_dir() else None
+    true_names = list(gt.expression_names) if gt is not None else []
+    out = []
+    for name in PERFORMANCE_PLOT:
+        if name not in names:
+            continue
+        series = {"tracked": E[:, names.index(name)]}
+        if name in true_names and len(gt.e) >= int(np.max(idx, initial=-1)) + 1:
+            series["true"] = np.asarray(gt.e[idx.astype(int), true_names.index(name)], float)
+        title = f"{name}: tracked" + (" and true" if "true" in series else "")
+        out.append(svg_plot(idx, series, title, "weight", bad, height=150))
+    return out
+
+
 def write_report(recording: str | Path, out: str | Path, n_depth_frames: int = 3) -> Path:
     """Write ``OUT/report.html`` from ``OUT/track.json`` (and the filtered depth, if any)."""
     out = Path(out)
@@ -142,6 +166,7 @@ def write_report(recording: str | Path, out: str | Path, n_depth_frames: int = 3
         :8
     ]
     stages = sorted({k for f in frames for k in f.get("timing_ms", {})})
+    perf = _performance_plot(recording, track, idx, E, ~ok)
     parts = [
         svg_plot(
             idx,
@@ -164,6 +189,7 @@ def write_report(recording: str | Path, out: str | Path, n_depth_frames: int = 3
             "weight",
             ~ok,
         ),
+        *perf,
         svg_plot(
             idx,
             {

@@ -149,6 +149,27 @@ class RerunObserver:
         self._static_done = True
         self.seconds += time.perf_counter() - t0
 
+    def expression_truth(
+        self, times_s: np.ndarray, e_true: np.ndarray, names: tuple[str, ...]
+    ) -> None:
+        """A synthetic recording's true weights of the performance channels, beside the
+        tracked ones: ``plots/expression/<name>/true`` (one column per channel)."""
+        from recon.face_model import PERFORMANCE_WEIGHTS
+
+        t0 = time.perf_counter()
+        frames = np.arange(len(e_true))
+        idx = [rr.TimeColumn("frame", sequence=frames)]
+        if np.all(np.isfinite(times_s)):
+            idx.append(rr.TimeColumn("time", duration=np.asarray(times_s, np.float64)))
+        for k, name in enumerate(names):
+            if name in PERFORMANCE_WEIGHTS:
+                self.rec.send_columns(
+                    f"plots/expression/{name}/true",
+                    indexes=idx,
+                    columns=rr.Scalars.columns(scalars=np.asarray(e_true[:, k], np.float64)),
+                )
+        self.seconds += time.perf_counter() - t0
+
     def _time(self, i: int, t_s: float) -> None:
         self.rec.set_time("frame", sequence=int(i))
         if np.isfinite(t_s):

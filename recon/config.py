@@ -159,6 +159,17 @@ class RefineConfig:
     alpha_e: float = 10.0
     """Data-fidelity weight on e towards the regressor's e* (the paper: 0; with 0 the 53
     weights over-fit the landmarks and the noisy cloud: expression MAE 0.35 instead of 0.02)."""
+    alpha_e_performance: float = 0.3
+    """``alpha_e`` of the weights that carry a performance (``recon.face_model.
+    PERFORMANCE_WEIGHTS``; below 0: ``alpha_e``), with ``e_l1`` in its place. Validation
+    performance recordings at 2 m, median channel correlation / largest false activity: 10
+    (= ``alpha_e``) 0.23 / 0.05; 1: 0.39 / 0.14; **0.3 with** ``e_l1`` **0.3: 0.44 / 0.13**;
+    0.3 with ``e_l1`` 0.1: 0.44 / 0.16. The pull towards neutral was the limit less than the
+    landmarks are: smiles read 0.06 on average against 0.29 true with any of these."""
+    e_l1: float = 0.3
+    """A sparse prior ``e_l1 * sum_j e_j`` on the expression (the weights are >= 0, so this is
+    their L1 norm): a weight that the data do not ask for stays at 0, and one they do is
+    lowered by a constant instead of in proportion to its size as ``alpha_e`` does."""
     beta_e: float = 0.0
     """Laplacian smoothness weight on e (the paper: 0)."""
     e_ridge: float = 0.0
@@ -286,6 +297,10 @@ class IdentityConfig:
     exactly (0.1 ms)."""
     marginalise_pose: bool = True
     """Project each frame's rigid-pose directions out of its identity terms."""
+    marginalise_expression: bool = False
+    """Also leave to each frame's expression what it explains (a Schur complement under the
+    refinement's prior ``alpha_e``), so that the identity does not absorb the expression the
+    person holds while it adapts (a smile held for seconds made the neutral face smile)."""
     plane: bool = True
     """Point-to-plane depth term (False: the paper's point-to-point). Depth says little about
     where along the surface a point is, and the point-to-point residual's tangential part is

@@ -70,6 +70,15 @@ LABEL_NAMES = ("skin", "lips", "brows", "sclera", "iris", "teeth", "mouth")
 
 JAW = np.arange(17)
 """Indices of the sliding jaw-line landmarks in the 68-point scheme."""
+
+PERFORMANCE_WEIGHTS = (
+    "jawOpen", "mouthSmile_L", "mouthSmile_R", "mouthFunnel", "mouthPucker", "eyeBlink_L",
+    "eyeBlink_R", "browInnerUp_L", "browInnerUp_R", "browOuterUp_L", "browOuterUp_R",
+    "browDown_L", "browDown_R", "mouthLeft", "mouthRight", "mouthClose",
+)  # fmt: skip
+"""The expression weights that carry a performance (talking, smiles, blinks, brows): what the
+benchmark scores channel by channel, the synthetic performances move and
+``refine.alpha_e_performance`` weighs."""
 CHIN = 8
 
 

@@ -310,6 +310,14 @@ def _pose_reg(p: FaceParams, tgt: _PoseTargets, cfg: RefineConfig) -> Terms:
     return Terms(r, J, np.zeros((len(r), 0)))
 
 
+def alpha_e_weights(names, cfg: RefineConfig) -> np.ndarray:
+    """(N_e,) the data-fidelity weight on each expression weight."""
+    a = np.full(len(names), cfg.alpha_e, np.float64)
+    if cfg.alpha_e_performance >= 0:
+        a[[i for i, n in enumerate(names) if n in fm.PERFORMANCE_WEIGHTS]] = cfg.alpha_e_performance
+    return a
+
+
 def symmetric_pairs(names) -> np.ndarray:
     """(P, 2) indices of the ``*_L`` / ``*_R`` pairs among expression ``names``."""
     names = list(names)
@@ -327,18 +335,20 @@ def _expr_reg(
     prev: tuple[FaceParams, FaceParams] | None,
     cfg: RefineConfig,
     pairs: np.ndarray | None = None,
+    alpha: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     n = len(p.e)
     rs, Js = [], []
+    a = np.sqrt(np.full(n, cfg.alpha_e) if alpha is None else alpha)
     if pairs is not None and len(pairs) and cfg.e_symmetry > 0:
         D = np.zeros((len(pairs), n))
         D[np.arange(len(pairs)), pairs[:, 0]] = 1.0
         D[np.arange(len(pairs)), pairs[:, 1]] = -1.0
         rs.append(np.sqrt(cfg.e_symmetry) * (D @ p.e))
         Js.append(np.sqrt(cfg.e_symmetry) * D)
-    if star is not None and cfg.alpha_e > 0:
-        rs.append(np.sqrt(cfg.alpha_e) * (p.e - star.e))
-        Js.append(np.sqrt(cfg.alpha_e) * np.eye(n))
+    if star is not None and a.any():
+        rs.append(a * (p.e - star.e))
+        Js.append(np.diag(a))
     if prev is not None and cfg.beta_e > 0:
         rs.append(np.sqrt(cfg.beta_e) * (p.e - 2 * prev[0].e + prev[1].e))
         Js.append(np.sqrt(cfg.beta_e) * np.eye(n))
@@ -528,6 +538,7 @@ def refine(
     lm_rows = rig.landmark_rows(p.e, p.R, p.T, cam)
     targets = _PoseTargets.of(star, prev)
     sym = symmetric_pairs(rig.model.expression_names) if cfg.e_symmetry > 0 else None
+    alpha_e = alpha_e_weights(rig.model.expression_names, cfg)
     if cfg.e2d_ref_m > 0 and 0 < float(p.T[2]) < cfg.e2d_ref_m:
         w2d = w2d * (float(p.T[2]) / cfg.e2d_ref_m) ** 2  # E2D in pixels at e2d_ref_m
     k3d_nearest = depth_noise_weight(cfg.noise_ref_m, float(p.T[2]), cap=1.0)
@@ -572,12 +583,15 @@ def refine(
             terms = _data_terms(lm, fit, p, l_px, pairs, cam, w2d, k3d * cfg.w3d_expr, "e")
             if not terms:
                 break
-            r_reg, J_reg = _expr_reg(p, star, prev, cfg, sym)
+            r_reg, J_reg = _expr_reg(p, star, prev, cfg, sym, alpha_e)
             J = np.concatenate([t.J_e for t in terms] + [J_reg])
             r = np.concatenate([t.r for t in terms] + [r_reg])
             H = J.T @ J
             H[np.diag_indices_from(H)] += cfg.damping * max(float(np.trace(H)) / len(H), 1e-12)
-            x = box_qp(H, J.T @ r, -p.e, 1.0 - p.e)
+            g = J.T @ r
+            if cfg.e_l1 > 0:
+                g = g + 0.5 * cfg.e_l1  # d/dx of e_l1 * sum(e + x), halved as H and g are
+            x = box_qp(H, g, -p.e, 1.0 - p.e)
             p = FaceParams(p.R, p.T, np.clip(p.e + x, 0.0, 1.0), p.D)
         timing["expr"] += time.perf_counter() - t0
 

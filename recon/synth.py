@@ -410,11 +410,7 @@ def random_expressions(
     return e
 
 
-PERFORMANCE_SHAPES = (
-    "jawOpen", "mouthFunnel", "mouthPucker", "mouthClose", "mouthLeft", "mouthRight",
-    "mouthSmile_L", "mouthSmile_R", "eyeBlink_L", "eyeBlink_R", "browInnerUp_L",
-    "browInnerUp_R", "browOuterUp_L", "browOuterUp_R", "browDown_L", "browDown_R",
-)  # fmt: skip
+PERFORMANCE_SHAPES = fm.PERFORMANCE_WEIGHTS
 """The shapes :func:`performance_expressions` moves (those of them the model has)."""
 
 

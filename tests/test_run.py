@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 import pipeline.run as run_mod
+from pipeline import report
 from pipeline.cli import main
 from pipeline.config import load_config
 from pipeline.io import RecordingWriter, load_ground_truth
@@ -180,6 +181,9 @@ def test_cli_run(recording, tmp_path, tiny_regressor_file):
     name = track["expressions"][0]
     assert frames_of[f"/plots/expression/{name}"] == set(tracked)
     assert frames_of["/plots/energy/e3d_after"] == set(tracked)
+    # The synthetic recording's true performance curves beside the tracked ones.
+    assert frames_of["/plots/expression/jawOpen/true"] == all_frames
+    assert "/plots/expression/cheekPuff_L/true" not in frames_of  # not a performance channel
     assert {"/world/camera", "/world/camera/image/landmarks", "/reconstruction/mesh"} <= set(
         frames_of["static"]
     )
@@ -193,7 +197,10 @@ def test_cli_run(recording, tmp_path, tiny_regressor_file):
     assert again["/world/head"] >= set(tracked)
     assert again["/world/camera/image/filtered"] == set(tracked)
     page = (out / "report.html").read_text()
-    assert page.count("<svg") == 5 and "data:image/png;base64," in page
+    # 5 charts, and one per performance channel the model has, each with the truth.
+    perf = [n for n in report.PERFORMANCE_PLOT if n in track["expressions"]]
+    assert perf and page.count("<svg") == 5 + len(perf) and "data:image/png;base64," in page
+    assert all(f"{n}: tracked and true" in page for n in perf)
     T_mm = 1000 * track["frames"][tracked[0]]["T"][2]
     assert d.dtype == np.uint16 and abs(int(d[d > 0].min()) - T_mm) < 150  # the face, in mm
     assert (

@@ -307,3 +307,29 @@ def test_md_real_has_a_table_per_scan_data_set():
     md = md_real({"real": {"faces-68": {}, "james": part, "sfm": part}})
     assert md.count("| ours | 1.5 m | 1.50 | 1.25 | 4.00 | 0.0 | 1.00 | 2.0 | 0 |") == 2
     assert "### james" in md and "### sfm" in md
+
+
+def test_expression_reads_correlate_the_driven_weights():
+    from types import SimpleNamespace
+
+    names = ["jawOpen", "mouthSmile_L", "mouthSmile_R", "browInnerUp_L", "browInnerUp_R"]
+    names += ["browOuterUp_L", "browOuterUp_R"]
+    t = np.linspace(0, 1, 20)
+    happy, surprise = np.sin(6 * t) ** 2, t
+    gt = SimpleNamespace(
+        meta={"expression_names": ["happiness", "surprise"]},
+        e=np.stack([happy, surprise], axis=1),
+    )
+    frames = []
+    for i in range(len(t)):
+        e = np.zeros(len(names))
+        e[1], e[2] = 0.5 * happy[i], 0.3 * happy[i]  # smiles follow happiness
+        e[0] = 1 - surprise[i]  # the jaw goes against surprise
+        status = "lost" if i == 3 else "tracked"
+        frames.append(bench_scans.TrackedFrame(status, None, None, None, None, e))
+    r = bench_scans.expression_reads(names, [gt], [frames])
+    assert r["happiness -> smile"] == pytest.approx(1.0)
+    assert r["surprise -> jawOpen"] == pytest.approx(-1.0)
+    assert np.isnan(r["surprise -> brows up"])  # the brows never move
+    none = bench_scans.expression_reads(names, [SimpleNamespace(meta={}, e=gt.e)], [frames])
+    assert all(np.isnan(v) for v in none.values())  # a scan without expressions
