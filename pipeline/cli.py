@@ -256,7 +256,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if cfg.export.report:
         from pipeline.report import write_report
 
-        log.info("report: %s", write_report(args.recording, args.out))
+        log.info("report: %s", write_report(args.recording, args.out, model=model))
     _close_observer(observer, time.perf_counter() - t_run)
     return 0
 

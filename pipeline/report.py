@@ -141,8 +141,87 @@ def _performance_plot(recording, track: dict, idx, E: np.ndarray, bad) -> list[s
     return out
 
 
-def write_report(recording: str | Path, out: str | Path, n_depth_frames: int = 3) -> Path:
-    """Write ``OUT/report.html`` from ``OUT/track.json`` (and the filtered depth, if any)."""
+STRIP_PX = 128
+"""Height of each image of the expression strip, pixels."""
+
+
+def _render_face(model, w_id: np.ndarray, e: np.ndarray) -> np.ndarray:
+    """The subject's face with weights ``e``, frontal, grey-shaded: (STRIP_PX, STRIP_PX, 3)."""
+    from recon.camera import PinholeCamera
+    from recon.fitting import SubjectRig
+    from recon.render import render_mesh
+
+    rig = SubjectRig(model, np.asarray(w_id, np.float32))
+    V = rig.B.blend(np.asarray(e, np.float32)).astype(np.float64)
+    lm = V[model.landmark_idx]
+    c = lm.mean(axis=0)
+    half = 0.75 * float(np.ptp(lm[:, :2], axis=0).max())  # as the colour crop frames the face
+    near = np.all(np.abs(V[:, :2] - c[:2]) < 1.2 * half, axis=1)
+    tri = model.render_triangles[near[model.render_triangles].all(axis=1)]
+    f = STRIP_PX * 0.5 * 0.6 / max(half, 1e-6)  # the crop's half-width at 0.6 m
+    cam = PinholeCamera(f, f, STRIP_PX / 2, STRIP_PX / 2, STRIP_PX, STRIP_PX)
+    # Model frame (x left of the subject, y up, z towards the viewer) to the camera frame.
+    flip = np.diag([1.0, -1.0, -1.0])
+    Vc = (V - c) @ flip.T + np.array([0.0, 0.0, 0.6])
+    r = render_mesh(Vc, tri, cam)
+    light = np.array([0.3, -0.4, -1.0]) / np.linalg.norm([0.3, -0.4, -1.0])
+    shade = np.clip(r.normal_cam @ light, 0.0, 1.0)
+    img = np.where(r.tri_id >= 0, 60 + 190 * shade, 255).astype(np.uint8)
+    return np.repeat(img[:, :, None], 3, axis=2)
+
+
+def _face_crop(color: np.ndarray, l68: np.ndarray) -> np.ndarray:
+    """The colour frame around the face's landmarks, (STRIP_PX, STRIP_PX, 3)."""
+    c = l68.mean(axis=0)
+    half = max(0.75 * float(np.ptp(l68, axis=0).max()), 8.0)
+    x0, y0 = int(round(c[0] - half)), int(round(c[1] - half))
+    size = int(round(2 * half))
+    pad = np.zeros((size, size, 3), np.uint8)
+    H, W = color.shape[:2]
+    xs, ys = max(x0, 0), max(y0, 0)
+    xe, ye = min(x0 + size, W), min(y0 + size, H)
+    if xe > xs and ye > ys:
+        pad[ys - y0 : ye - y0, xs - x0 : xe - x0] = color[ys:ye, xs:xe]
+    return cv2.resize(pad, (STRIP_PX, STRIP_PX), interpolation=cv2.INTER_LINEAR)
+
+
+def expression_strip(recording, track: dict, model, n: int = 6) -> str:
+    """HTML: for ``n`` tracked frames across the recording, the colour crop of the face, the
+    subject's rig with the tracked weights and, for a synthetic recording, with the true
+    ones; empty without tracked frames or when the track's model is not ``model``."""
+    from pipeline.io import load_ground_truth
+
+    frames = [f for f in track["frames"] if f["status"] == "tracked"]
+    if not frames or list(track["expressions"]) != list(model.expression_names):
+        return ""
+    rec = open_recording(recording)
+    gt = load_ground_truth(recording) if Path(recording).is_dir() else None
+    true_ok = gt is not None and list(gt.expression_names) == list(model.expression_names)
+    picks = sorted({int(k) for k in np.linspace(0, len(frames) - 1, min(n, len(frames)))})
+    cells = []
+    for k in picks:
+        f = frames[k]
+        i = int(f["index"])
+        imgs = [_face_crop(rec[i].color, np.asarray(f["landmarks_2d"], float))]
+        imgs.append(_render_face(model, track["identity"], f["e"]))
+        if true_ok:
+            imgs.append(_render_face(model, track["identity"], gt.e[i]))
+        cells.append(
+            f'<figure><img src="data:image/png;base64,{_png_b64(np.vstack(imgs))}"/>'
+            f"<figcaption>frame {i}</figcaption></figure>"
+        )
+    rows = "colour, the rig with the tracked weights" + (", with the true ones" if true_ok else "")
+    return (
+        f"<h2>Expressions</h2><p>Top to bottom: {rows}.</p>"
+        f'<div style="display:flex;gap:6px;flex-wrap:wrap">{"".join(cells)}</div>'
+    )
+
+
+def write_report(
+    recording: str | Path, out: str | Path, n_depth_frames: int = 3, model=None
+) -> Path:
+    """Write ``OUT/report.html`` from ``OUT/track.json`` (and the filtered depth, if any);
+    with the face ``model``, also the expression strip (:func:`expression_strip`)."""
     out = Path(out)
     track = json.loads((out / "track.json").read_text())
     frames = track["frames"]
@@ -253,6 +332,7 @@ def write_report(recording: str | Path, out: str | Path, n_depth_frames: int = 3
             f"<h1>facerecon run: {html.escape(str(run['recording']))}</h1>",
             summary,
             *[f"<div>{p}</div>" for p in parts],
+            expression_strip(recording, track, model) if model is not None else "",
             "<h2>Depth before and after the face-prior filter</h2>" if depth_html else "",
             *depth_html,
         ]

@@ -122,6 +122,10 @@ def _frame_record(
         "identity_frames": state.identity_frames,
         "identity_done": state.identity_done,
     }
+    if res.status == TRACKED and state.eye_history:  # the blink reading's history, exact
+        rec["state"]["eye_contrast"] = [
+            None if not np.isfinite(c) else float(c) for c in state.eye_history[-1]
+        ]
     en = state.identity_energy
     if en is not None:  # only while the identity adapts; exact floats, for a faithful resume
         rec["state"]["identity_energy"] = {
@@ -136,8 +140,14 @@ def _tracked_2d(res) -> list | None:
     return None if res.tracked_2d is None else np.asarray(res.tracked_2d).tolist()
 
 
-def _restore_state(model: fm.FaceModel, recs: list[dict]) -> TrackState:
+def _restore_state(model: fm.FaceModel, recs: list[dict], eye_window: int = 45) -> TrackState:
     last = recs[-1]
+    eyes = []  # the track's last frames' eye contrasts (tracker.blink_window of them)
+    for r in reversed(recs):
+        c = r.get("state", {}).get("eye_contrast")
+        if r["status"] != TRACKED or c is None or len(eyes) >= eye_window:
+            break
+        eyes.append(tuple(float("nan") if x is None else float(x) for x in c))
     rig = SubjectRig(model, np.asarray(last["state"]["identity"], np.float32))
     hist = []
     for r in reversed(recs[-2:]):
@@ -171,6 +181,7 @@ def _restore_state(model: fm.FaceModel, recs: list[dict]) -> TrackState:
         energy,
         run_length,
         last_l,
+        tuple(reversed(eyes)),
     )
 
 
@@ -306,7 +317,7 @@ def run_recording(
     partial = out / "track.partial.jsonl"
     recs = _read_partial(partial, fp)
     if recs:
-        state = _restore_state(model, recs)
+        state = _restore_state(model, recs, cfg.tracker.blink_window)
     else:
         w0 = None if identity is None else np.asarray(identity, np.float32)
         state = TrackState(SubjectRig(model, w0))

@@ -201,6 +201,10 @@ def test_cli_run(recording, tmp_path, tiny_regressor_file):
     perf = [n for n in report.PERFORMANCE_PLOT if n in track["expressions"]]
     assert perf and page.count("<svg") == 5 + len(perf) and "data:image/png;base64," in page
     assert all(f"{n}: tracked and true" in page for n in perf)
+    # The expression strip: colour crop, rig with the tracked and with the true weights.
+    assert "colour, the rig with the tracked weights, with the true ones" in page
+    strip = page[page.index("<h2>Expressions</h2>") :]
+    assert strip.count("<figure>") - strip.count("raw depth (left)") == min(6, len(tracked))
     T_mm = 1000 * track["frames"][tracked[0]]["T"][2]
     assert d.dtype == np.uint16 and abs(int(d[d > 0].min()) - T_mm) < 150  # the face, in mm
     assert (
@@ -272,3 +276,25 @@ def test_second_pass_tracks_again_with_the_first_pass_identity(
     # Done is done: a second call redoes neither pass.
     again = run_mod.run_recording(recording, out, cfg, str(tiny_regressor_file), progress=False)
     assert again.processed == 0 and again.tracked == s.tracked
+
+
+def test_resume_restores_the_blink_readings_history(proc_model):
+    def rec(status, eye):
+        r = {
+            "status": status,
+            "state": {"identity": [0.0] * proc_model.n_id, "identity_frames": 3},
+        }
+        r["state"]["identity_done"] = False
+        if status == "tracked":
+            r.update(R=np.eye(3).tolist(), T=[0, 0, 1.5], e=[0.0] * proc_model.n_exp, D=None)
+            r["state"]["eye_contrast"] = eye
+        return r
+
+    recs = [rec("tracked", [9.0, 9.0]), rec("lost", None)]
+    recs += [rec("tracked", [0.1 * k, None]) for k in range(5)]
+    state = run_mod._restore_state(proc_model, recs, eye_window=3)
+    assert len(state.eye_history) == 3  # the window, oldest first, not past the lost frame
+    assert [c[0] for c in state.eye_history] == pytest.approx([0.2, 0.3, 0.4])
+    assert all(np.isnan(c[1]) for c in state.eye_history)  # JSON's null is a missing reading
+    long = run_mod._restore_state(proc_model, recs, eye_window=45)
+    assert len(long.eye_history) == 5
