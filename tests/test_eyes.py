@@ -65,3 +65,52 @@ def test_reader_sees_a_blink_in_a_sequence():
     assert all(x == (0.0, 0.0) for x in w[5:10])
     assert w[10] == (1.0, 1.0) and w[11] == (1.0, 1.0)
     assert w[14] == (0.0, 0.0)  # the blink does not move the open eye's median
+
+
+def test_the_tracker_reads_a_rendered_blink(ict_model):
+    """ICT render at 1.5 m with a performance (seed 4 blinks at frames 26-28): the tracked
+    eyeBlink weights rise in the blink and stay at 0 with the eyes open."""
+    import dataclasses
+
+    from recon import synth
+    from recon.config import Config, SynthConfig
+    from recon.fitting import SubjectRig
+    from recon.mediapipe_landmarks import landmark_tools
+    from recon.tracker import TRACKED, TrackState, track_frame
+
+    sc = SynthConfig(
+        frames=36,
+        distance_m=1.5,
+        seed=4,
+        n_identity=ict_model.n_id,
+        max_yaw_deg=15,
+        expression_motion="performance",
+    )
+    scene, traj, it = synth.synthesize(ict_model, sc)
+    frames, cam = list(it), scene.camera
+    names = list(ict_model.expression_names)
+    k = [names.index("eyeBlink_L"), names.index("eyeBlink_R")]
+    true = traj.e[:, k].max(axis=1)
+    shut = np.flatnonzero(true > 0.8)
+    assert shut.tolist() == [26, 27, 28]  # the recording this test is about
+    cfg = Config()
+    source, evidence = landmark_tools(cfg.tracker)
+    state, got = TrackState(SubjectRig(ict_model)), []
+    for i, f in enumerate(frames):
+        state, res = track_frame(state, f.color, f.depth_m, cam, None, cfg, i, source, evidence)
+        assert res.status == TRACKED
+        got.append(np.asarray(res.params.e)[k])
+    got = np.array(got)
+    open_ = [i for i in range(cfg.tracker.blink_min_frames, len(true)) if true[i] < 1e-3]
+    # Seen in the blink (by the eye whose contrast drops most: a closed eye keeps 45-65 % of
+    # its open contrast in these renders, which the reading's ceiling does not yet allow for,
+    # so the other eye reads less), and not with the eyes open.
+    assert got[shut].max(axis=1).mean() > 0.4, got[shut]
+    assert got[open_].max() < 0.1
+    # Off, the landmarks alone do not see it.
+    off = dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, read_blinks=False))
+    state, plain = TrackState(SubjectRig(ict_model)), []
+    for i, f in enumerate(frames[:29]):
+        state, res = track_frame(state, f.color, f.depth_m, cam, None, off, i, source, evidence)
+        plain.append(np.asarray(res.params.e)[k])
+    assert np.array(plain)[shut].max(axis=1).mean() < got[shut].max(axis=1).mean() - 0.3
