@@ -234,26 +234,44 @@ def _check_split(split: str) -> None:
         raise ValueError(f"unknown bench split {split!r}; known: {list(SPLIT_SEEDS)}")
 
 
-def _bench_recordings(
-    cfg: Config, out: Path, quick: bool, progress: bool, split: str = "test"
+def _split_recordings(
+    cfg: Config,
+    out: Path,
+    split: str,
+    n_subj: int,
+    n_frames: int,
+    kind: str = "s",
+    seed_offset: int = 0,
+    **synth_changes,
 ) -> list[Path]:
-    """Synthetic recordings of a split (cached under ``out/data``): subjects x distances."""
+    """Synthetic recordings of a split, cached as ``out/data/d<distance>_<kind><seed>``:
+    subjects x distances, subject s with seed ``SPLIT_SEEDS[split] + seed_offset + s`` and
+    ``synth_changes`` applied."""
     from pipeline.synthesize import write_synthetic_recording
 
     _check_split(split)
-    n_subj, n_frames = (2, 40) if quick else (5, 100)
-    true_model = fm.load_face_model(cfg.model, n_identity=cfg.synth.n_identity, progress=progress)
+    true_model = fm.load_face_model(cfg.model, n_identity=cfg.synth.n_identity, progress=False)
     paths = []
     for d in DISTANCES_M:
         for s in range(n_subj):
-            seed = SPLIT_SEEDS[split] + s
-            scfg = dataclasses.replace(cfg.synth, frames=n_frames, distance_m=d, seed=seed)
-            p = out / "data" / f"d{d:g}_s{seed}"
+            seed = SPLIT_SEEDS[split] + seed_offset + s
+            scfg = dataclasses.replace(
+                cfg.synth, frames=n_frames, distance_m=d, seed=seed, **synth_changes
+            )
+            p = out / "data" / f"d{d:g}_{kind}{seed}"
             write_synthetic_recording(
                 p, true_model, dataclasses.replace(cfg, synth=scfg), progress=False
             )
             paths.append(p)
     return paths
+
+
+def _bench_recordings(
+    cfg: Config, out: Path, quick: bool, progress: bool, split: str = "test"
+) -> list[Path]:
+    """Synthetic recordings of a split (cached under ``out/data``): subjects x distances."""
+    n_subj, n_frames = (2, 40) if quick else (5, 100)
+    return _split_recordings(cfg, out, split, n_subj, n_frames)
 
 
 PERFORMANCE_SEED_OFFSET = 50
@@ -263,28 +281,17 @@ PERFORMANCE_SEED_OFFSET = 50
 def _performance_recordings(cfg: Config, out: Path, quick: bool, split: str = "test") -> list[Path]:
     """Recordings of a split with performances (``synth.expression_motion`` "performance"),
     cached under ``out/data``: 3 subjects x 150 frames (5 s) per distance (``quick``: 1 x 60)."""
-    from pipeline.synthesize import write_synthetic_recording
-
-    _check_split(split)
     n_subj, n_frames = (1, 60) if quick else (3, 150)
-    true_model = fm.load_face_model(cfg.model, n_identity=cfg.synth.n_identity, progress=False)
-    paths = []
-    for d in DISTANCES_M:
-        for s in range(n_subj):
-            seed = SPLIT_SEEDS[split] + PERFORMANCE_SEED_OFFSET + s
-            scfg = dataclasses.replace(
-                cfg.synth,
-                frames=n_frames,
-                distance_m=d,
-                seed=seed,
-                expression_motion="performance",
-            )
-            p = out / "data" / f"d{d:g}_p{seed}"
-            write_synthetic_recording(
-                p, true_model, dataclasses.replace(cfg, synth=scfg), progress=False
-            )
-            paths.append(p)
-    return paths
+    return _split_recordings(
+        cfg,
+        out,
+        split,
+        n_subj,
+        n_frames,
+        "p",
+        PERFORMANCE_SEED_OFFSET,
+        expression_motion="performance",
+    )
 
 
 def bench_expressions(

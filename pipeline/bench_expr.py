@@ -22,9 +22,6 @@ import numpy as np
 
 from recon import face_model as fm
 
-PERFORMANCE_CHANNELS = fm.PERFORMANCE_WEIGHTS
-"""The weights that carry a performance (those the model has are scored)."""
-
 MIN_TRUE_STD = 0.01
 ZERO_WEIGHT = 1e-3
 
@@ -58,7 +55,7 @@ def expression_table(tracked: list[np.ndarray], true: list[np.ndarray], names: l
     Y = np.asarray(true, np.float64).reshape(-1, len(names))
     channels = {
         c: channel_metrics(X[:, names.index(c)], Y[:, names.index(c)])
-        for c in PERFORMANCE_CHANNELS
+        for c in fm.PERFORMANCE_WEIGHTS
         if c in names
     }
     corr = [m["corr"] for m in channels.values() if np.isfinite(m["corr"])]

@@ -145,14 +145,13 @@ STRIP_PX = 128
 """Height of each image of the expression strip, pixels."""
 
 
-def _render_face(model, w_id: np.ndarray, e: np.ndarray) -> np.ndarray:
-    """The subject's face with weights ``e``, frontal, grey-shaded: (STRIP_PX, STRIP_PX, 3)."""
+def _render_face(model, B, e: np.ndarray) -> np.ndarray:
+    """The subject's face (blendshapes ``B`` of ``model``) with weights ``e``, frontal,
+    grey-shaded: (STRIP_PX, STRIP_PX, 3)."""
     from recon.camera import PinholeCamera
-    from recon.fitting import SubjectRig
     from recon.render import render_mesh
 
-    rig = SubjectRig(model, np.asarray(w_id, np.float32))
-    V = rig.B.blend(np.asarray(e, np.float32)).astype(np.float64)
+    V = B.blend(np.asarray(e, np.float32)).astype(np.float64)
     lm = V[model.landmark_idx]
     c = lm.mean(axis=0)
     half = 0.75 * float(np.ptp(lm[:, :2], axis=0).max())  # as the colour crop frames the face
@@ -197,15 +196,18 @@ def expression_strip(recording, track: dict, model, n: int = 6) -> str:
     rec = open_recording(recording)
     gt = load_ground_truth(recording) if Path(recording).is_dir() else None
     true_ok = gt is not None and list(gt.expression_names) == list(model.expression_names)
+    from recon.fitting import SubjectRig
+
+    B = SubjectRig(model, np.asarray(track["identity"], np.float32)).B  # once for the strip
     picks = sorted({int(k) for k in np.linspace(0, len(frames) - 1, min(n, len(frames)))})
     cells = []
     for k in picks:
         f = frames[k]
         i = int(f["index"])
         imgs = [_face_crop(rec[i].color, np.asarray(f["landmarks_2d"], float))]
-        imgs.append(_render_face(model, track["identity"], f["e"]))
+        imgs.append(_render_face(model, B, f["e"]))
         if true_ok:
-            imgs.append(_render_face(model, track["identity"], gt.e[i]))
+            imgs.append(_render_face(model, B, gt.e[i]))
         cells.append(
             f'<figure><img src="data:image/png;base64,{_png_b64(np.vstack(imgs))}"/>'
             f"<figcaption>frame {i}</figcaption></figure>"

@@ -268,7 +268,6 @@ def run_recording(
     for name, value, valid in (
         ("tracker.landmarks", cfg.tracker.landmarks, LANDMARK_SOURCES),
         ("tracker.evidence", cfg.tracker.evidence, ("mesh", "none")),
-        ("tracker.expr_start", cfg.tracker.expr_start, ("neutral", "previous")),
         ("identity.pairs", cfg.identity.pairs, PAIRS),
         ("fusion.region", cfg.fusion.region, REGIONS),
         ("refine.projective_iters", cfg.refine.projective_iters, range(cfg.refine.outer_iters + 1)),

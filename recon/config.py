@@ -165,7 +165,7 @@ class RefineConfig:
     performance recordings at 2 m, median channel correlation / largest false activity: 10
     (= ``alpha_e``) 0.23 / 0.05; 1: 0.39 / 0.14; **0.3 with** ``e_l1`` **0.3: 0.44 / 0.13**;
     0.3 with ``e_l1`` 0.1: 0.44 / 0.16. The pull towards neutral was the limit less than the
-    landmarks are: smiles read 0.06 on average against 0.29 true with any of these."""
+    landmarks are: the smiles' bias is -0.23 to -0.28 with any of these."""
     e_l1: float = 0.3
     """A sparse prior ``e_l1 * sum_j e_j`` on the expression (the weights are >= 0, so this is
     their L1 norm): a weight that the data do not ask for stays at 0, and one they do is
@@ -297,10 +297,6 @@ class IdentityConfig:
     exactly (0.1 ms)."""
     marginalise_pose: bool = True
     """Project each frame's rigid-pose directions out of its identity terms."""
-    marginalise_expression: bool = False
-    """Also leave to each frame's expression what it explains (a Schur complement under the
-    refinement's prior ``alpha_e``), so that the identity does not absorb the expression the
-    person holds while it adapts (a smile held for seconds made the neutral face smile)."""
     plane: bool = True
     """Point-to-plane depth term (False: the paper's point-to-point). Depth says little about
     where along the surface a point is, and the point-to-point residual's tangential part is
@@ -414,10 +410,6 @@ class TrackerConfig:
     """Contrast drops (share of the open eye's) up to this read as 0."""
     blink_ceiling: float = 0.2
     """Contrast drops within this of 1 read as 1 (a closed eye keeps some contrast)."""
-    expr_start: str = "neutral"
-    """With a track, where the refinement's expression starts: "neutral" (P*'s, all 0 with the
-    mediapipe source) or "previous" (the last frame's refined weights; P*, which ``alpha_e``
-    pulls towards, stays as the source gives it)."""
     mesh_fit_iters_tracking: int = 0
     """With a track, the mediapipe source's P* is the last frame's refined (R, T) with a neutral
     expression, moved by this many Gauss-Newton steps of eq. 7 towards the mesh's landmarks (its

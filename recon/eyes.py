@@ -9,17 +9,15 @@ covers it. So:
 - :func:`eye_contrast`: for one eye, where its opening lies when open (the model's eye landmarks
   with the blink weights at 0), the mean absolute difference of the grey level inside the
   opening from the skin just above and below the eye, over the skin's level: ~0 closed;
-- :class:`BlinkReader`: per eye, the contrast against the track's own open-eye level (the
-  median over its last ``window`` frames: blinks are a small share of the time), mapped to a
-  blink weight in [0, 1]; no reading (None) until the track has ``min_frames`` frames.
+- :func:`blink_weight`: per eye, the contrast against the track's own open-eye level (the
+  median over its last frames: blinks are a small share of the time), mapped to a blink weight
+  in [0, 1]; no reading (None) until the track has enough frames.
 
-The tracker adds each reading as an observation of the ``eyeBlink_L/R`` weights in the
-refinement's expression step (``refine.w_blink``), in place of the pull towards P*.
+The tracker keeps the contrasts of the track's last ``tracker.blink_window`` frames in its state
+and sets the refined ``eyeBlink_L/R`` to the readings (``tracker.read_blinks``).
 """
 
 from __future__ import annotations
-
-from collections import deque
 
 import cv2
 import numpy as np
@@ -102,23 +100,3 @@ def blink_weight(c: float, history, min_frames: int, floor: float, ceiling: floa
 def eye_contrasts(gray: np.ndarray, l68: np.ndarray) -> tuple[float, float]:
     """(right eye, left eye) :func:`eye_contrast` from a frame's 68 landmarks."""
     return eye_contrast(gray, l68[RIGHT_EYE]), eye_contrast(gray, l68[LEFT_EYE])
-
-
-class BlinkReader:
-    """:func:`blink_weight` for both eyes over a track, keeping the last ``window`` contrasts
-    (the tracker keeps them in its state instead)."""
-
-    def __init__(
-        self, window: int = 45, min_frames: int = 8, floor: float = 0.25, ceiling: float = 0.2
-    ):
-        self.min_frames, self.floor, self.ceiling = min_frames, floor, ceiling
-        self.history: tuple[deque, deque] = (deque(maxlen=window), deque(maxlen=window))
-
-    def read(self, gray: np.ndarray, l68_open: np.ndarray) -> tuple[float | None, float | None]:
-        """(right eye, left eye) blink weights of a frame, or None where there is no reading,
-        from the eyes' landmarks when open (68, 2)."""
-        out = []
-        for c, hist in zip(eye_contrasts(gray, l68_open), self.history, strict=True):
-            out.append(blink_weight(c, hist, self.min_frames, self.floor, self.ceiling))
-            hist.append(c)
-        return out[0], out[1]

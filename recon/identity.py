@@ -49,13 +49,7 @@ from recon.camera import PinholeCamera
 from recon.config import IdentityConfig, RefineConfig
 from recon.fitting import MM, FaceParams, SubjectRig, landmark_terms, plane_terms, point_terms
 from recon.geometry import skew
-from recon.refine import (
-    DepthCloud,
-    alpha_e_weights,
-    depth_noise_weight,
-    icp_pairs,
-    projective_pairs,
-)
+from recon.refine import DepthCloud, depth_noise_weight, icp_pairs, projective_pairs
 
 PAIRS = ("projective", "nearest")
 """The choices of ``identity.pairs``."""
@@ -124,8 +118,7 @@ def update_identity(
     model = rig.model
     gamma = _gamma(model, p.e)
     w = rig.w_id.astype(np.float64).copy()
-    blocks_J, blocks_r, blocks_P, blocks_E = [], [], [], []
-    marg_e = cfg.marginalise_expression
+    blocks_J, blocks_r, blocks_P = [], [], []
 
     rows = rig.landmark_rows(p.e, p.R, p.T, cam)
     Vl = rig.lm.blend_rows(p.e, rows).astype(np.float64)
@@ -134,9 +127,6 @@ def update_identity(
     blocks_J.append(t2.J_e)
     blocks_r.append(t2.r)
     blocks_P.append(t2.J_pose)
-    if marg_e:
-        dB_lm = rig.lm.subset(rows).dB
-        blocks_E.append(landmark_terms(Vl, dB_lm, p, np.asarray(l_px, np.float64), cam).J_e)
     n2 = len(t2.r)
 
     if cloud is not None and not cloud.empty and cfg.w3d > 0:
@@ -156,9 +146,6 @@ def update_identity(
                 blocks_J.append(t3.J_e)
                 blocks_r.append(t3.r)
                 blocks_P.append(t3.J_pose)
-                if marg_e:
-                    dB_f = rig.fit.subset(pairs.rows).dB
-                    blocks_E.append(plane_terms(Vf, dB_f, p, pairs.d, pairs.n, w3d).J_e)
             else:
                 r3 = point_terms(Vf, p, pairs.d, w3d)
                 s = np.sqrt(w3d / len(pairs.rows)) * MM
@@ -177,31 +164,19 @@ def update_identity(
                 blocks_P.append(Jp * s)
     J = np.concatenate(blocks_J)
     r = np.concatenate(blocks_r)
-    MJ, Mr = J, r
-    if cfg.marginalise_pose or marg_e:
-        # Leave to the frame's own parameters what they explain: the Schur complement of
-        # the pose (free) and, with ``marginalise_expression``, of the expression (under the
-        # refinement's prior alpha_e) in the joint problem. M = I - X (X^T X + L)^-1 X^T.
-        cols, prior = [], []
-        if cfg.marginalise_pose:
-            cols.append(np.concatenate(blocks_P))
-            prior.append(np.zeros(6))
-        if marg_e:
-            cols.append(np.concatenate(blocks_E))
-            prior.append(alpha_e_weights(model.expression_names, refine_cfg))
-        X = np.concatenate(cols, axis=1)
-        Hx = X.T @ X
-        Hx[np.diag_indices_from(Hx)] += np.concatenate(prior) + 1e-9 * max(
-            float(np.trace(Hx)), 1e-12
-        )
-        K = np.linalg.solve(Hx, X.T)
-        MJ, Mr = J - X @ (K @ J), r - X @ (K @ r)
-        if not marg_e:  # a projection (M M = M): keep the projected residual's energies
-            J, r = MJ, Mr
+    if cfg.marginalise_pose:
+        # Leave to the pose what a rigid motion of this frame explains: project the pose
+        # directions out of the identity columns and the residual (a Schur complement).
+        Jp = np.concatenate(blocks_P)
+        Hp = Jp.T @ Jp
+        Hp[np.diag_indices(6)] += 1e-9 * max(float(np.trace(Hp)), 1e-12)
+        K = np.linalg.solve(Hp, Jp.T)  # (6, n)
+        J = J - Jp @ (K @ J)
+        r = r - Jp @ (K @ r)
     e2_0, e3_0 = float(r[:n2] @ r[:n2]), float(r[n2:] @ r[n2:])
-    # r(w') ~ r + J (w' - w): the frame adds J^T M J to H and J^T M (J w - r) to b.
+    # r(w') ~ r + J (w' - w): the frame adds J^T J to H and J^T (J w - r) to b.
     acc = energy or IdentityEnergy.empty(len(w))
-    acc = IdentityEnergy(acc.H + J.T @ MJ, acc.b + J.T @ (MJ @ w - Mr), acc.frames + 1)
+    acc = IdentityEnergy(acc.H + J.T @ J, acc.b + J.T @ (J @ w - r), acc.frames + 1)
     A = acc.H + cfg.prior * np.eye(len(w))
     w0 = w.copy()
     if cfg.sweeps == 0:

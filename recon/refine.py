@@ -32,6 +32,7 @@ Choices where the paper is silent:
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, field
 
@@ -310,23 +311,30 @@ def _pose_reg(p: FaceParams, tgt: _PoseTargets, cfg: RefineConfig) -> Terms:
     return Terms(r, J, np.zeros((len(r), 0)))
 
 
-def alpha_e_weights(names, cfg: RefineConfig) -> np.ndarray:
-    """(N_e,) the data-fidelity weight on each expression weight."""
+@functools.lru_cache(maxsize=16)
+def alpha_e_weights(names: tuple[str, ...], cfg: RefineConfig) -> np.ndarray:
+    """(N_e,) the data-fidelity weight on each expression weight (read-only, cached)."""
     a = np.full(len(names), cfg.alpha_e, np.float64)
     if cfg.alpha_e_performance >= 0:
         a[[i for i, n in enumerate(names) if n in fm.PERFORMANCE_WEIGHTS]] = cfg.alpha_e_performance
+    a.flags.writeable = False
     return a
 
 
-def symmetric_pairs(names) -> np.ndarray:
-    """(P, 2) indices of the ``*_L`` / ``*_R`` pairs among expression ``names``."""
-    names = list(names)
-    out = [
+@functools.lru_cache(maxsize=16)
+def symmetry_matrix(names: tuple[str, ...]) -> np.ndarray:
+    """(P, N_e) rows ``e_L - e_R`` for the ``*_L`` / ``*_R`` pairs among expression ``names``
+    (read-only, cached)."""
+    pairs = [
         (i, names.index(n[:-2] + "_R"))
         for i, n in enumerate(names)
         if n.endswith("_L") and n[:-2] + "_R" in names
     ]
-    return np.array(out, np.int64).reshape(-1, 2)
+    D = np.zeros((len(pairs), len(names)))
+    for row, (left, right) in enumerate(pairs):
+        D[row, left], D[row, right] = 1.0, -1.0
+    D.flags.writeable = False
+    return D
 
 
 def _expr_reg(
@@ -334,18 +342,15 @@ def _expr_reg(
     star: FaceParams | None,
     prev: tuple[FaceParams, FaceParams] | None,
     cfg: RefineConfig,
-    pairs: np.ndarray | None = None,
+    sym: np.ndarray | None = None,
     alpha: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     n = len(p.e)
     rs, Js = [], []
     a = np.sqrt(np.full(n, cfg.alpha_e) if alpha is None else alpha)
-    if pairs is not None and len(pairs) and cfg.e_symmetry > 0:
-        D = np.zeros((len(pairs), n))
-        D[np.arange(len(pairs)), pairs[:, 0]] = 1.0
-        D[np.arange(len(pairs)), pairs[:, 1]] = -1.0
-        rs.append(np.sqrt(cfg.e_symmetry) * (D @ p.e))
-        Js.append(np.sqrt(cfg.e_symmetry) * D)
+    if sym is not None and len(sym) and cfg.e_symmetry > 0:
+        rs.append(np.sqrt(cfg.e_symmetry) * (sym @ p.e))
+        Js.append(np.sqrt(cfg.e_symmetry) * sym)
     if star is not None and a.any():
         rs.append(a * (p.e - star.e))
         Js.append(np.diag(a))
@@ -537,8 +542,9 @@ def refine(
     pairs = no_pairs
     lm_rows = rig.landmark_rows(p.e, p.R, p.T, cam)
     targets = _PoseTargets.of(star, prev)
-    sym = symmetric_pairs(rig.model.expression_names) if cfg.e_symmetry > 0 else None
-    alpha_e = alpha_e_weights(rig.model.expression_names, cfg)
+    names = tuple(rig.model.expression_names)
+    sym = symmetry_matrix(names) if cfg.e_symmetry > 0 else None
+    alpha_e = alpha_e_weights(names, cfg)
     if cfg.e2d_ref_m > 0 and 0 < float(p.T[2]) < cfg.e2d_ref_m:
         w2d = w2d * (float(p.T[2]) / cfg.e2d_ref_m) ** 2  # E2D in pixels at e2d_ref_m
     k3d_nearest = depth_noise_weight(cfg.noise_ref_m, float(p.T[2]), cap=1.0)

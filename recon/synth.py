@@ -410,10 +410,6 @@ def random_expressions(
     return e
 
 
-PERFORMANCE_SHAPES = fm.PERFORMANCE_WEIGHTS
-"""The shapes :func:`performance_expressions` moves (those of them the model has)."""
-
-
 def _bump(t: np.ndarray, start: float, rise: float, hold: float, fall: float) -> np.ndarray:
     """0 -> 1 -> 0 over [start, start + rise + hold + fall] with raised-cosine ramps."""
     u = np.zeros_like(t)

@@ -215,16 +215,12 @@ Found = tuple[FaceParams, np.ndarray, DepthCloud | None, RefineResult]
 """P*, the landmarks l it gives, the cropped cloud and the refinement from it."""
 
 
-def _refine_from(p_star, rig, depth_m, cam, cfg, prev, use_3d, rng, timing, last_e=None) -> Found:
-    """Refine from P* (``last_e``: the expression to start from instead of P*'s)."""
+def _refine_from(p_star, rig, depth_m, cam, cfg, prev, use_3d, rng, timing) -> Found:
     t0 = time.perf_counter()
     l_px = rig.landmarks_2d(p_star, cam, with_d=cfg.tracker.landmarks_with_d)
     cloud = prepare_cloud(depth_m, cam, rig, p_star, cfg.refine) if use_3d else None
-    init = p_star
-    if last_e is not None:
-        init = FaceParams(p_star.R, p_star.T, np.asarray(last_e), p_star.D)
     res = refine(
-        rig, cam, cloud, init, l_px, cfg.refine, star=p_star, prev=prev, use_3d=use_3d, rng=rng
+        rig, cam, cloud, p_star, l_px, cfg.refine, star=p_star, prev=prev, use_3d=use_3d, rng=rng
     )
     timing["refine"] += (time.perf_counter() - t0) * 1000
     return p_star, l_px, cloud, res
@@ -237,21 +233,16 @@ def _with_blinks(p, gray, rig, cam, state, tc):
     from recon.eyes import blink_weight, eye_contrasts
 
     names = list(rig.model.expression_names)
-    idx = [names.index(n) for n in ("eyeBlink_R", "eyeBlink_L") if n in names]
+    idx = [names.index(n) if n in names else -1 for n in ("eyeBlink_R", "eyeBlink_L")]
     e = np.array(p.e, np.float64)
     e_open = e.copy()
-    e_open[idx] = 0.0
+    e_open[[i for i in idx if i >= 0]] = 0.0
     now = eye_contrasts(gray, rig.landmarks_2d(FaceParams(p.R, p.T, e_open), cam, with_d=False))
-    for k, (name, c) in enumerate(zip(("eyeBlink_R", "eyeBlink_L"), now, strict=True)):
-        w = blink_weight(
-            c,
-            [h[k] for h in state.eye_history],
-            tc.blink_min_frames,
-            tc.blink_floor,
-            tc.blink_ceiling,
-        )
-        if w is not None and name in names:
-            e[names.index(name)] = w
+    for k, (i, c) in enumerate(zip(idx, now, strict=True)):
+        hist = [h[k] for h in state.eye_history]
+        w = blink_weight(c, hist, tc.blink_min_frames, tc.blink_floor, tc.blink_ceiling)
+        if w is not None and i >= 0:
+            e[i] = w
     return FaceParams(p.R, p.T, e.astype(np.asarray(p.e).dtype), p.D), now
 
 
@@ -363,12 +354,7 @@ def track_frame(
         timing["regress"] = (time.perf_counter() - t0) * 1000
         if sourced is not None:
             presence, mesh_l68, by = sourced.presence, sourced.landmarks_68, sourced.by
-            last_e = None
-            if tc.expr_start == "previous" and state.last_p is not None:
-                last_e = state.last_p.e
-            found = _refine_from(
-                sourced.params, rig, depth_m, cam, cfg, prev, use_3d, rng, timing, last_e
-            )
+            found = _refine_from(sourced.params, rig, depth_m, cam, cfg, prev, use_3d, rng, timing)
     elif regressor is not None and not restarted:
         found = _regress_refine(
             state.last_p, 1, rig, gray, depth_m, cam, regressor, cfg, prev, use_3d, rng, timing

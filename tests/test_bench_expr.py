@@ -2,11 +2,11 @@ import numpy as np
 import pytest
 
 from pipeline.bench_expr import (
-    PERFORMANCE_CHANNELS,
     channel_metrics,
     expression_table,
     md_expressions,
 )
+from recon.face_model import PERFORMANCE_WEIGHTS
 
 
 def test_channel_metrics_known_answers():
@@ -34,7 +34,7 @@ def test_expression_table_scores_the_performance_channels_only():
     tracked[:, 2] = 0.3
     r = expression_table(list(tracked), list(true), names)
     assert set(r["channels"]) == {"jawOpen", "eyeBlink_L"}
-    assert set(r["channels"]) <= set(PERFORMANCE_CHANNELS)
+    assert set(r["channels"]) <= set(PERFORMANCE_WEIGHTS)
     assert r["median_corr"] == pytest.approx(1.0)  # eyeBlink_L's truth does not move: no corr
     assert r["max_abs_bias"] == pytest.approx(0.3)
     assert r["max_false_activity"] == pytest.approx(0.3)

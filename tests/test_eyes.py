@@ -2,7 +2,7 @@ import cv2
 import numpy as np
 import pytest
 
-from recon.eyes import LEFT_EYE, RIGHT_EYE, BlinkReader, blink_weight, eye_contrast, eye_contrasts
+from recon.eyes import LEFT_EYE, RIGHT_EYE, blink_weight, eye_contrast, eye_contrasts
 
 
 def _eye_landmarks(cx: float, cy: float, w: float) -> np.ndarray:
@@ -56,11 +56,16 @@ def test_blink_weight_against_the_tracks_open_eye():
 
 
 def test_reader_sees_a_blink_in_a_sequence():
-    reader = BlinkReader(window=20, min_frames=5)
     open_img, lm = _face(True)
     shut, _ = _face(False)
     seq = [open_img] * 10 + [shut, shut] + [open_img] * 3
-    w = [reader.read(img, lm) for img in seq]
+    history, w = [], []  # the track's contrasts, as the tracker keeps them (window 20)
+    for img in seq:
+        now = eye_contrasts(img, lm)
+        w.append(
+            tuple(blink_weight(c, [h[k] for h in history], 5, 0.25, 0.2) for k, c in enumerate(now))
+        )
+        history = (history + [now])[-20:]
     assert w[0] == (None, None)
     assert all(x == (0.0, 0.0) for x in w[5:10])
     assert w[10] == (1.0, 1.0) and w[11] == (1.0, 1.0)

@@ -150,7 +150,7 @@ def _runs(x: np.ndarray) -> list[tuple[int, int]]:
 
 
 def test_performance_gives_blinks_held_smiles_and_syllables():
-    names = list(synth.PERFORMANCE_SHAPES) + ["cheekPuff_L"]
+    names = list(fm.PERFORMANCE_WEIGHTS) + ["cheekPuff_L"]
     t = np.arange(0, 60.0, 0.001)  # 60 s at 1 kHz: durations to the millisecond
     e = synth.performance_expressions(np.random.default_rng(5), t, names)
     again = synth.performance_expressions(np.random.default_rng(5), t, names)
