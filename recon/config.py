@@ -289,6 +289,10 @@ class IdentityConfig:
     """Identity updates wait until the track has run this many frames since its (re)start.
     Measured on the benchmark (20 recordings): 5 helped one subject whose first pose at 2.5 m
     is 33 degrees off and cost the others 0.1-0.5 degree; left at 0."""
+    max_turn_deg: float = 45.0
+    """Identity updates only from frames whose face turns at most this far from the camera
+    (the angle between the face's forward axis and its direction to the camera, degrees): a
+    face seen near profile shows one side, and its landmarks there are the least reliable."""
     n_points: int = 600
     """Model vertices sampled for the depth pairs."""
     sweeps: int = 0

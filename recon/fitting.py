@@ -123,6 +123,13 @@ class SubjectRig:
         new._set_shapes(lm, fit, V_nrm)
         return new
 
+    def frontal_iod_px(self, T: np.ndarray, cam: PinholeCamera) -> float:
+        """The outer-eye-corner distance (landmarks 36-45) in pixels of this neutral face seen
+        from the front at the depth of ``T``: the scale of the face in the image whatever the
+        head's turn."""
+        a, b = self.lm.B0[self._lm_rows[[36, 45]]]
+        return cam.fx * float(np.linalg.norm(a - b)) / max(float(T[2]), 1e-3)
+
     def landmark_rows(
         self, e: np.ndarray, R: np.ndarray, T: np.ndarray, cam: PinholeCamera
     ) -> np.ndarray:

@@ -321,12 +321,22 @@ class MeshEvidence:
         return MeshCheck(r.presence, mesh_to_68(r.points, self.tc.mesh_offsets))
 
 
-def landmark_disagreement_pct(a: np.ndarray, b: np.ndarray) -> float:
+def landmark_disagreement_pct(
+    a: np.ndarray, b: np.ndarray, frontal_iod_px: float | None = None
+) -> float:
     """How far two sets of 68 landmarks lie apart: the mean distance over the inner 51
     (17-67) over ``b``'s outer-eye-corner distance (36-45), per cent (the NME of ``a`` if ``b``
-    were the truth). On a head turned towards a profile the eye corners close up and the same
-    pixel distance counts for more: the check is stricter where 68 landmarks say least."""
+    were the truth).
+
+    On a head turned towards a profile the eye corners close up in the image and the same
+    pixel distance counts for more. ``frontal_iod_px``, where given, is the eye-corner distance
+    the face would have seen from the front at its depth (the fitted face's 3D corners at its
+    distance); the normaliser is then that, kept within 1-3x ``b``'s own, so that a turned head
+    is judged at the scale of the face, never more leniently than a 3x foreshortening allows,
+    and a frontal one exactly as without it."""
     iod = max(float(np.linalg.norm(b[45] - b[36])), 1e-6)
+    if frontal_iod_px is not None and np.isfinite(frontal_iod_px):
+        iod = float(np.clip(frontal_iod_px, iod, 3.0 * iod))
     return 100.0 * float(np.linalg.norm(a[17:] - b[17:], axis=1).mean()) / iod
 
 

@@ -36,7 +36,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from recon.camera import PinholeCamera
-from recon.config import Config
+from recon.config import Config, IdentityConfig
 from recon.detect import detect_face, params_from_box
 from recon.fitting import FaceParams, SubjectRig
 from recon.geometry import head_rotation
@@ -181,6 +181,26 @@ def depth_agreement(
     if measured.sum() < 10:
         return float("nan")
     return float(np.mean(np.abs(z[measured] - S[measured, 2]) < tol_m))
+
+
+def turn_deg(R: np.ndarray, T: np.ndarray) -> float:
+    """How far a face at pose (R, T) turns from the camera: the angle between its forward
+    axis (the model's +z, out of the face) and its direction to the camera, degrees."""
+    to_cam = -np.asarray(T, np.float64) / max(float(np.linalg.norm(T)), 1e-9)
+    fwd = np.asarray(R, np.float64)[:, 2]
+    return float(np.degrees(np.arccos(np.clip(fwd @ to_cam, -1.0, 1.0))))
+
+
+def identity_due(ic: IdentityConfig, p: FaceParams, done: bool, run_length: int) -> bool:
+    """Whether a tracked frame at pose ``p``, ``run_length`` frames into its track, updates
+    the identity: adaptation on, not finished, the track settled, the face turned at most
+    ``ic.max_turn_deg`` from the camera."""
+    return (
+        ic.enabled
+        and not done
+        and run_length > ic.settle_frames
+        and turn_deg(p.R, p.T) <= ic.max_turn_deg
+    )
 
 
 def _gray(color: np.ndarray) -> np.ndarray:
@@ -402,7 +422,7 @@ def track_frame(
     if mesh_l68 is not None and not reasons:
         from recon.mediapipe_landmarks import landmark_disagreement_pct
 
-        disagree = landmark_disagreement_pct(fit, mesh_l68)
+        disagree = landmark_disagreement_pct(fit, mesh_l68, rig.frontal_iod_px(p.T, cam))
     agree = float("nan")
     if depth_m is not None and not reasons:
         agree = depth_agreement(
@@ -455,7 +475,7 @@ def track_frame(
     id_energy = state.identity_energy
     ic = cfg.identity
     run_length = state.run_length + 1
-    if ic.enabled and not id_done and run_length > ic.settle_frames:
+    if identity_due(ic, p, id_done, run_length):
         upd = update_identity(rig, p, l_px, cloud, cam, ic, cfg.refine, rng, id_energy)
         rig, delta, id_energy = upd.rig, upd.delta, upd.energy
         id_frames += 1

@@ -1,6 +1,7 @@
 import dataclasses
 
 import numpy as np
+import pytest
 
 from recon import synth
 from recon.config import IdentityConfig, RefineConfig, SynthConfig
@@ -99,3 +100,31 @@ def test_the_depth_weight_floor_scales_the_depth_term_only_where_it_is_weaker(pr
     np.testing.assert_allclose(
         H(w3d=0.5, w3d_min=2.0) - h2d, 4 * (plain - h2d), rtol=1e-6, atol=1e-9
     )
+
+
+def test_the_identity_learns_only_from_faces_turned_little_enough():
+    """``turn_deg`` is the angle between the face's forward axis and its way to the camera:
+    the yaw (or pitch) of a head in front of the camera, 0 for a head off-centre turned to look
+    at it; identity updates skip frames turned past ``identity.max_turn_deg``."""
+    from recon.geometry import head_rotation
+    from recon.tracker import identity_due, turn_deg
+
+    T = np.array([0.0, 0.0, 2.0])
+    for yaw, pitch in ((0.0, 0.0), (20.0, 0.0), (-60.0, 0.0), (0.0, 35.0)):
+        R = head_rotation(np.radians(yaw), np.radians(pitch), 0.3)
+        assert turn_deg(R, T) == pytest.approx(abs(yaw) + abs(pitch), abs=1e-6)
+    off = np.array([0.6, 0.0, 1.5])  # off-centre: frontal-to-the-sensor is 21.8 deg of yaw
+    R_look = head_rotation(-np.arctan2(off[0], off[2]), 0.0, 0.0)
+    assert turn_deg(R_look, off) == pytest.approx(0.0, abs=1e-6)
+    assert turn_deg(head_rotation(0.0, 0.0, 0.0), off) == pytest.approx(21.801, abs=1e-3)
+
+    e = np.zeros(3)
+    ic = IdentityConfig(max_turn_deg=45.0)
+    front = FaceParams(head_rotation(np.radians(10.0), 0.0, 0.0), T, e)
+    turned = FaceParams(head_rotation(np.radians(60.0), 0.0, 0.0), T, e)
+    assert identity_due(ic, front, False, 1)
+    assert not identity_due(ic, turned, False, 1)
+    assert identity_due(dataclasses.replace(ic, max_turn_deg=90.0), turned, False, 1)
+    assert not identity_due(ic, front, True, 1)  # finished
+    assert not identity_due(dataclasses.replace(ic, enabled=False), front, False, 1)
+    assert not identity_due(dataclasses.replace(ic, settle_frames=3), front, False, 3)
