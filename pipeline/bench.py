@@ -44,8 +44,8 @@ from pathlib import Path
 
 import numpy as np
 
+from recon import atomic, synth
 from recon import face_model as fm
-from recon import synth
 from recon.camera import PinholeCamera
 from recon.config import Config
 from recon.geometry import head_rotation
@@ -722,9 +722,7 @@ def run_bench(
         "cpus": os.cpu_count(),
         "python": platform.python_version(),
     }
-    tmp = path.with_name(".bench.json.tmp")
-    tmp.write_text(json.dumps(data, indent=2))
-    os.replace(tmp, path)
+    atomic.write_json(path, data, indent=2)
     md = [
         "# facerecon benchmark",
         "",
@@ -734,7 +732,7 @@ def run_bench(
         "",
     ]
     md += [suites[k][1](data["suites"][k]) for k in SUITE_NAMES if k in data["suites"]]
-    (out / "bench.md").write_text("\n".join(md))
+    atomic.write_text(out / "bench.md", "\n".join(md))
     return result
 
 

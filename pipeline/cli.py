@@ -5,6 +5,7 @@ Subcommands:
     preview  write a contact sheet PNG of any recording (colour, depth, landmarks)
     train    train the 3D shape regressor on synthetic renders
     run      track a recording: OUT/track.json
+    check    what a recording holds (frames, sizes, depth range and unit, times, intrinsics)
     bench    run a benchmark suite into DIR/bench.json and DIR/bench.md
 
 Every subcommand takes ``--config PRESET`` (a YAML file or a name in ``configs/``) and any number
@@ -14,7 +15,9 @@ of ``--set key.path=value`` overrides; command line beats preset beats defaults.
 from __future__ import annotations
 
 import argparse
+import errno
 import logging
+import os
 import sys
 import time
 from pathlib import Path
@@ -95,6 +98,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--spawn", action="store_true", help="also open the rerun viewer")
     _common(r)
 
+    c = sub.add_parser(
+        "check",
+        help="check a recording without tracking it: frames, sizes, depth range and unit, "
+        "timestamps, intrinsics",
+    )
+    c.add_argument("recording", type=Path, help="recording folder, TUM folder or .bag")
+    _common(c)
+
     b = sub.add_parser("bench", help="run a benchmark suite (bench.json + bench.md)")
     b.add_argument(
         "suite",
@@ -132,14 +143,46 @@ def _extra(args: argparse.Namespace) -> dict:
     return extra
 
 
+class OutputError(ValueError):
+    """An output path that cannot be written; the message names it and what to do."""
+
+
+def check_out_dir(out: Path, flag: str = "--out") -> Path:
+    """An output folder that exists (made if needed) and can be written, else
+    :class:`OutputError`."""
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"{flag} {out} is a file; give a folder (it is made if missing)")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(
+            f"{flag} {out} cannot be made ({exc.strerror}); choose a folder you can write"
+        ) from exc
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise OutputError(f"{flag} {out} is not writable; choose a folder you can write")
+    return out
+
+
+def check_png_out(out: Path, flag: str = "--out") -> Path:
+    """A PNG file path whose folder can be written, else :class:`OutputError`."""
+    if out.is_dir():
+        raise OutputError(f"{flag} {out} is a folder; give a .png file name, e.g. {out}/sheet.png")
+    if out.suffix.lower() != ".png":
+        raise OutputError(f"{flag} {out} must be a .png file name (e.g. {out.with_suffix('.png')})")
+    check_out_dir(out.parent if str(out.parent) else Path("."), f"the folder of {flag}")
+    return out
+
+
 def _write_preview(recording: Path, out: Path, n_frames: int, cfg) -> None:
     from pipeline.preview import contact_sheet
+    from recon import atomic
 
+    check_png_out(out)
     rec = open_recording(recording, cfg.recording)
     sheet = contact_sheet(rec, load_ground_truth(recording), n_frames)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(out), sheet):
-        raise RecordingError(f"could not write {out}")
+    with atomic.atomic_path(out) as tmp:
+        if not cv2.imwrite(str(tmp), sheet):
+            raise OSError(f"could not write {out}")
     log.info("contact sheet: %s (%d frames of %d)", out, min(n_frames, len(rec)), len(rec))
 
 
@@ -194,8 +237,17 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_check(args: argparse.Namespace) -> int:
+    from pipeline.checks import inspect_recording
+
+    cfg = load_config(args.config, args.overrides, _extra(args))
+    rep = inspect_recording(open_recording(args.recording, cfg.recording))
+    print("\n".join(rep.lines()))
+    return 1 if rep.problems else 0
+
+
 def cmd_run(args: argparse.Namespace) -> int:
-    from pipeline.run import run_recording
+    from pipeline.run import out_lock
 
     cfg = load_config(args.config, args.overrides, _extra(args))
     if args.regressor and cfg.tracker.landmarks not in ("regressor", "hybrid"):
@@ -204,6 +256,14 @@ def cmd_run(args: argparse.Namespace) -> int:
             f"configuration uses {cfg.tracker.landmarks!r}; add --set tracker.landmarks=hybrid "
             "or leave --regressor out"
         )
+    check_out_dir(args.out)
+    with out_lock(args.out):
+        return _run(args, cfg)
+
+
+def _run(args: argparse.Namespace, cfg) -> int:
+    from pipeline.run import run_recording
+
     observer = None
     if not args.no_rrd or args.spawn:
         from pipeline.viz import RerunObserver
@@ -237,9 +297,14 @@ def cmd_run(args: argparse.Namespace) -> int:
         fps,
     )
     if s.tracked == 0:
-        log.warning("no frame was tracked: is there a face in the recording?")
         _close_observer(observer, time.perf_counter() - t_run)
-        return 0
+        print(
+            f"facerecon run: no frame of {s.frames} was tracked, so no mesh or rig was made; "
+            f"{s.out}/track.json gives each frame's reason. Is there a face in the recording? "
+            f"(`facerecon check {args.recording}` shows its frames, depth and unit)",
+            file=sys.stderr,
+        )
+        return 1
     from pipeline.reconstruct import reconstruct
     from recon import face_model as fm
 
@@ -294,12 +359,26 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from pipeline.bench import run_bench
 
     cfg = load_config(args.config, args.overrides, _extra(args))
+    check_out_dir(args.out)
     run_bench(
         args.suite, args.out, cfg, quick=args.quick, progress=not args.quiet, split=args.split
     )
     save_config(cfg, args.out / f"config_{args.suite}.yaml")
     log.info("benchmark written: %s and %s", args.out / "bench.json", args.out / "bench.md")
     return 0
+
+
+def os_error_text(exc: OSError) -> str:
+    """A machine fault in words: what failed, on which file, and what to do."""
+    where = exc.filename or "a file"
+    if exc.errno == errno.ENOSPC:
+        return (
+            f"the disk is full (writing {where}): free some space and run the same command "
+            "again; a run resumes where it stopped"
+        )
+    if exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
+        return f"permission denied on {where}: choose an output folder you can write"
+    return f"{exc.strerror or exc} ({where})"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -314,11 +393,16 @@ def main(argv: list[str] | None = None) -> int:
             "preview": cmd_preview,
             "train": cmd_train,
             "run": cmd_run,
+            "check": cmd_check,
             "bench": cmd_bench,
         }[args.command](args)
     except (ConfigError, RecordingError, FaceModelError, ValueError, FileNotFoundError) as exc:
         log.debug("details", exc_info=True)
         print(f"facerecon {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        log.debug("details", exc_info=True)
+        print(f"facerecon {args.command}: error: {os_error_text(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(

@@ -9,6 +9,7 @@ with YAML values (``synth.frames=10``). The resolved config is written as plain 
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from pathlib import Path
@@ -16,6 +17,7 @@ from typing import Any
 
 import yaml
 
+from recon import atomic
 from recon.config import Config
 
 PRESET_DIR = Path(__file__).resolve().parent.parent / "configs"
@@ -23,6 +25,187 @@ PRESET_DIR = Path(__file__).resolve().parent.parent / "configs"
 
 class ConfigError(ValueError):
     """A preset or override that does not fit the config dataclasses."""
+
+
+# --------------------------------------------------------------------------------------------
+# What each setting may hold. Every number must be finite and, unless listed here, >= 0.
+
+POSITIVE = frozenset(
+    [
+        "synth.frames",
+        "synth.fps",
+        "synth.distance_m",
+        "synth.motion_period_s",
+        "synth.camera.width",
+        "synth.camera.height",
+        "synth.camera.focal_px",
+        "synth.noise.baseline_m",
+        "synth.noise.disparity_step_px",
+        "synth.noise.max_depth_m",
+        "recording.tum_max_dt_s",
+        "recording.tum_depth_scale",
+        "recording.depth_scale",
+        "refine.noise_ref_m",
+        "refine.e2d_ref_m",
+        "refine.projective_noise_ref_m",
+        "refine.n_icp",
+        "refine.outer_iters",
+        "refine.pose_iters",
+        "refine.max_pair_dist_m",
+        "refine.max_cloud_points",
+        "refine.normal_max_nn",
+        "refine.normal_max_points",
+        "refine.max_normal_angle_deg",
+        "identity.n_points",
+        "identity.noise_ref_m",
+        "identity.max_frames",
+        "regressor.stages",
+        "regressor.radii_m",
+        "regressor.n_features",
+        "regressor.n_trees",
+        "regressor.tree_depth",
+        "regressor.max_features",
+        "regressor.n_subjects",
+        "regressor.images_per_subject",
+        "regressor.min_distance_m",
+        "regressor.max_distance_m",
+        "regressor.large_factor",
+        "tracker.evidence_depth_tol_m",
+        "tracker.evidence_points",
+        "tracker.blink_window",
+        "tracker.mesh_roi_scale",
+        "tracker.detect_window_px",
+        "tracker.detect_max_candidates",
+        "tracker.restart_passes",
+        "tracker.lost_rmse_px",
+        "tracker.min_face_px",
+        "depth_filter.sigma_space_px",
+        "depth_filter.sigma_color",
+        "depth_filter.sigma_depth_m",
+        "fusion.voxel_size_m",
+        "fusion.trunc_voxels",
+        "fusion.depth_max_m",
+        "fusion.block_resolution",
+        "fusion.block_count",
+        "fusion.max_gap_m",
+        "fusion.color_frames",
+        "export.fps",
+    ]
+)
+"""Settings that must be > 0."""
+UNIT_INTERVAL = frozenset(
+    [
+        "synth.ambient",
+        "synth.noise.edge_dropout",
+        "synth.noise.hole_fraction",
+        "regressor.max_features",
+        "regressor.large_fraction",
+        "tracker.min_presence",
+        "tracker.min_depth_agreement",
+        "tracker.blink_floor",
+        "tracker.blink_ceiling",
+    ]
+)
+"""Fractions: 0..1."""
+DEGREES = frozenset(
+    [
+        "synth.max_yaw_deg",
+        "synth.max_pitch_deg",
+        "synth.max_roll_deg",
+        "synth.noise.grazing_deg",
+        "refine.max_normal_angle_deg",
+        "identity.max_turn_deg",
+        "tracker.restart_search_deg",
+    ]
+)
+"""Angles: 0..180 degrees."""
+NEGATIVE = frozenset({"mesh.taubin_mu"})
+"""Settings that must be < 0 (Taubin's shrink-undoing step)."""
+SIGNED = frozenset({"synth.seed", "regressor.seed"})
+"""Any integer."""
+CHOICES: dict[str, tuple[str, ...]] = {
+    "tracker.landmarks": ("mediapipe", "regressor", "hybrid"),
+    "tracker.evidence": ("mesh", "none"),
+    "identity.pairs": ("projective", "nearest"),
+    "fusion.region": ("face", "head"),
+    "synth.expression_motion": ("random", "performance"),
+}
+"""Settings with a fixed set of values."""
+
+
+def _check_value(key: str, v: Any) -> str | None:
+    """What is wrong with one setting's value, or None."""
+    if key in CHOICES:
+        return None if v in CHOICES[key] else f"one of {list(CHOICES[key])}"
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        return None
+    if not math.isfinite(v):
+        return "a finite number"
+    if key in SIGNED:
+        return None
+    if key in NEGATIVE:
+        return None if v < 0 else "a number below 0"
+    if key in POSITIVE and v <= 0:
+        return "a number above 0"
+    if key in UNIT_INTERVAL and not 0 <= v <= 1:
+        return "a number from 0 to 1"
+    if key in DEGREES and not 0 <= v <= 180:
+        return "an angle from 0 to 180 degrees"
+    if v < 0:
+        return "a number of at least 0"
+    return None
+
+
+def validate(cfg: Config) -> Config:
+    """Check every setting's range and the settings that must agree with each other; raise
+    :class:`ConfigError` naming the first wrong one, what it holds and what it must be."""
+
+    def walk(d: dict, prefix: str) -> None:
+        for k, v in d.items():
+            key = f"{prefix}{k}"
+            if isinstance(v, dict):
+                walk(v, key + ".")
+                continue
+            for x in v if isinstance(v, list) else [v]:
+                need = _check_value(key, x)
+                if need is not None:
+                    raise ConfigError(f"{key} must be {need}, got {v!r}")
+
+    walk(to_dict(cfg), "")
+    pairs = (
+        (
+            "synth.noise.min_depth_m",
+            "synth.noise.max_depth_m",
+            cfg.synth.noise.min_depth_m,
+            cfg.synth.noise.max_depth_m,
+        ),
+        (
+            "regressor.min_distance_m",
+            "regressor.max_distance_m",
+            cfg.regressor.min_distance_m,
+            cfg.regressor.max_distance_m,
+        ),
+        (
+            "identity.min_frames",
+            "identity.max_frames",
+            cfg.identity.min_frames,
+            cfg.identity.max_frames,
+        ),
+    )
+    for lo_key, hi_key, lo, hi in pairs:
+        if lo > hi:
+            raise ConfigError(f"{lo_key} ({lo!r}) must not exceed {hi_key} ({hi!r})")
+    r = cfg.refine
+    if r.projective_iters > r.outer_iters:
+        raise ConfigError(
+            f"refine.projective_iters ({r.projective_iters}) must not exceed "
+            f"refine.outer_iters ({r.outer_iters})"
+        )
+    if r.projective_radius_px > 7:
+        raise ConfigError(
+            f"refine.projective_radius_px must be an integer in 0..7, got {r.projective_radius_px}"
+        )
+    return cfg
 
 
 def _field_types(cls: type) -> dict[str, Any]:
@@ -158,9 +341,9 @@ def load_config(
         data = _merge(data, extra)
     for o in overrides:
         data = _merge(data, parse_override(o))
-    return _build(Config, data)
+    return validate(_build(Config, data))
 
 
 def save_config(cfg: Config, path: str | Path) -> None:
     """Write the resolved config as plain YAML."""
-    Path(path).write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
+    atomic.write_text(path, yaml.safe_dump(to_dict(cfg), sort_keys=False))

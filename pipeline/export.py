@@ -14,15 +14,14 @@ GLB; in the CSV their values are empty and ``status`` says why.
 from __future__ import annotations
 
 import csv
-import os
 import re
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import pygltflib as gl
 from scipy.spatial.transform import Rotation
 
+from recon.atomic import atomic_path
 from recon.fusion import FusedMesh
 
 _CV_TO_GLTF = [1.0, 0.0, 0.0, 0.0]  # quaternion (x, y, z, w): half turn about x
@@ -31,18 +30,6 @@ _CV_TO_GLTF = [1.0, 0.0, 0.0, 0.0]  # quaternion (x, y, z, w): half turn about x
 def arkit_name(name: str) -> str:
     """ICT-FaceKit's expression name in ARKit's spelling (``eyeBlink_L`` -> ``eyeBlinkLeft``)."""
     return re.sub(r"_L$", "Left", re.sub(r"_R$", "Right", name))
-
-
-def _atomic_path(path: Path) -> tuple[Path, Path]:
-    """A temporary file beside ``path`` (renamed over it when complete), with the permissions
-    a plain new file would get."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)
-    return Path(tmp), path
 
 
 class _Builder:
@@ -112,9 +99,8 @@ class _Builder:
     def save(self, path: Path) -> None:
         self.gltf.buffers[0].byteLength = len(self.blob)
         self.gltf.set_binary_blob(bytes(self.blob))
-        tmp, final = _atomic_path(Path(path))
-        self.gltf.save_binary(str(tmp))
-        os.replace(tmp, final)
+        with atomic_path(path) as tmp:
+            self.gltf.save_binary(str(tmp))
 
 
 def _mesh_primitive(b: _Builder, V: np.ndarray, F: np.ndarray, colors: np.ndarray | None):
@@ -158,9 +144,8 @@ def write_mesh_files(
     paths = []
     for ext in [f for f in formats if f in ("ply", "obj")]:
         final = out_dir / f"{stem}.{ext}"
-        tmp = out_dir / f".{stem}.tmp.{ext}"
-        ms.save_current_mesh(str(tmp), save_vertex_color=mesh.colors is not None)
-        os.replace(tmp, final)
+        with atomic_path(final) as tmp:
+            ms.save_current_mesh(str(tmp), save_vertex_color=mesh.colors is not None)
         paths.append(final)
     if "glb" in formats:
         write_mesh_glb(out_dir / f"{stem}.glb", mesh)
@@ -254,8 +239,7 @@ def write_animation_csv(
     """frame, time_s, status, qx, qy, qz, qw, tx, ty, tz (metres, S = R V + T in the colour
     camera frame), then one column per expression (ARKit spelling)."""
     names = [arkit_name(n) for n in expression_names]
-    tmp, final = _atomic_path(Path(path))
-    with open(tmp, "w", newline="") as fh:
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
         wr = csv.writer(fh)
         wr.writerow(["frame", "time_s", "status", "qx", "qy", "qz", "qw", "tx", "ty", "tz", *names])
         for f, ts in zip(frames, times_s, strict=True):
@@ -267,4 +251,3 @@ def write_animation_csv(
             else:
                 row += [""] * (7 + len(names))
             wr.writerow(row)
-    os.replace(tmp, final)

@@ -27,9 +27,11 @@ Ground truth of synthetic recordings (written by ``facerecon synth``)::
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import os
+import re
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,6 +39,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from recon import atomic
 from recon.camera import PinholeCamera
 from recon.config import RecordingConfig
 
@@ -63,6 +66,7 @@ class Frame:
         color: (H, W, 3) uint8 RGB.
         depth_m: (H, W) float32 z-depth, metres, registered to colour; 0 = no measurement.
         camera: intrinsics of the colour camera (depth shares them).
+        name: where the frame came from: the colour file's name, or the bag's frame number.
     """
 
     index: int
@@ -70,10 +74,21 @@ class Frame:
     color: np.ndarray
     depth_m: np.ndarray
     camera: PinholeCamera
+    name: str = ""
 
 
 # --------------------------------------------------------------------------------------------
 # Image helpers
+
+
+def _jpeg_is_whole(path: Path) -> bool:
+    """A JPEG ends with its end-of-image marker (FF D9), perhaps followed by padding; libjpeg
+    decodes a file cut short without an error, filling the missing rows with grey."""
+    with open(path, "rb") as fh:
+        fh.seek(0, os.SEEK_END)
+        fh.seek(max(fh.tell() - 4096, 0))
+        tail = fh.read().rstrip(b"\x00\r\n\t ")
+    return tail.endswith(b"\xff\xd9")
 
 
 def read_color(path: Path) -> np.ndarray:
@@ -81,6 +96,11 @@ def read_color(path: Path) -> np.ndarray:
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise RecordingError(f"{path}: cannot be read as an image (missing, empty or corrupt)")
+    if path.suffix.lower() in (".jpg", ".jpeg") and not _jpeg_is_whole(path):
+        raise RecordingError(
+            f"{path}: the JPEG is cut short (no end-of-image marker): the file is incomplete; "
+            "copy or export it again"
+        )
     if img.dtype != np.uint8:
         raise RecordingError(f"{path}: colour must be 8-bit, found {img.dtype}")
     if img.ndim == 2:
@@ -106,6 +126,13 @@ def read_depth(path: Path, units_per_m: float) -> np.ndarray:
             f"{units_per_m:g}).astype(np.uint16)"
         )
     nz = img[img > 0]
+    if nz.size > 100 and np.mean(nz == 65535) > 0.5:
+        raise RecordingError(
+            f"{path}: {100 * np.mean(nz == 65535):.0f} % of the depth pixels hold 65535, the "
+            "largest uint16: the depth is saturated or written in the wrong unit (depth PNGs "
+            f"hold {units_per_m:g} units per metre, 0 where there is no measurement; set "
+            "recording.depth_scale to the file's units per metre)"
+        )
     if nz.size > 100 and np.percentile(nz, 99) < 20:
         raise RecordingError(
             f"{path}: depth values only reach {int(nz.max())}: this looks like "
@@ -116,10 +143,9 @@ def read_depth(path: Path, units_per_m: float) -> np.ndarray:
 
 def write_png_atomic(path: Path, img: np.ndarray) -> None:
     """Write a PNG via a temporary file and a rename, so no half-written file is left."""
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-    if not cv2.imwrite(str(tmp), img):
-        raise OSError(f"could not write {path}")
-    os.replace(tmp, path)
+    with atomic.atomic_path(path) as tmp:
+        if not cv2.imwrite(str(tmp), img):
+            raise OSError(f"could not write {path}")
 
 
 def depth_to_png(depth_m: np.ndarray, units_per_m: float) -> np.ndarray:
@@ -144,7 +170,7 @@ def read_intrinsics(path: Path) -> PinholeCamera:
 
 def write_intrinsics(path: Path, camera: PinholeCamera) -> None:
     """Camera to Open3D ``PinholeCameraIntrinsic`` JSON."""
-    path.write_text(json.dumps(camera.to_json_dict(), indent=2))
+    atomic.write_json(path, camera.to_json_dict(), indent=2)
 
 
 # --------------------------------------------------------------------------------------------
@@ -216,7 +242,17 @@ class FolderRecording(Recording):
                 f"{only_c[:5]}{'...' if len(only_c) > 5 else ''}, depth only {only_d[:5]}"
                 f"{'...' if len(only_d) > 5 else ''}"
             )
-        self.stems = sorted(colors)
+        self.stems = sorted(colors, key=frame_order_key)
+        self.gaps = numbering_gaps(self.stems)
+        if self.gaps:
+            log.warning(
+                "%s: the frame numbers skip %d value(s) (%s%s): frames are tracked in numeric "
+                "order with the times of timestamps.txt or 30 frames/s",
+                cdir,
+                len(self.gaps),
+                ", ".join(str(g) for g in self.gaps[:5]),
+                "..." if len(self.gaps) > 5 else "",
+            )
         self._color, self._depth = colors, depths
         self.camera = read_intrinsics(self.path / "intrinsics.json")
         self.timestamps = self._read_timestamps()
@@ -240,7 +276,7 @@ class FolderRecording(Recording):
             raise RecordingError(
                 f"{p} has {len(vals)} times but the recording has {len(self.stems)} frames"
             )
-        return np.asarray(vals, np.float64)
+        return check_timestamps(np.asarray(vals, np.float64), p)
 
     def __len__(self) -> int:
         return len(self.stems)
@@ -251,7 +287,47 @@ class FolderRecording(Recording):
         color = read_color(self._color[s])
         depth = read_depth(self._depth[s], self.cfg.depth_scale)
         self._check_frame(color, depth, self._color[s], self._depth[s])
-        return Frame(i, float(self.timestamps[i]), color, depth, self.camera)
+        return Frame(i, float(self.timestamps[i]), color, depth, self.camera, self._color[s].name)
+
+
+def frame_order_key(stem: str) -> tuple:
+    """Sort key of a frame file's stem: digit runs compare as numbers (``2`` before ``10``),
+    the rest as text."""
+    parts = re.split(r"(\d+)", stem)
+    return tuple((0, int(p), "") if p.isdigit() else (1, 0, p) for p in parts if p)
+
+
+def numbering_gaps(stems: list[str]) -> list[int]:
+    """The numbers missing between the first and the last frame when every stem is a number
+    (``000000, 000002`` -> ``[1]``); empty otherwise."""
+    if not stems or not all(s.isdigit() for s in stems):
+        return []
+    nums = sorted(int(s) for s in stems)
+    have = set(nums)
+    if nums[-1] - nums[0] + 1 - len(have) > 10_000:
+        return [n for n in range(nums[0], nums[0] + 10_000) if n not in have]
+    return [n for n in range(nums[0], nums[-1] + 1) if n not in have]
+
+
+def check_timestamps(t: np.ndarray, source: Path | str) -> np.ndarray:
+    """Frame times must be finite and increase from frame to frame; else a
+    :class:`RecordingError` naming the first bad frame."""
+    bad = np.flatnonzero(~np.isfinite(t))
+    if bad.size:
+        raise RecordingError(
+            f"{source}: the time of frame {bad[0]} is {t[bad[0]]}: every frame needs a finite "
+            "time in seconds"
+        )
+    step = np.diff(t)
+    bad = np.flatnonzero(step <= 0)
+    if bad.size:
+        i = int(bad[0]) + 1
+        what = "repeats" if step[bad[0]] == 0 else "goes back from"
+        raise RecordingError(
+            f"{source}: the time of frame {i} ({t[i]:.6f} s) {what} the one before it "
+            f"({t[i - 1]:.6f} s): times must increase from frame to frame"
+        )
+    return t
 
 
 def _read_tum_list(path: Path) -> list[tuple[float, str]]:
@@ -325,6 +401,7 @@ class TumRecording(Recording):
                 len(rgb),
             )
         self.pairs = [(rgb[i][0], self.path / rgb[i][1], self.path / dep[j][1]) for i, j in pairs]
+        check_timestamps(np.array([t for t, _, _ in self.pairs]), self.path / "rgb.txt")
         intr = self.path / "intrinsics.json"
         if intr.is_file():
             self.camera = read_intrinsics(intr)
@@ -346,13 +423,15 @@ class TumRecording(Recording):
         color = read_color(cp)
         depth = read_depth(dp, self.cfg.tum_depth_scale)
         self._check_frame(color, depth, cp, dp)
-        return Frame(i, float(t), color, depth, self.camera)
+        return Frame(i, float(t), color, depth, self.camera, cp.name)
 
 
 class BagRecording(Recording):
-    """A RealSense ``.bag`` read with Open3D's ``t.io.RSBagReader``, aligned depth to colour.
+    """A RealSense ``.bag`` read with Open3D's ``t.io.RSBagReader``, depth aligned to colour.
 
-    Bags are read sequentially: iterate the recording; ``len`` is not known up front.
+    Opening reads the bag through once for its frame count and its own timestamps (the
+    frames are decoded and dropped); frames are then read in order from an open reader, and
+    a jump seeks to the frame's timestamp.
     """
 
     kind = "realsense-bag"
@@ -361,12 +440,11 @@ class BagRecording(Recording):
         import open3d as o3d
 
         self.path = Path(path)
+        self.cfg = cfg or RecordingConfig()
         if not hasattr(o3d.t.io, "RSBagReader"):
             raise RecordingError(f"{path}: this Open3D build has no RealSense bag reader")
         self._o3d = o3d
-        reader = o3d.t.io.RSBagReader()
-        if not reader.open(str(self.path)):
-            raise RecordingError(f"{path}: Open3D could not open it as a RealSense bag")
+        reader = self._open()
         meta = reader.metadata
         intr = meta.intrinsics
         K = np.asarray(intr.intrinsic_matrix)
@@ -379,29 +457,90 @@ class BagRecording(Recording):
             int(intr.height),
         )
         self.depth_scale = float(meta.depth_scale)
-        reader.close()
-
-    def __len__(self) -> int:
-        raise TypeError(f"{self.path}: a bag is read sequentially; iterate it instead")
-
-    def __getitem__(self, i: int) -> Frame:
-        raise TypeError(f"{self.path}: a bag is read sequentially; iterate it instead")
-
-    def __iter__(self) -> Iterator[Frame]:
-        reader = self._o3d.t.io.RSBagReader()
-        reader.open(str(self.path))
-        i = 0
+        if not np.isfinite(self.depth_scale) or self.depth_scale <= 0:
+            raise RecordingError(f"{path}: the bag gives a depth scale of {self.depth_scale}")
+        self.fps = float(meta.fps)
+        stamps = []
         try:
             while not reader.is_eof():
-                rgbd = reader.next_frame()
-                color = np.asarray(rgbd.color.as_tensor().cpu().numpy(), np.uint8)
-                depth = np.asarray(rgbd.depth.as_tensor().cpu().numpy())[..., 0].astype(np.float32)
-                if color.shape[0] == 0:
+                frame = reader.next_frame()
+                if frame.color.rows == 0 or frame.depth.rows == 0:
                     break
-                yield Frame(i, i / 30.0, color, depth / np.float32(self.depth_scale), self.camera)
-                i += 1
+                stamps.append(int(reader.get_timestamp()))
         finally:
             reader.close()
+        if not stamps:
+            raise RecordingError(f"{path}: the bag holds no colour and depth frame")
+        self._stamps_us = stamps
+        self.timestamps = check_timestamps(np.asarray(stamps, np.float64) / 1e6, self.path)
+        self._reader = None
+        self._next = 0
+
+    def _open(self):
+        reader = self._o3d.t.io.RSBagReader()
+        if not reader.open(str(self.path)):
+            raise RecordingError(f"{self.path}: Open3D could not open it as a RealSense bag")
+        return reader
+
+    def __len__(self) -> int:
+        return len(self._stamps_us)
+
+    def __getitem__(self, i: int) -> Frame:
+        i = self._check_index(i)
+        if self._reader is None or i != self._next:
+            if self._reader is not None:
+                self._reader.close()
+            self._reader = self._open()
+            if i > 0 and not self._reader.seek_timestamp(self._stamps_us[i]):
+                for _ in range(i):  # no seek: read up to it
+                    self._reader.next_frame()
+        rgbd = self._reader.next_frame()
+        self._next = i + 1
+        color = np.ascontiguousarray(rgbd.color.as_tensor().numpy(), np.uint8)
+        depth = rgbd.depth.as_tensor().numpy()
+        if color.size == 0 or depth.size == 0:
+            raise RecordingError(f"{self.path}: frame {i} could not be read back from the bag")
+        depth = depth.reshape(depth.shape[0], depth.shape[1]).astype(np.float32)
+        if color.ndim == 2:
+            color = np.repeat(color[..., None], 3, axis=2)
+        color = color[..., :3]
+        self._check_frame(color, depth, self.path, self.path)
+        return Frame(
+            i,
+            float(self.timestamps[i]),
+            color,
+            depth / np.float32(self.depth_scale),
+            self.camera,
+            f"{self.path.name}#{i}",
+        )
+
+    def __del__(self):
+        if getattr(self, "_reader", None) is not None:
+            self._reader.close()
+
+
+def recording_files(rec: Recording) -> list[Path]:
+    """Every file a recording's frames are read from (its content signature covers them)."""
+    if isinstance(rec, FolderRecording):
+        files = [rec._color[s] for s in rec.stems] + [rec._depth[s] for s in rec.stems]
+        extra = [rec.path / "intrinsics.json", rec.path / "timestamps.txt"]
+    elif isinstance(rec, TumRecording):
+        files = [p for _, c, d in rec.pairs for p in (c, d)]
+        extra = [rec.path / n for n in ("rgb.txt", "depth.txt", "intrinsics.json")]
+    else:
+        files, extra = [rec.path], []
+    return files + [p for p in extra if p.is_file()]
+
+
+def content_signature(rec: Recording) -> str:
+    """A cheap fingerprint of a recording's content: the name, size and modification time
+    (ns) of every file its frames come from (:func:`recording_files`). Replacing, adding or
+    removing a frame, or rewriting one, changes it; so does only touching a file."""
+    h = hashlib.sha1()
+    for p in recording_files(rec):
+        st = p.stat()
+        h.update(f"{p.name}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+    return h.hexdigest()[:16]
 
 
 def open_recording(path: str | Path, cfg: RecordingConfig | None = None) -> Recording:
@@ -451,7 +590,7 @@ class RecordingWriter:
         )
 
     def write_timestamps(self, times_s: np.ndarray) -> None:
-        (self.path / "timestamps.txt").write_text("".join(f"{t:.6f}\n" for t in times_s))
+        atomic.write_text(self.path / "timestamps.txt", "".join(f"{t:.6f}\n" for t in times_s))
 
 
 @dataclass(frozen=True)

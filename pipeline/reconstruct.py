@@ -24,7 +24,6 @@ import dataclasses
 import hashlib
 import json
 import logging
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,6 +34,7 @@ from tqdm import tqdm
 from pipeline.config import to_dict
 from pipeline.export import write_animation_csv, write_mesh_files, write_rig_glb
 from pipeline.io import depth_to_png, open_recording, write_png_atomic
+from recon import atomic
 from recon import face_model as fm
 from recon.camera import PinholeCamera
 from recon.config import Config
@@ -256,9 +256,7 @@ def reconstruct(
         )
         write_animation_csv(out / "animation.csv", frames, times_s, model.expression_names)
         summary["outputs"]["rig"] = ["rig.glb", "animation.csv"]
-    tmp = summary_path.with_name(f".recon.{os.getpid()}.json.tmp")
-    tmp.write_text(json.dumps(summary, indent=1))
-    os.replace(tmp, summary_path)
+    atomic.write_json(summary_path, summary, indent=1)
     return summary
 
 

@@ -11,13 +11,13 @@ from __future__ import annotations
 import base64
 import html
 import json
-import os
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from pipeline.io import open_recording, read_depth
+from recon import atomic
 from recon.geometry import FRONTAL_R
 
 _COLORS = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf"]
@@ -345,7 +345,5 @@ def write_report(
         "margin:6px}figcaption{font-size:12px}</style></head><body>" + body + "</body></html>"
     )
     path = out / "report.html"
-    tmp = path.with_name(f".report.{os.getpid()}.html.tmp")
-    tmp.write_text(page)
-    os.replace(tmp, path)
+    atomic.write_text(path, page)
     return path

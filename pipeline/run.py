@@ -17,7 +17,9 @@ so a finished track is never half-written. The resolved config goes to ``OUT/con
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import fcntl
 import hashlib
 import json
 import logging
@@ -29,14 +31,14 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from pipeline.config import save_config, to_dict
-from pipeline.io import open_recording
+from pipeline.config import save_config, to_dict, validate
+from pipeline.io import content_signature, open_recording
 from pipeline.train import ensure_regressor, regressor_key
+from recon import atomic
 from recon import face_model as fm
 from recon.config import Config
 from recon.fitting import FaceParams, SubjectRig
-from recon.fusion import REGIONS
-from recon.identity import PAIRS, IdentityEnergy
+from recon.identity import IdentityEnergy
 from recon.tracker import NO_FACE, TRACKED, TrackState, track_frame
 
 log = logging.getLogger(__name__)
@@ -55,20 +57,58 @@ class RunSummary:
     seconds: float
 
 
-LANDMARK_SOURCES = ("regressor", "mediapipe", "hybrid")
-"""The values of ``tracker.landmarks``."""
+LOCK_NAME = ".facerecon.lock"
+"""The lock file in OUT held while a ``facerecon run`` writes there."""
+
+
+class OutputBusyError(ValueError):
+    """OUT is being written by another run."""
+
+
+@contextlib.contextmanager
+def out_lock(out: str | Path):
+    """Hold OUT's lock (``fcntl.flock`` on ``OUT/.facerecon.lock``) for the block; a second run
+    on the same OUT meanwhile gets :class:`OutputBusyError` at once. The kernel releases the lock
+    when the holder ends, however it ends, so a killed run leaves nothing to clean up."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    fh = open(out / LOCK_NAME, "a+")  # noqa: SIM115 - held for the block
+    try:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            fh.seek(0)
+            who = fh.read().strip() or "another process"
+            raise OutputBusyError(
+                f"{out} is being written by another facerecon run ({who}); wait for it to "
+                "finish, or give this run another --out"
+            ) from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"pid {os.getpid()}")
+        fh.flush()
+        yield out
+    finally:
+        fh.close()
+
 
 TRACK_SECTIONS = ("model", "recording", "refine", "identity", "regressor", "tracker")
 """The config sections the track depends on (the later stages have their own fingerprint)."""
 
 
 def _fingerprint(
-    recording: Path, n_frames: int, cfg: Config, reg_key: str, identity: list | None = None
+    recording: Path,
+    n_frames: int,
+    cfg: Config,
+    reg_key: str,
+    identity: list | None = None,
+    content: str = "",
 ) -> str:
     c = to_dict(cfg)
     blob = json.dumps(
         {
             "recording": str(recording.resolve()),
+            "content": content,
             "frames": n_frames,
             "config": {k: c[k] for k in TRACK_SECTIONS},
             "regressor": reg_key,
@@ -80,10 +120,11 @@ def _fingerprint(
 
 
 def _frame_record(
-    i: int, t: float, res, has_depth: bool, rig: SubjectRig, state: TrackState
+    i: int, t: float, res, has_depth: bool, rig: SubjectRig, state: TrackState, name: str = ""
 ) -> dict:
     rec: dict = {
         "index": i,
+        "file": name,
         "time_s": round(t, 6),
         "status": res.status,
         "has_depth": has_depth,
@@ -105,10 +146,10 @@ def _frame_record(
             {
                 "R": np.asarray(p.R).tolist(),
                 "T": np.asarray(p.T).tolist(),
-                "e": [round(float(x), 6) for x in p.e],
+                "e": [float(x) for x in p.e],  # exact: the next frame starts from it
                 "landmarks_2d": np.round(res.landmarks_2d, 3).tolist(),
                 "tracked_2d": np.asarray(res.tracked_2d).tolist(),
-                "D": np.round(p.D, 4).tolist() if p.D is not None else None,
+                "D": np.asarray(p.D).tolist() if p.D is not None else None,
                 "fit_rmse_px": round(res.fit_rmse_px, 4),
                 "icp_pairs": round(res.n_pairs, 1),
                 "energies": {"before": vars(res.before), "after": vars(res.after)},
@@ -264,22 +305,7 @@ def run_recording(
             "meaningful for real faces. %s",
             fm.ICT_HELP,
         )
-    # Choices are checked before a long track, not when their stage comes.
-    for name, value, valid in (
-        ("tracker.landmarks", cfg.tracker.landmarks, LANDMARK_SOURCES),
-        ("tracker.evidence", cfg.tracker.evidence, ("mesh", "none")),
-        ("identity.pairs", cfg.identity.pairs, PAIRS),
-        ("fusion.region", cfg.fusion.region, REGIONS),
-        ("refine.projective_iters", cfg.refine.projective_iters, range(cfg.refine.outer_iters + 1)),
-        ("refine.projective_radius_px", cfg.refine.projective_radius_px, range(8)),
-    ):
-        if value not in valid:
-            what = (
-                f"an integer in {valid.start}..{valid.stop - 1}"
-                if isinstance(valid, range)
-                else f"one of {valid}"
-            )
-            raise ValueError(f"{name} must be {what}, got {value!r}")
+    validate(cfg)  # every setting is checked before a long track, not when its stage comes
     reg = None
     if cfg.tracker.landmarks in ("regressor", "hybrid"):
         reg = ensure_regressor(cfg, model, regressor_path, progress)
@@ -298,7 +324,9 @@ def run_recording(
         identity = json.loads((out / "pass1" / "track.json").read_text())["identity"]
         cfg = dataclasses.replace(cfg, identity=dataclasses.replace(cfg.identity, enabled=False))
         log.info("second pass with the first pass's identity, fixed")
-    fp = _fingerprint(recording, n, cfg, regressor_key(model, cfg), identity)
+    fp = _fingerprint(
+        recording, n, cfg, regressor_key(model, cfg), identity, content_signature(rec)
+    )
     out.mkdir(parents=True, exist_ok=True)
     final = out / "track.json"
     if final.is_file():
@@ -312,9 +340,13 @@ def run_recording(
                 return RunSummary(out, n, r["tracked"], r["lost"], r["no_face"], 0, 0.0)
         except json.JSONDecodeError:
             pass
-    save_config(user_cfg, out / "config.yaml")
     partial = out / "track.partial.jsonl"
     recs = _read_partial(partial, fp)
+    if not recs:  # a resumed track passed it when it began
+        from pipeline.checks import check_depth_scale
+
+        check_depth_scale(rec, cfg.recording.check_depth_scale)
+    save_config(user_cfg, out / "config.yaml")
     if recs:
         state = _restore_state(model, recs, cfg.tracker.blink_window)
     else:
@@ -324,13 +356,13 @@ def run_recording(
         log.info("resuming %s after frame %d of %d", out, len(recs) - 1, n)
     if observer is not None:
         _relog(observer, rec, model, recs)
-    tmp = partial.with_name(f".track.{os.getpid()}.tmp")
-    tmp.write_text(
+    atomic.write_text(
+        partial,
         "".join(
-            json.dumps(r) + "\n" for r in [{"fingerprint": fp, "recording": str(recording)}, *recs]
-        )
+            atomic.dumps(r) + "\n"
+            for r in [{"fingerprint": fp, "recording": str(recording)}, *recs]
+        ),
     )
-    os.replace(tmp, partial)
 
     t0 = time.perf_counter()
     processed = 0
@@ -360,9 +392,9 @@ def run_recording(
                 res = type(res)(
                     **{**vars(res), "message": "no depth in this frame: tracked from colour only"}
                 )
-            r = _frame_record(i, fr.timestamp_s, res, has_depth, state.rig, state)
+            r = _frame_record(i, fr.timestamp_s, res, has_depth, state.rig, state, fr.name)
             recs.append(r)
-            f.write(json.dumps(r) + "\n")
+            f.write(atomic.dumps(r) + "\n")
             f.flush()
             processed += 1
             if observer is not None:
@@ -390,9 +422,7 @@ def run_recording(
             "no_face": counts[NO_FACE],
         },
     }
-    tmp = final.with_name(f".track.{os.getpid()}.json.tmp")
-    tmp.write_text(json.dumps(track))
-    os.replace(tmp, final)
+    atomic.write_json(final, track)
     partial.unlink(missing_ok=True)
     missing = [r["index"] for r in recs if not r["has_depth"]]
     if missing:

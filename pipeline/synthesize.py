@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import shutil
 import time
 from collections.abc import Callable, Iterable
@@ -29,6 +28,7 @@ from pipeline.io import (
     read_gt_lines,
     write_png_atomic,
 )
+from recon import atomic
 from recon import face_model as fm
 from recon.camera import PinholeCamera
 from recon.config import Config
@@ -141,7 +141,7 @@ def prepare_truth_folder(out: Path, meta: dict, overwrite: bool) -> None:
             shutil.rmtree(out)
     (gt / "depth").mkdir(parents=True, exist_ok=True)
     (gt / "mask").mkdir(parents=True, exist_ok=True)
-    (gt / "meta.json").write_text(json.dumps(meta, indent=1))
+    atomic.write_json(gt / "meta.json", meta, indent=1)
 
 
 def write_truth_frames(
@@ -172,9 +172,9 @@ def write_truth_frames(
         for i, r in read_gt_lines(lines).items()
         if i < n_frames and writer.frame_exists(i) and (gt / "depth" / f"{i:06d}.png").is_file()
     }
-    tmp = lines.with_name(f".frames.{os.getpid()}.tmp")
-    tmp.write_text("".join(json.dumps(done[i]) + "\n" for i in sorted(done)))
-    os.replace(tmp, lines)  # drop torn or stale lines before appending
+    atomic.write_text(
+        lines, "".join(json.dumps(done[i]) + "\n" for i in sorted(done))
+    )  # drop torn or stale lines before appending
     todo = [i for i in range(n_frames) if i not in done]
     if done:
         log.info("%s: %d frames already there, rendering the other %d", out, len(done), len(todo))

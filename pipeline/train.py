@@ -11,13 +11,14 @@ import dataclasses
 import hashlib
 import json
 import logging
-import os
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from pipeline.config import to_dict
+from recon import atomic
 from recon import face_model as fm
 from recon.camera import PinholeCamera
 from recon.config import Config
@@ -25,6 +26,10 @@ from recon.regressor import FORMAT_VERSION, ShapeRegressor, train_regressor
 from recon.training_data import render_training_set
 
 log = logging.getLogger(__name__)
+
+
+class RegressorFileError(ValueError):
+    """A regressor file that cannot be read; the message names it and what to do."""
 
 
 def regressor_key(model: fm.FaceModel, cfg: Config) -> str:
@@ -53,9 +58,8 @@ def default_regressor_path(model: fm.FaceModel, cfg: Config) -> Path:
 def save_regressor(reg: ShapeRegressor, path: Path) -> None:
     """Write atomically (a temporary file renamed into place)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
-    np.savez(tmp, **reg.save_arrays())
-    os.replace(tmp, path)
+    with atomic.atomic_path(path) as tmp:
+        np.savez(tmp, **reg.save_arrays())
 
 
 def load_regressor(path: str | Path) -> ShapeRegressor:
@@ -65,8 +69,23 @@ def load_regressor(path: str | Path) -> ShapeRegressor:
         raise FileNotFoundError(
             f"regressor {path} does not exist; make one with `facerecon train --out {path}`"
         )
-    with np.load(path, allow_pickle=False) as z:
-        return ShapeRegressor.from_arrays({k: z[k] for k in z.files})
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return ShapeRegressor.from_arrays({k: z[k] for k in z.files})
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as exc:
+        if isinstance(exc, KeyError):
+            what = f"an .npz archive without the regressor's array {exc}"
+        elif isinstance(exc, zipfile.BadZipFile | EOFError):
+            what = "a damaged or cut-short .npz archive"
+        elif isinstance(exc, ValueError) and "pickle" in str(exc):
+            what = "not an .npz archive at all"
+        else:
+            what = f"unreadable: {exc}"
+        raise RegressorFileError(
+            f"{path} is not a readable regressor ({what}): it is damaged or "
+            f"not a file written by `facerecon train`; make one with `facerecon train --out "
+            f"{path}`, or leave --regressor out to use the cached default"
+        ) from exc
 
 
 def train(cfg: Config, track_model: fm.FaceModel, progress: bool = True) -> ShapeRegressor:
@@ -114,8 +133,9 @@ def ensure_regressor(
             reg = load_regressor(p)
             log.info("regressor: %s", p)
             return reg
-        except (OSError, ValueError, KeyError) as exc:
+        except RegressorFileError as exc:
             log.warning("cached regressor %s is unreadable (%s); training again", p, exc)
+            p.unlink(missing_ok=True)
     log.warning(
         "no trained regressor for these settings yet: training one now (a few minutes, "
         "once; cached as %s)",

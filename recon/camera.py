@@ -143,7 +143,7 @@ class PinholeCamera:
             raise ValueError(
                 f"intrinsic_matrix is not a pinhole matrix (column-major): {K.tolist()}"
             )
-        return cls(
+        cam = cls(
             float(K[0, 0]),
             float(K[1, 1]),
             float(K[0, 2]),
@@ -151,6 +151,19 @@ class PinholeCamera:
             int(d["width"]),
             int(d["height"]),
         )
+        # A sensor's principal point lies near the image centre; one outside the image is a
+        # matrix written row-major, in another unit, or for another resolution.
+        if not (
+            -0.1 * cam.width <= cam.cx <= 1.1 * cam.width
+            and -0.1 * cam.height <= cam.cy <= 1.1 * cam.height
+        ):
+            raise ValueError(
+                f"the principal point ({cam.cx:g}, {cam.cy:g}) lies outside the "
+                f"{cam.width}x{cam.height} image: check that intrinsic_matrix is column-major "
+                "[fx, 0, 0, 0, fy, 0, cx, cy, 1] and that width and height are the colour "
+                "image's"
+            )
+        return cam
 
     def to_open3d(self):
         """``open3d.camera.PinholeCameraIntrinsic`` of this camera."""

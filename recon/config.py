@@ -129,6 +129,10 @@ class RecordingConfig:
     """TUM RGB-D depth PNG units per metre."""
     depth_scale: float = 1000.0
     """Project folder format: depth PNG units per metre (millimetres)."""
+    check_depth_scale: bool = True
+    """Before tracking, check the depth's unit against the face (``pipeline.checks``): a face
+    whose eyes the depth puts far from 54-74 mm apart stops the run with a message naming the
+    depth-scale setting."""
 
 
 @dataclass(frozen=True)

@@ -28,6 +28,7 @@ import logging
 import os
 import re
 import zipfile
+import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -35,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from recon import atomic
 from recon.geometry import vertex_normals
 
 log = logging.getLogger(__name__)
@@ -569,7 +571,25 @@ def cache_root(cache_dir: str = "") -> Path:
     return Path(base) / "facerecon"
 
 
+def _write_cache(cache: Path, arrays: dict[str, np.ndarray]) -> None:
+    try:
+        with atomic.atomic_path(cache) as tmp:
+            np.savez(tmp, **arrays)
+    except OSError as exc:
+        log.warning("could not write the face model cache %s: %s", cache, exc)
+
+
 def _parse_ict(src: _IctSource, progress: bool) -> dict[str, np.ndarray]:
+    """The model's arrays from its files; a damaged archive is a :class:`FaceModelError`."""
+    try:
+        return _parse_ict_files(src, progress)
+    except (zipfile.BadZipFile, EOFError, zlib.error, UnicodeDecodeError) as exc:
+        raise FaceModelError(
+            f"{src.path} is damaged ({exc}): download or clone ICT-FaceKit again. {ICT_HELP}"
+        ) from exc
+
+
+def _parse_ict_files(src: _IctSource, progress: bool) -> dict[str, np.ndarray]:
     from tqdm import tqdm
 
     names = set(src.names())
@@ -655,19 +675,16 @@ def load_ict_facekit(
             with np.load(cache, allow_pickle=False) as z:
                 arrays = {k: z[k] for k in z.files}
             log.info("face model: ICT-FaceKit from cache %s", cache)
-        except (OSError, ValueError) as exc:  # a damaged cache is rebuilt, not fatal
+        except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as exc:
+            # A damaged cache (cut short, overwritten) is rebuilt, not fatal.
             log.warning("face model cache %s is unreadable (%s); parsing again", cache, exc)
+            cache.unlink(missing_ok=True)
             arrays = _parse_ict(src, progress)
+            _write_cache(cache, arrays)
     else:
         log.info("face model: parsing ICT-FaceKit from %s (cached afterwards)", src.path)
         arrays = _parse_ict(src, progress)
-        try:
-            cache.parent.mkdir(parents=True, exist_ok=True)
-            tmp = cache.with_name(cache.name + f".{os.getpid()}.tmp.npz")
-            np.savez(tmp, **arrays)
-            os.replace(tmp, cache)
-        except OSError as exc:
-            log.warning("could not write the face model cache %s: %s", cache, exc)
+        _write_cache(cache, arrays)
 
     n_avail = arrays["id_deltas"].shape[0]
     if not 1 <= n_identity <= n_avail:

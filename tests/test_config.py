@@ -1,7 +1,14 @@
 import pytest
 import yaml
 
-from pipeline.config import ConfigError, load_config, parse_override, save_config, to_dict
+from pipeline.config import (
+    PRESET_DIR,
+    ConfigError,
+    load_config,
+    parse_override,
+    save_config,
+    to_dict,
+)
 from recon.config import Config
 
 
@@ -69,3 +76,34 @@ def test_openmp_threads_sleep_when_idle_unless_the_user_says_otherwise():
     env["OMP_WAIT_POLICY"] = "ACTIVE"
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
     assert out.stdout.strip() == "ACTIVE", out.stderr
+
+
+def test_every_setting_is_checked_before_any_work():
+    """Out-of-range settings are refused with the key, the value and what it must be; the
+    choice lists are the ones the stages use."""
+    from pipeline.config import CHOICES
+    from recon.fusion import REGIONS
+    from recon.identity import PAIRS
+    from recon.synth import EXPRESSION_MOTIONS
+
+    for override, message in (
+        ("depth_filter.iterations=-5", "depth_filter.iterations must be a number of at least 0"),
+        ("fusion.voxel_size_m=-0.002", "fusion.voxel_size_m must be a number above 0"),
+        ("recording.depth_scale=0", "recording.depth_scale must be a number above 0"),
+        ("synth.fps=.nan", "synth.fps must be a finite number"),
+        ("tracker.min_presence=1.5", "tracker.min_presence must be a number from 0 to 1"),
+        ("identity.max_turn_deg=200", "identity.max_turn_deg must be an angle from 0 to 180"),
+        ("mesh.taubin_mu=0.5", "mesh.taubin_mu must be a number below 0"),
+        ("regressor.radii_m=[0.01, -0.02]", "regressor.radii_m must be a number above 0"),
+        ("tracker.landmarks=dlib", "tracker.landmarks must be one of"),
+        ("identity.min_frames=200", r"identity.min_frames \(200\) must not exceed"),
+        ("refine.projective_iters=9", r"refine.projective_iters \(9\) must not exceed"),
+    ):
+        with pytest.raises(ConfigError, match=message):
+            load_config(overrides=[override])
+    assert set(CHOICES["fusion.region"]) == set(REGIONS)
+    assert set(CHOICES["identity.pairs"]) == set(PAIRS)
+    assert set(CHOICES["synth.expression_motion"]) == set(EXPRESSION_MOTIONS)
+    for preset in PRESET_DIR.glob("*.yaml"):  # every shipped preset is valid
+        load_config(str(preset))
+    assert load_config(overrides=["synth.seed=-3"]).synth.seed == -3

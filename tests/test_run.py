@@ -92,10 +92,8 @@ def test_interrupted_run_resumes(recording, tmp_path, tiny_regressor_file, monke
     )
     assert rest.processed == 3 and full.processed == 8
     got = json.loads((tmp_path / "cut" / "track.json").read_text())["frames"]
-    assert [f["status"] for f in got] == [f["status"] for f in ref]
-    for a, b in zip(got, ref, strict=True):
-        if a["status"] == "tracked":
-            np.testing.assert_allclose(a["T"], b["T"], atol=2e-3)
+    # Bit-identical to the uninterrupted run, all but the timings.
+    assert [{**f, "timing_ms": None} for f in got] == [{**f, "timing_ms": None} for f in ref]
 
 
 def test_no_face_and_missing_depth(tmp_path, tiny_regressor_file):
@@ -233,18 +231,31 @@ def test_cli_run(recording, tmp_path, tiny_regressor_file):
         ("tracker.landmarks=dlib", "tracker.landmarks must be"),
         ("identity.pairs=icp", "identity.pairs must be"),
         ("fusion.region=body", "fusion.region must be"),
-        ("refine.projective_iters=4", r"refine.projective_iters must be an integer in 0..3"),
+        ("refine.projective_iters=4", r"refine.projective_iters \(4\) must not exceed"),
         ("refine.projective_radius_px=-1", "refine.projective_radius_px must be"),
     ],
 )
 def test_unknown_choices_are_refused_with_the_valid_ones(
     recording, tmp_path, tiny_regressor_file, override, message
 ):
-    cfg = load_config(overrides=["model.n_identity=5", override])
+    """Refused when the settings are read, and by ``run_recording`` itself for a config built
+    in code."""
+    import dataclasses
+
+    with pytest.raises(ValueError, match=message):
+        load_config(overrides=["model.n_identity=5", override])
+    import yaml
+
+    key, value = override.split("=")
+    section, name = key.split(".")
+    cfg = _cfg()
+    sub = dataclasses.replace(getattr(cfg, section), **{name: yaml.safe_load(value)})
+    bad = dataclasses.replace(cfg, **{section: sub})
     with pytest.raises(ValueError, match=message):
         run_mod.run_recording(
-            recording, tmp_path / "o", cfg, str(tiny_regressor_file), progress=False
+            recording, tmp_path / "o", bad, str(tiny_regressor_file), progress=False
         )
+    assert not (tmp_path / "o" / "track.json").exists()
 
 
 def test_second_pass_tracks_again_with_the_first_pass_identity(
