@@ -190,6 +190,9 @@ def cmd_synth(args: argparse.Namespace) -> int:
     from pipeline.synthesize import write_synthetic_recording
 
     cfg = load_config(args.config, args.overrides, _extra(args))
+    check_out_dir(args.out)
+    if args.preview:
+        check_png_out(args.preview, "--preview")
     model = load_face_model(cfg.model, n_identity=cfg.synth.n_identity, progress=not args.quiet)
     log.info("%s", model.describe())
     rep = write_synthetic_recording(
@@ -224,9 +227,14 @@ def cmd_train(args: argparse.Namespace) -> int:
     from pipeline.train import save_regressor, train
 
     cfg = load_config(args.config, args.overrides, _extra(args))
+    if args.out.is_dir():
+        raise OutputError(
+            f"--out {args.out} is a folder; give a file name, e.g. {args.out}/regressor.npz"
+        )
+    out = args.out if args.out.suffix == ".npz" else args.out.with_suffix(".npz")
+    check_out_dir(out.parent, "the folder of --out")
     model = load_face_model(cfg.model, progress=not args.quiet)
     reg = train(cfg, model, progress=not args.quiet)
-    out = args.out if args.out.suffix == ".npz" else args.out.with_suffix(".npz")
     save_regressor(reg, out)
     save_config(cfg, out.with_suffix(".config.yaml"))
     log.info(
@@ -368,9 +376,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
-def os_error_text(exc: OSError) -> str:
-    """A machine fault in words: what failed, on which file, and what to do."""
-    where = exc.filename or "a file"
+def os_error_text(exc: OSError, out: Path | None = None) -> str:
+    """A machine fault in words: what failed, on which file (else in which output folder),
+    and what to do."""
+    where = exc.filename or (f"into {out}" if out is not None else "a file")
     if exc.errno == errno.ENOSPC:
         return (
             f"the disk is full (writing {where}): free some space and run the same command "
@@ -402,7 +411,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except OSError as exc:
         log.debug("details", exc_info=True)
-        print(f"facerecon {args.command}: error: {os_error_text(exc)}", file=sys.stderr)
+        out = getattr(args, "out", None)
+        print(f"facerecon {args.command}: error: {os_error_text(exc, out)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(

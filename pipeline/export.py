@@ -146,6 +146,10 @@ def write_mesh_files(
         final = out_dir / f"{stem}.{ext}"
         with atomic_path(final) as tmp:
             ms.save_current_mesh(str(tmp), save_vertex_color=mesh.colors is not None)
+            if ext == "obj":  # the writer names the object after the (temporary) file
+                text = tmp.read_text()
+                head, sep, rest = text.partition("\n# Vertices")
+                tmp.write_text(head.replace(tmp.name, final.name) + sep + rest)
         paths.append(final)
     if "glb" in formats:
         write_mesh_glb(out_dir / f"{stem}.glb", mesh)

@@ -23,7 +23,6 @@ import fcntl
 import hashlib
 import json
 import logging
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -72,21 +71,15 @@ def out_lock(out: str | Path):
     when the holder ends, however it ends, so a killed run leaves nothing to clean up."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    fh = open(out / LOCK_NAME, "a+")  # noqa: SIM115 - held for the block
+    fh = open(out / LOCK_NAME, "a")  # noqa: SIM115 - held for the block
     try:
         try:
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            fh.seek(0)
-            who = fh.read().strip() or "another process"
             raise OutputBusyError(
-                f"{out} is being written by another facerecon run ({who}); wait for it to "
-                "finish, or give this run another --out"
+                f"{out} is being written by another facerecon run; wait for it to finish, or "
+                "give this run another --out"
             ) from None
-        fh.seek(0)
-        fh.truncate()
-        fh.write(f"pid {os.getpid()}")
-        fh.flush()
         yield out
     finally:
         fh.close()
@@ -181,6 +174,14 @@ def _tracked_2d(res) -> list | None:
     return None if res.tracked_2d is None else np.asarray(res.tracked_2d).tolist()
 
 
+def subject_rig(model: fm.FaceModel, w_id) -> SubjectRig:
+    """The tracker's rig for identity weights ``w_id`` (None: the mean face), built the way the
+    identity step builds it (:meth:`SubjectRig.with_identity`), so that a resumed track's rig
+    is the very same floats as the uninterrupted track's."""
+    rig = SubjectRig(model)
+    return rig if w_id is None else rig.with_identity(np.asarray(w_id, np.float32))
+
+
 def _restore_state(model: fm.FaceModel, recs: list[dict], eye_window: int = 45) -> TrackState:
     last = recs[-1]
     eyes = []  # the track's last frames' eye contrasts (tracker.blink_window of them)
@@ -189,7 +190,7 @@ def _restore_state(model: fm.FaceModel, recs: list[dict], eye_window: int = 45) 
         if r["status"] != TRACKED or c is None or len(eyes) >= eye_window:
             break
         eyes.append(tuple(float("nan") if x is None else float(x) for x in c))
-    rig = SubjectRig(model, np.asarray(last["state"]["identity"], np.float32))
+    rig = subject_rig(model, last["state"]["identity"])
     hist = []
     for r in reversed(recs[-2:]):
         if r["status"] != TRACKED:
@@ -351,7 +352,7 @@ def run_recording(
         state = _restore_state(model, recs, cfg.tracker.blink_window)
     else:
         w0 = None if identity is None else np.asarray(identity, np.float32)
-        state = TrackState(SubjectRig(model, w0))
+        state = TrackState(subject_rig(model, w0))
     if recs:
         log.info("resuming %s after frame %d of %d", out, len(recs) - 1, n)
     if observer is not None:

@@ -45,6 +45,26 @@ from recon.config import FusionConfig
 from recon.depth_filter import FacePrior
 
 
+def canonical_order(
+    V: np.ndarray, F: np.ndarray, C: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """The same mesh with its vertices sorted by position (x, then y, then z) and its triangles
+    by their (renumbered) vertices, each triangle's first vertex its smallest. Open3D's voxel
+    block hash map hands the blocks out in an order that changes from run to run; in this order
+    the mesh, and everything made from it, is the same bytes every time."""
+    if len(V) == 0:
+        return V, F, C
+    order = np.lexsort((V[:, 2], V[:, 1], V[:, 0]))
+    rank = np.empty(len(V), np.int64)
+    rank[order] = np.arange(len(V))
+    F = rank[F]
+    shift = np.argmin(F, axis=1)  # rotate (keeps the winding) so the smallest index leads
+    rows = np.arange(len(F))[:, None]
+    F = F[rows, (shift[:, None] + np.arange(3)) % 3]
+    F = F[np.lexsort((F[:, 2], F[:, 1], F[:, 0]))].astype(np.int32)
+    return V[order], F, None if C is None else C[order]
+
+
 @dataclass(frozen=True)
 class FusedMesh:
     """A triangle mesh in the head frame.
@@ -321,6 +341,7 @@ class FaceFusion:
         C = None
         if "colors" in mesh.vertex:
             C = np.clip(mesh.vertex.colors.numpy().astype(np.float64), 0.0, 1.0)
-        elif self.cfg.use_color:
+        V, F, C = canonical_order(V, F, C)
+        if C is None and self.cfg.use_color:
             C = self._vertex_colors(V, F)
         return FusedMesh(V, F, C)

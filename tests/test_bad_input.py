@@ -204,6 +204,10 @@ def test_outputs_that_cannot_be_written_are_messages(tmp_path, capsys):
     assert "is a folder; give a .png file name" in _err(capsys)
     assert main(["preview", str(path), "--out", str(tmp_path / "sheet.jpg")]) == 2
     assert "must be a .png file name" in _err(capsys)
+    assert main(["synth", "--out", str(a_file), "--frames", "2"]) == 2
+    assert f"--out {a_file} is a file" in _err(capsys)
+    assert main(["train", "--out", str(tmp_path)]) == 2
+    assert "is a folder; give a file name" in _err(capsys)
     assert main(["preview", str(path), "--out", str(tmp_path / "sheet.png")]) == 0
     assert (tmp_path / "sheet.png").is_file()
     assert not list(tmp_path.glob(".*tmp*"))  # no temporary file left
@@ -217,7 +221,7 @@ def test_a_second_run_on_the_same_out_is_refused_while_the_first_holds_it(tmp_pa
     with out_lock(out):
         assert main(["run", str(path), "--out", str(out), "-q"]) == 2
         err = _err(capsys)
-        assert f"{out} is being written by another facerecon run (pid" in err
+        assert f"{out} is being written by another facerecon run; wait for it" in err
     with out_lock(out):  # released when the holder is done
         pass
 
