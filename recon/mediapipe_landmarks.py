@@ -321,22 +321,21 @@ class MeshEvidence:
         return MeshCheck(r.presence, mesh_to_68(r.points, self.tc.mesh_offsets))
 
 
-def landmark_disagreement_pct(
-    a: np.ndarray, b: np.ndarray, frontal_iod_px: float | None = None
-) -> float:
+def landmark_disagreement_pct(a: np.ndarray, b: np.ndarray, foreshortening: float = 1.0) -> float:
     """How far two sets of 68 landmarks lie apart: the mean distance over the inner 51
     (17-67) over ``b``'s outer-eye-corner distance (36-45), per cent (the NME of ``a`` if ``b``
     were the truth).
 
     On a head turned towards a profile the eye corners close up in the image and the same
-    pixel distance counts for more. ``frontal_iod_px``, where given, is the eye-corner distance
-    the face would have seen from the front at its depth (the fitted face's 3D corners at its
-    distance); the normaliser is then that, kept within 1-3x ``b``'s own, so that a turned head
-    is judged at the scale of the face, never more leniently than a 3x foreshortening allows,
-    and a frontal one exactly as without it."""
+    pixel distance counts for more. ``foreshortening`` is how much the turn shortens them on the
+    fitted face (its frontal eye-corner distance over its seen one,
+    :meth:`recon.fitting.SubjectRig.frontal_iod_px`); ``b``'s distance is lengthened by it, kept
+    within 1-3x, so that a turned head is judged at the scale of its face. It is a ratio of two
+    lengths of the same fit, so a fit of the wrong size gains nothing by it, and a frontal face
+    (ratio 1) is judged exactly as without it."""
     iod = max(float(np.linalg.norm(b[45] - b[36])), 1e-6)
-    if frontal_iod_px is not None and np.isfinite(frontal_iod_px):
-        iod = float(np.clip(frontal_iod_px, iod, 3.0 * iod))
+    if np.isfinite(foreshortening):
+        iod *= float(np.clip(foreshortening, 1.0, 3.0))
     return 100.0 * float(np.linalg.norm(a[17:] - b[17:], axis=1).mean()) / iod
 
 

@@ -422,7 +422,8 @@ def track_frame(
     if mesh_l68 is not None and not reasons:
         from recon.mediapipe_landmarks import landmark_disagreement_pct
 
-        disagree = landmark_disagreement_pct(fit, mesh_l68, rig.frontal_iod_px(p.T, cam))
+        seen = max(float(np.linalg.norm(fit[45] - fit[36])), 1e-6)
+        disagree = landmark_disagreement_pct(fit, mesh_l68, rig.frontal_iod_px(p.T, cam) / seen)
     agree = float("nan")
     if depth_m is not None and not reasons:
         agree = depth_agreement(

@@ -178,13 +178,12 @@ def test_a_fit_away_from_the_mesh_landmarks_is_lost(ict_model):
     )
     assert res.status == TRACKED
     assert 0.0 < res.evidence_nme_pct < cfg.tracker.max_evidence_nme_pct
+    fit = res.landmarks_2d
+    shortened = SubjectRig(ict_model).frontal_iod_px(res.params.T, cam) / np.linalg.norm(
+        fit[45] - fit[36]
+    )
     assert res.evidence_nme_pct == pytest.approx(
-        landmark_disagreement_pct(
-            res.landmarks_2d,
-            res.tracked_2d,
-            SubjectRig(ict_model).frontal_iod_px(res.params.T, cam),
-        ),
-        rel=1e-9,
+        landmark_disagreement_pct(fit, res.tracked_2d, shortened), rel=1e-9
     )
     strict = dataclasses.replace(
         cfg,
@@ -197,19 +196,18 @@ def test_a_fit_away_from_the_mesh_landmarks_is_lost(ict_model):
 
 
 def test_the_disagreement_judges_a_turned_face_at_its_frontal_scale():
-    """The normaliser is the eye-corner distance, or the frontal one where a turn closes the
-    corners up, kept within 1-3x the seen one: the same pixel error counts the same on a
-    frontal face with or without the frontal scale, less on a turned one, and never less than
-    a third."""
+    """The normaliser is the seen eye-corner distance lengthened by the fit's foreshortening,
+    1-3x: the same pixel error counts the same on a frontal face (ratio 1, or below it), less on
+    a turned one, and never less than a third."""
     b = np.zeros((68, 2))
     b[36], b[45] = (100.0, 100.0), (140.0, 100.0)  # seen corners 40 px apart
     a = b.copy()
     a[17:] += (4.0, 0.0)  # 4 px off: 10 % of 40 px
     assert landmark_disagreement_pct(a, b) == pytest.approx(10.0)
-    assert landmark_disagreement_pct(a, b, 40.0) == pytest.approx(10.0)
-    assert landmark_disagreement_pct(a, b, 30.0) == pytest.approx(10.0)  # never stricter
-    assert landmark_disagreement_pct(a, b, 80.0) == pytest.approx(5.0)  # turned: frontal 80
-    assert landmark_disagreement_pct(a, b, 400.0) == pytest.approx(10.0 / 3)  # at most 3x
+    assert landmark_disagreement_pct(a, b, 1.0) == pytest.approx(10.0)
+    assert landmark_disagreement_pct(a, b, 0.7) == pytest.approx(10.0)  # never stricter
+    assert landmark_disagreement_pct(a, b, 2.0) == pytest.approx(5.0)  # turned: 80 px frontal
+    assert landmark_disagreement_pct(a, b, 10.0) == pytest.approx(10.0 / 3)  # at most 3x
     assert landmark_disagreement_pct(a, b, float("nan")) == pytest.approx(10.0)
 
 
