@@ -706,7 +706,8 @@ def run_bench(
     fn, _ = suites[suite]
     kw = {} if suite == "foundation" else {"out": out, "split": split}
     path = out / "bench.json"
-    old = json.loads(path.read_text()) if path.is_file() else {}
+    # bench.json is strict JSON (NaN written as null); read back, null is NaN again.
+    old = _nulls_as_nan(json.loads(path.read_text())) if path.is_file() else {}
     if suite != "foundation" and old and old.get("split", "test") != split:
         raise ValueError(
             f"{path} holds the {old.get('split', 'test')!r} split; write the {split!r} split "
@@ -734,6 +735,17 @@ def run_bench(
     md += [suites[k][1](data["suites"][k]) for k in SUITE_NAMES if k in data["suites"]]
     atomic.write_text(out / "bench.md", "\n".join(md))
     return result
+
+
+def _nulls_as_nan(x):
+    """JSON read back with every null as NaN (the benchmark writes a NaN as null)."""
+    if x is None:
+        return float("nan")
+    if isinstance(x, dict):
+        return {k: _nulls_as_nan(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_nulls_as_nan(v) for v in x]
+    return x
 
 
 def _merge_result(data: dict, suite: str, result: dict) -> dict:

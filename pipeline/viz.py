@@ -242,7 +242,8 @@ class RerunObserver:
         en = rec.get("energies") or {}
         for when in ("before", "after"):
             for k, v in (en.get(when) or {}).items():
-                r.log(f"plots/energy/{k}_{when}", rr.Scalars(float(v)))
+                if v is not None:  # null in a record: not measured (no depth)
+                    r.log(f"plots/energy/{k}_{when}", rr.Scalars(float(v)))
         for name, v in zip(self._expr_names, rec["e"], strict=False):
             r.log(f"plots/expression/{name}", rr.Scalars(float(v)))
         r.log("plots/identity_delta", rr.Scalars(float(rec.get("identity_delta", 0.0))))

@@ -422,8 +422,14 @@ def track_frame(
     if mesh_l68 is not None and not reasons:
         from recon.mediapipe_landmarks import landmark_disagreement_pct
 
-        seen = max(float(np.linalg.norm(fit[45] - fit[36])), 1e-6)
-        disagree = landmark_disagreement_pct(fit, mesh_l68, rig.frontal_iod_px(p.T, cam) / seen)
+        # A turned head is judged at its frontal scale where the mesh drives the fit; the
+        # regressor's check keeps the plain NME it was bounded with (it lies 8-19 % from the
+        # mesh's points even where right, so any leniency keeps wrong fits).
+        shortening = 1.0
+        if landmark_source is not None and by == "mesh":
+            seen = max(float(np.linalg.norm(fit[45] - fit[36])), 1e-6)
+            shortening = rig.frontal_iod_px(p.T, cam) / seen
+        disagree = landmark_disagreement_pct(fit, mesh_l68, shortening)
     agree = float("nan")
     if depth_m is not None and not reasons:
         agree = depth_agreement(
