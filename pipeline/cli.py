@@ -18,7 +18,9 @@ import argparse
 import errno
 import logging
 import os
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -390,8 +392,28 @@ def os_error_text(exc: OSError, out: Path | None = None) -> str:
     return f"{exc.strerror or exc} ({where})"
 
 
+class _Terminated(BaseException):
+    """SIGTERM, raised where the program is, so that it unwinds."""
+
+
+def _terminated(signum, frame) -> None:
+    raise _Terminated
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if threading.current_thread() is not threading.main_thread():
+        return _main(args)
+    # A polite kill (SIGTERM) unwinds like Ctrl-C: temporary files are removed, the track so
+    # far stays for a resume.
+    before = signal.signal(signal.SIGTERM, _terminated)
+    try:
+        return _main(args)
+    finally:
+        signal.signal(signal.SIGTERM, before)
+
+
+def _main(args: argparse.Namespace) -> int:
     logging.basicConfig(
         level=logging.WARNING if args.quiet else logging.INFO,
         format="%(levelname)s %(name)s: %(message)s",
@@ -420,6 +442,13 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 130
+    except _Terminated:
+        print(
+            f"facerecon {args.command}: terminated (SIGTERM); run the same command again to "
+            "resume",
+            file=sys.stderr,
+        )
+        return 143
 
 
 if __name__ == "__main__":

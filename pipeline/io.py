@@ -32,6 +32,7 @@ import json
 import logging
 import os
 import re
+import weakref
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -444,6 +445,7 @@ class BagRecording(Recording):
         if not hasattr(o3d.t.io, "RSBagReader"):
             raise RecordingError(f"{path}: this Open3D build has no RealSense bag reader")
         self._o3d = o3d
+        self._reader = None
         reader = self._open()
         meta = reader.metadata
         intr = meta.intrinsics
@@ -476,11 +478,25 @@ class BagRecording(Recording):
         self._reader = None
         self._next = 0
 
+    _holders: dict = {}  # bag path -> the recording whose reader has it open (one at a time)
+
     def _open(self):
+        key = str(self.path.resolve())
+        other = BagRecording._holders.get(key)
+        holder = other() if other is not None else None
+        if holder is not None and holder is not self:
+            holder.close()  # the SDK's playback opens a file once: the other reader lets go
         reader = self._o3d.t.io.RSBagReader()
         if not reader.open(str(self.path)):
             raise RecordingError(f"{self.path}: Open3D could not open it as a RealSense bag")
+        BagRecording._holders[key] = weakref.ref(self)
         return reader
+
+    def close(self) -> None:
+        """Let go of the bag (reading a frame again opens it again)."""
+        if getattr(self, "_reader", None) is not None:
+            self._reader.close()
+            self._reader = None
 
     def __len__(self) -> int:
         return len(self._stamps_us)
@@ -505,7 +521,7 @@ class BagRecording(Recording):
             color = np.repeat(color[..., None], 3, axis=2)
         color = color[..., :3]
         self._check_frame(color, depth, self.path, self.path)
-        return Frame(
+        frame = Frame(
             i,
             float(self.timestamps[i]),
             color,
@@ -513,10 +529,12 @@ class BagRecording(Recording):
             self.camera,
             f"{self.path.name}#{i}",
         )
+        if self._next == len(self):
+            self.close()  # the last frame: nothing more to read in order
+        return frame
 
     def __del__(self):
-        if getattr(self, "_reader", None) is not None:
-            self._reader.close()
+        self.close()
 
 
 def recording_files(rec: Recording) -> list[Path]:

@@ -65,6 +65,10 @@ def save_regressor(reg: ShapeRegressor, path: Path) -> None:
 def load_regressor(path: str | Path) -> ShapeRegressor:
     """Read a regressor file written by :func:`save_regressor`."""
     path = Path(path)
+    if path.is_dir():
+        raise RegressorFileError(
+            f"regressor {path} is a folder; give the .npz file `facerecon train --out` wrote"
+        )
     if not path.is_file():
         raise FileNotFoundError(
             f"regressor {path} does not exist; make one with `facerecon train --out {path}`"

@@ -377,12 +377,13 @@ class TrackerConfig:
     (``recon.mediapipe_landmarks.landmark_disagreement_pct``: inner-51 NME against the mesh's
     points, per cent): the image shows a face there, but not where the fit put its features.
     With the mesh as the source the fit lies 5-11 % from it on validation renders at
-    1.5-2.5 m. With the mesh as the source, on a turned head the eye-corner distance is
-    lengthened by the fit's own foreshortening (1-3x; a ratio of two lengths of the fit, so a
-    fit of the wrong size gains nothing; the regressor's check below keeps the plain NME: with
-    the lengthening its james renders kept 21 / 26 / 20 wrong frames against 7 / 7 / 8): on sven-truedepth's first, profile frames the plain NME read 15-21 % and lost 10 of
-    90 frames, with it 1 (98.9 % tracked, the fused face 1.72 mm from the depth, 1.45 mm from
-    ``Expected.ply``; with ``identity.max_turn_deg`` keeping those frames out of the identity).
+    1.5-2.5 m; there, on a turned head, the eye-corner distance is lengthened by the fit's own
+    foreshortening (1-3x; a ratio of two lengths of the fit, so a fit of the wrong size gains
+    nothing). On sven-truedepth's first, profile frames the plain NME read 15-21 % and lost 10
+    of 90 frames, with the lengthening 1 (98.9 % tracked, the fused face 1.72 mm from the depth,
+    1.45 mm from ``Expected.ply``, with ``identity.max_turn_deg`` keeping those frames out of
+    the identity). The regressor's check keeps the plain NME: lengthened, its james renders
+    kept 21 / 26 / 20 frames tracked over 10 % NME against 7 / 7 / 8.
     Before that: profile frames 19-21 %, lost; measured with the expression still carried over
     from frame to frame, the fused face then lay 1.36 mm from ``Expected.ply``, and 4.72 mm with
     the mesh source's frames not checked and the disagreement taken over the face's box size
