@@ -444,8 +444,7 @@ def _main(args: argparse.Namespace) -> int:
         return 130
     except _Terminated:
         print(
-            f"facerecon {args.command}: terminated (SIGTERM); run the same command again to "
-            "resume",
+            f"facerecon {args.command}: terminated (SIGTERM); run the same command again to resume",
             file=sys.stderr,
         )
         return 143
