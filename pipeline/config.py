@@ -101,6 +101,7 @@ UNIT_INTERVAL = frozenset(
         "regressor.max_features",
         "regressor.large_fraction",
         "tracker.min_presence",
+        "tracker.restart_min_presence",
         "tracker.min_depth_agreement",
         "tracker.blink_floor",
         "tracker.blink_ceiling",

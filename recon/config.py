@@ -364,6 +364,13 @@ class TrackerConfig:
     min_presence: float = 0.5
     """A frame whose face presence (0-1) is below this is lost: the image shows no face where
     the track is (a head seen from behind, a hand, noise)."""
+    restart_min_presence: float = 0.7
+    """... and a track starts (or restarts after a lost frame) only where the presence is at
+    least this: a face seen for the first time needs surer evidence than one already followed
+    (hysteresis). On the sfm renders at 2.5 m (a dark-skinned subject turned ~35 deg, presence
+    flickering round 0.5) 0.5 let one restarted frame be tracked at 10.2 % NME; 0.7 loses it
+    and one more (lost 5.0 -> 6.1 % there), and changes nothing on faces-68 or sven-truedepth
+    (0.8: 7.2 % lost)."""
     evidence_depth_tol_m: float = 0.025
     """A visible model vertex agrees with the depth when the measured depth on its ray lies
     within this of it, metres."""

@@ -438,6 +438,8 @@ def track_frame(
     timing["evidence"] = (time.perf_counter() - t0) * 1000
     if presence < tc.min_presence:
         reasons.append(f"face presence {presence:.2f} in the image")
+    elif restarted and presence < tc.restart_min_presence:
+        reasons.append(f"face presence {presence:.2f} in the image, too little to start a track")
     if agree < tc.min_depth_agreement:
         reasons.append(f"{100 * agree:.0f} % of the face agrees with the depth")
     if disagree > tc.max_evidence_nme_pct:

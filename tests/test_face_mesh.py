@@ -195,6 +195,33 @@ def test_a_fit_away_from_the_mesh_landmarks_is_lost(ict_model):
     assert res2.status != TRACKED and "NME" in res2.message
 
 
+def test_a_track_starts_only_on_surer_evidence_than_it_continues_on(ict_model):
+    """Hysteresis: a (re)start needs ``tracker.restart_min_presence``, a running track only
+    ``min_presence``. With the start bound above any presence the photograph's face cannot
+    start a track, but a running track goes on through it."""
+    import dataclasses
+
+    face = [f for f in load_faces68(data_dir() / "faces-68") if f.split == "testing"][0]
+    rgb, _ = face_frame(face, 55)
+    cam = PinholeCamera(525.0, 525.0, 319.5, 239.5, 640, 480)
+    cfg = Config()
+    source, evidence = landmark_tools(cfg.tracker)
+    state, res = track_frame(
+        TrackState(SubjectRig(ict_model)), rgb, None, cam, None, cfg, 0, source, evidence
+    )
+    assert res.status == TRACKED and res.restarted
+    assert cfg.tracker.restart_min_presence <= res.presence
+    strict = dataclasses.replace(
+        cfg, tracker=dataclasses.replace(cfg.tracker, restart_min_presence=1.01)
+    )
+    _, res2 = track_frame(
+        TrackState(SubjectRig(ict_model)), rgb, None, cam, None, strict, 0, source, evidence
+    )
+    assert res2.status != TRACKED and "too little to start a track" in res2.message
+    _, res3 = track_frame(state, rgb, None, cam, None, strict, 1, source, evidence)
+    assert res3.status == TRACKED and not res3.restarted
+
+
 def test_the_disagreement_judges_a_turned_face_at_its_frontal_scale():
     """The normaliser is the seen eye-corner distance lengthened by the fit's foreshortening,
     1-3x: the same pixel error counts the same on a frontal face (ratio 1, or below it), less on
