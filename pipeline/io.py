@@ -402,7 +402,9 @@ class TumRecording(Recording):
                 len(rgb),
             )
         self.pairs = [(rgb[i][0], self.path / rgb[i][1], self.path / dep[j][1]) for i, j in pairs]
-        check_timestamps(np.array([t for t, _, _ in self.pairs]), self.path / "rgb.txt")
+        self.timestamps = check_timestamps(
+            np.array([t for t, _, _ in self.pairs], np.float64), self.path / "rgb.txt"
+        )
         intr = self.path / "intrinsics.json"
         if intr.is_file():
             self.camera = read_intrinsics(intr)

@@ -333,3 +333,26 @@ def test_a_real_realsense_bag_is_read_end_to_end(tmp_path, capsys):
     frames = json.loads((tmp_path / "o" / "track.json").read_text())["frames"]
     assert frames[0]["status"] == "no_face" and frames[0]["file"].endswith("#0")
     assert not (tmp_path / "o" / "rig.glb").exists()
+
+
+def test_the_check_command_reads_a_tum_sequence(tmp_path, capsys):
+    """TUM RGB-D: its own times and depth unit (5000 per metre) in the report."""
+    src = _plain(tmp_path, 3)
+    tum = tmp_path / "tum"
+    (tum / "rgb").mkdir(parents=True)
+    (tum / "depth").mkdir()
+    rgb, dep = [], []
+    for i in range(3):
+        t = f"{1305031102.1 + i / 30:.6f}"
+        shutil.copy(src / "color" / f"{i:06d}.png", tum / "rgb" / f"{t}.png")
+        d = cv2.imread(str(src / "depth" / f"{i:06d}.png"), cv2.IMREAD_UNCHANGED)
+        cv2.imwrite(str(tum / "depth" / f"{t}.png"), (d.astype(np.uint32) * 5).astype(np.uint16))
+        rgb.append(f"{t} rgb/{t}.png\n")
+        dep.append(f"{t} depth/{t}.png\n")
+    (tum / "rgb.txt").write_text("".join(rgb))
+    (tum / "depth.txt").write_text("".join(dep))
+    shutil.copy(src / "intrinsics.json", tum)
+    assert main(["check", str(tum)]) == 0
+    out = capsys.readouterr().out
+    assert "(tum)" in out and "5000 units per metre (recording.tum_depth_scale)" in out
+    assert "1.500 .. 1.500 m" in out and "30.00 frames/s" in out
