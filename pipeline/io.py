@@ -506,13 +506,23 @@ class BagRecording(Recording):
     def __getitem__(self, i: int) -> Frame:
         i = self._check_index(i)
         if self._reader is None or i != self._next:
-            if self._reader is not None:
-                self._reader.close()
+            self.close()
             self._reader = self._open()
-            if i > 0 and not self._reader.seek_timestamp(self._stamps_us[i]):
-                for _ in range(i):  # no seek: read up to it
-                    self._reader.next_frame()
-        rgbd = self._reader.next_frame()
+            rgbd = None
+            if i > 0:
+                if self._reader.seek_timestamp(self._stamps_us[i]):
+                    rgbd = self._reader.next_frame()
+                    if int(self._reader.get_timestamp()) != self._stamps_us[i]:
+                        rgbd = None
+                if rgbd is None:  # no seek, or it landed elsewhere: read up to the frame
+                    self.close()
+                    self._reader = self._open()
+                    for _ in range(i):
+                        self._reader.next_frame()
+            if rgbd is None:
+                rgbd = self._reader.next_frame()
+        else:
+            rgbd = self._reader.next_frame()
         self._next = i + 1
         color = np.ascontiguousarray(rgbd.color.as_tensor().numpy(), np.uint8)
         depth = rgbd.depth.as_tensor().numpy()

@@ -148,14 +148,20 @@ def test_the_track_names_every_frames_file(tmp_path, tiny_regressor_file, monkey
         ("0\n0.1\ninf\n0.3\n", "the time of frame 2 is inf"),
     ],
 )
-def test_bad_timestamps_are_refused(tmp_path, times, message):
+def test_bad_timestamps_are_refused(tmp_path, capsys, times, message):
+    import re
+
     path = _plain(tmp_path)
     (path / "timestamps.txt").write_text(times)
     with pytest.raises(RecordingError, match=message):
         open_recording(path)
+    assert main(["run", str(path), "--out", str(tmp_path / "o"), "-q"]) == 2
+    err = _err(capsys)
+    assert "timestamps.txt" in err and re.search(message, err), err
+    assert not (tmp_path / "o" / "track.json").exists()
 
 
-def test_a_cut_jpeg_is_refused(tmp_path):
+def test_a_cut_jpeg_is_refused(tmp_path, capsys):
     path = _plain(tmp_path, 2)
     img = np.random.default_rng(1).integers(0, 255, (120, 160, 3), np.uint8)
     for i in range(2):
@@ -166,6 +172,8 @@ def test_a_cut_jpeg_is_refused(tmp_path):
     (path / "color" / "000001.jpg").write_bytes(data[: int(0.4 * len(data))])
     with pytest.raises(RecordingError, match="000001.jpg: the JPEG is cut short"):
         open_recording(path)[1]
+    assert main(["check", str(path)]) == 2
+    assert "000001.jpg: the JPEG is cut short (no end-of-image marker)" in capsys.readouterr().err
 
 
 # --------------------------------------------------------------------------------------------
