@@ -162,20 +162,30 @@ def test_a_real_photograph_is_tracked_within_ten_percent(ict_model):
         assert nme_pct(res.landmarks_2d, gt) < 10.0
 
 
+def _photo():
+    """A real photograph's face at 55 px, the camera, the default config and its tools."""
+    face = [f for f in load_faces68(data_dir() / "faces-68") if f.split == "testing"][0]
+    rgb, _ = face_frame(face, 55)
+    cam = PinholeCamera(525.0, 525.0, 319.5, 239.5, 640, 480)
+    cfg = Config()
+    return (rgb, cam, cfg, *landmark_tools(cfg.tracker))
+
+
+def _first_frame(model, rgb, cam, cfg, source, evidence):
+    """The photograph tracked from a fresh state (a start), colour only."""
+    return track_frame(
+        TrackState(SubjectRig(model)), rgb, None, cam, None, cfg, 0, source, evidence
+    )
+
+
 def test_a_fit_away_from_the_mesh_landmarks_is_lost(ict_model):
     """The fitted face's landmarks are compared with the face mesh's own on the same region:
     on a real photograph they agree (a few per cent); a bound below that loses the frame and
     says why."""
     import dataclasses
 
-    face = [f for f in load_faces68(data_dir() / "faces-68") if f.split == "testing"][0]
-    rgb, _ = face_frame(face, 55)
-    cam = PinholeCamera(525.0, 525.0, 319.5, 239.5, 640, 480)
-    cfg = Config()
-    source, evidence = landmark_tools(cfg.tracker)
-    _, res = track_frame(
-        TrackState(SubjectRig(ict_model)), rgb, None, cam, None, cfg, 0, source, evidence
-    )
+    rgb, cam, cfg, source, evidence = _photo()
+    _, res = _first_frame(ict_model, rgb, cam, cfg, source, evidence)
     assert res.status == TRACKED
     assert 0.0 < res.evidence_nme_pct < cfg.tracker.max_evidence_nme_pct
     fit = res.landmarks_2d
@@ -189,9 +199,7 @@ def test_a_fit_away_from_the_mesh_landmarks_is_lost(ict_model):
         cfg,
         tracker=dataclasses.replace(cfg.tracker, max_evidence_nme_pct=res.evidence_nme_pct / 2),
     )
-    _, res2 = track_frame(
-        TrackState(SubjectRig(ict_model)), rgb, None, cam, None, strict, 0, source, evidence
-    )
+    _, res2 = _first_frame(ict_model, rgb, cam, strict, source, evidence)
     assert res2.status != TRACKED and "NME" in res2.message
 
 
@@ -201,22 +209,14 @@ def test_a_track_starts_only_on_surer_evidence_than_it_continues_on(ict_model):
     start a track, but a running track goes on through it."""
     import dataclasses
 
-    face = [f for f in load_faces68(data_dir() / "faces-68") if f.split == "testing"][0]
-    rgb, _ = face_frame(face, 55)
-    cam = PinholeCamera(525.0, 525.0, 319.5, 239.5, 640, 480)
-    cfg = Config()
-    source, evidence = landmark_tools(cfg.tracker)
-    state, res = track_frame(
-        TrackState(SubjectRig(ict_model)), rgb, None, cam, None, cfg, 0, source, evidence
-    )
+    rgb, cam, cfg, source, evidence = _photo()
+    state, res = _first_frame(ict_model, rgb, cam, cfg, source, evidence)
     assert res.status == TRACKED and res.restarted
     assert cfg.tracker.restart_min_presence <= res.presence
     strict = dataclasses.replace(
         cfg, tracker=dataclasses.replace(cfg.tracker, restart_min_presence=1.01)
     )
-    _, res2 = track_frame(
-        TrackState(SubjectRig(ict_model)), rgb, None, cam, None, strict, 0, source, evidence
-    )
+    _, res2 = _first_frame(ict_model, rgb, cam, strict, source, evidence)
     assert res2.status != TRACKED and "too little to start a track" in res2.message
     _, res3 = track_frame(state, rgb, None, cam, None, strict, 1, source, evidence)
     assert res3.status == TRACKED and not res3.restarted
