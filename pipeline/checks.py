@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline.io import Recording, RecordingError
+from pipeline.io import Frame, Recording, RecordingError, gap_text
 
 EYE_DISTANCE_M = 0.063
 """Distance between the eye centres of an adult face, metres (the mean; 54-74 mm)."""
@@ -70,7 +70,7 @@ class RecordingReport:
             f"intrinsics: fx {c['fx']:.2f}, fy {c['fy']:.2f}, cx {c['cx']:.2f}, cy {c['cy']:.2f}",
             f"timestamps: {self.times_s[0]:.6f} .. {self.times_s[1]:.6f} s "
             f"({self.fps:.2f} frames/s), increasing",
-            f"numbering gaps: {_gap_text(self.gaps)}",
+            f"numbering gaps: {gap_text(self.gaps) if self.gaps else 'none'}",
             f"depth ({self.depth_unit}): {self.depth_valid_pct:.0f} % of the pixels measured "
             f"in the sampled frames, {self.depth_range_m[0]:.3f} .. {self.depth_range_m[1]:.3f} m "
             "(1st-99th percentile)",
@@ -87,35 +87,28 @@ class RecordingReport:
         return out
 
 
-def _gap_text(gaps: list[int]) -> str:
-    if not gaps:
-        return "none"
-    more = f" and {len(gaps) - 5} more" if len(gaps) > 5 else ""
-    return f"{len(gaps)} missing ({', '.join(str(g) for g in gaps[:5])}{more})"
-
-
 def _samples(n: int, k: int = SAMPLE_FRAMES) -> list[int]:
     return sorted({int(round(x)) for x in np.linspace(0, n - 1, min(k, n))})
 
 
-def _depth_setting(rec: Recording) -> tuple[str, str]:
-    """(the setting that gives this recording's depth unit, its value in words)."""
+def _depth_setting(rec: Recording) -> tuple[str | None, float, str]:
+    """(the setting that gives this recording's depth unit, None for a bag's own; its value in
+    units per metre; that in words)."""
     if rec.kind == "realsense-bag":
-        return "the bag's own depth scale", f"{rec.depth_scale:g} units per metre (from the bag)"
+        return None, rec.depth_scale, f"{rec.depth_scale:g} units per metre (from the bag)"
     key = "recording.tum_depth_scale" if rec.kind == "tum" else "recording.depth_scale"
     value = rec.cfg.tum_depth_scale if rec.kind == "tum" else rec.cfg.depth_scale
-    return key, f"{value:g} units per metre ({key})"
+    return key, value, f"{value:g} units per metre ({key})"
 
 
-def face_scales(rec: Recording, frames: list[int], detector=None) -> list[FaceScale]:
+def face_scales(frames: list[Frame], detector=None) -> list[FaceScale]:
     """The face-based depth check on ``frames``: one entry per frame with a detected face and
     depth on it."""
     from recon.face_mesh import FaceDetector
 
     det = detector or FaceDetector()
     out = []
-    for i in frames:
-        fr = rec[i]
+    for fr in frames:
         found = det.detect(fr.color)
         if not found:
             continue
@@ -130,7 +123,7 @@ def face_scales(rec: Recording, frames: list[int], detector=None) -> list[FaceSc
             continue
         zm = float(np.median(z))
         eye_px = float(np.linalg.norm(d.eyes[1] - d.eyes[0]))
-        out.append(FaceScale(i, eye_px, zm, eye_px * zm / fr.camera.fx))
+        out.append(FaceScale(fr.index, eye_px, zm, eye_px * zm / fr.camera.fx))
     return out
 
 
@@ -143,7 +136,7 @@ def depth_scale_problem(rec: Recording, faces: list[FaceScale]) -> str | None:
     if 1 / SCALE_TOLERANCE <= ratio <= SCALE_TOLERANCE:
         return None
     f = faces[len(faces) // 2]
-    key, now = _depth_setting(rec)
+    key, value, now = _depth_setting(rec)
     # Units differ by powers of ten (m, cm, mm, 0.1 mm); a face's own spread is well within 2x.
     p10 = 10.0 ** round(math.log10(ratio))
     factor = p10 if abs(math.log10(ratio / p10)) < 0.3 else ratio
@@ -155,8 +148,7 @@ def depth_scale_problem(rec: Recording, faces: list[FaceScale]) -> str | None:
         f"{1000 * f.eye_distance_m:.0f} mm apart (a person's are 54-74 mm). The depth is read "
         f"as {now}"
     )
-    if key.startswith("recording."):
-        value = rec.cfg.tum_depth_scale if rec.kind == "tum" else rec.cfg.depth_scale
+    if key is not None:
         msg += f"; if the files hold another unit, set --set {key}={value * factor:g}"
     else:
         msg += "; the bag's depth does not fit its own scale"
@@ -168,9 +160,10 @@ def inspect_recording(rec: Recording, detector=None) -> RecordingReport:
     gaps, depth coverage and range in the sampled frames, the face-based depth-unit check."""
     n = len(rec)
     idx = _samples(n)
+    frames = [rec[i] for i in idx]  # each sampled frame read once; the first and last among them
     vals, valid = [], []
-    for i in idx:
-        d = rec[i].depth_m
+    for fr in frames:
+        d = fr.depth_m
         valid.append(float(np.mean(d > 0)))
         if np.any(d > 0):
             vals.append(d[d > 0])
@@ -178,7 +171,7 @@ def inspect_recording(rec: Recording, detector=None) -> RecordingReport:
     times = np.asarray(rec.timestamps, np.float64)
     span = times[-1] - times[0]
     cam = rec.camera
-    faces = face_scales(rec, idx, detector)
+    faces = face_scales(frames, detector)
     rep = RecordingReport(
         path=str(rec.path),
         kind=rec.kind,
@@ -188,12 +181,12 @@ def inspect_recording(rec: Recording, detector=None) -> RecordingReport:
         camera={"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy},
         times_s=(float(times[0]), float(times[-1])),
         fps=(n - 1) / span if n > 1 and span > 0 else float("nan"),
-        first_file=rec[0].name,
-        last_file=rec[n - 1].name,
+        first_file=frames[0].name,
+        last_file=frames[-1].name,
         gaps=list(getattr(rec, "gaps", [])),
         depth_valid_pct=100.0 * float(np.mean(valid)),
         depth_range_m=(float(np.percentile(z, 1)), float(np.percentile(z, 99))),
-        depth_unit=_depth_setting(rec)[1],
+        depth_unit=_depth_setting(rec)[2],
         faces=faces,
     )
     if not vals:
@@ -210,6 +203,6 @@ def check_depth_scale(rec: Recording, enabled: bool = True) -> None:
     """Raise :class:`RecordingError` when the faces say the depth is in another unit."""
     if not enabled:
         return
-    problem = depth_scale_problem(rec, face_scales(rec, _samples(len(rec))))
+    problem = depth_scale_problem(rec, face_scales([rec[i] for i in _samples(len(rec))]))
     if problem:
         raise RecordingError(problem)

@@ -195,6 +195,10 @@ class Recording:
         for i in range(len(self)):
             yield self[i]
 
+    def files(self) -> list[Path]:
+        """Every file the frames are read from (the content signature covers them)."""
+        return [self.path]
+
     def _check_index(self, i: int) -> int:
         n = len(self)
         if not -n <= i < n:
@@ -247,17 +251,20 @@ class FolderRecording(Recording):
         self.gaps = numbering_gaps(self.stems)
         if self.gaps:
             log.warning(
-                "%s: the frame numbers skip %d value(s) (%s%s): frames are tracked in numeric "
-                "order with the times of timestamps.txt or 30 frames/s",
+                "%s: the frame numbers skip values, %s: frames are tracked in numeric order "
+                "with the times of timestamps.txt or 30 frames/s",
                 cdir,
-                len(self.gaps),
-                ", ".join(str(g) for g in self.gaps[:5]),
-                "..." if len(self.gaps) > 5 else "",
+                gap_text(self.gaps),
             )
         self._color, self._depth = colors, depths
         self.camera = read_intrinsics(self.path / "intrinsics.json")
         self.timestamps = self._read_timestamps()
         self[0]  # check the first frame now, so bad input fails at open
+
+    def files(self) -> list[Path]:
+        extra = [self.path / "intrinsics.json", self.path / "timestamps.txt"]
+        frames = [self._color[s] for s in self.stems] + [self._depth[s] for s in self.stems]
+        return frames + [p for p in extra if p.is_file()]
 
     def _read_timestamps(self) -> np.ndarray:
         p = self.path / "timestamps.txt"
@@ -308,6 +315,12 @@ def numbering_gaps(stems: list[str]) -> list[int]:
     if nums[-1] - nums[0] + 1 - len(have) > 10_000:
         return [n for n in range(nums[0], nums[0] + 10_000) if n not in have]
     return [n for n in range(nums[0], nums[-1] + 1) if n not in have]
+
+
+def gap_text(gaps: list[int]) -> str:
+    """Missing frame numbers in words: ``"6 missing (3, 4, 6, 7, 8 and 1 more)"``."""
+    more = f" and {len(gaps) - 5} more" if len(gaps) > 5 else ""
+    return f"{len(gaps)} missing ({', '.join(str(g) for g in gaps[:5])}{more})"
 
 
 def check_timestamps(t: np.ndarray, source: Path | str) -> np.ndarray:
@@ -417,6 +430,10 @@ class TumRecording(Recording):
             )
         self[0]
 
+    def files(self) -> list[Path]:
+        extra = [self.path / n for n in ("rgb.txt", "depth.txt", "intrinsics.json")]
+        return [p for _, c, d in self.pairs for p in (c, d)] + [p for p in extra if p.is_file()]
+
     def __len__(self) -> int:
         return len(self.pairs)
 
@@ -477,7 +494,6 @@ class BagRecording(Recording):
             raise RecordingError(f"{path}: the bag holds no colour and depth frame")
         self._stamps_us = stamps
         self.timestamps = check_timestamps(np.asarray(stamps, np.float64) / 1e6, self.path)
-        self._reader = None
         self._next = 0
 
     _holders: dict = {}  # bag path -> the recording whose reader has it open (one at a time)
@@ -494,6 +510,21 @@ class BagRecording(Recording):
         BagRecording._holders[key] = weakref.ref(self)
         return reader
 
+    def _jump_to(self, i: int):
+        """Frame ``i`` read from a fresh reader (kept open for the frames after it): seeked to
+        by its timestamp, or, where the seek fails or lands on another frame, read up to."""
+        self.close()
+        self._reader = self._open()
+        if i > 0 and self._reader.seek_timestamp(self._stamps_us[i]):
+            rgbd = self._reader.next_frame()
+            if int(self._reader.get_timestamp()) == self._stamps_us[i]:
+                return rgbd
+            self.close()
+            self._reader = self._open()
+        for _ in range(i):
+            self._reader.next_frame()
+        return self._reader.next_frame()
+
     def close(self) -> None:
         """Let go of the bag (reading a frame again opens it again)."""
         if getattr(self, "_reader", None) is not None:
@@ -506,21 +537,7 @@ class BagRecording(Recording):
     def __getitem__(self, i: int) -> Frame:
         i = self._check_index(i)
         if self._reader is None or i != self._next:
-            self.close()
-            self._reader = self._open()
-            rgbd = None
-            if i > 0:
-                if self._reader.seek_timestamp(self._stamps_us[i]):
-                    rgbd = self._reader.next_frame()
-                    if int(self._reader.get_timestamp()) != self._stamps_us[i]:
-                        rgbd = None
-                if rgbd is None:  # no seek, or it landed elsewhere: read up to the frame
-                    self.close()
-                    self._reader = self._open()
-                    for _ in range(i):
-                        self._reader.next_frame()
-            if rgbd is None:
-                rgbd = self._reader.next_frame()
+            rgbd = self._jump_to(i)
         else:
             rgbd = self._reader.next_frame()
         self._next = i + 1
@@ -549,25 +566,12 @@ class BagRecording(Recording):
         self.close()
 
 
-def recording_files(rec: Recording) -> list[Path]:
-    """Every file a recording's frames are read from (its content signature covers them)."""
-    if isinstance(rec, FolderRecording):
-        files = [rec._color[s] for s in rec.stems] + [rec._depth[s] for s in rec.stems]
-        extra = [rec.path / "intrinsics.json", rec.path / "timestamps.txt"]
-    elif isinstance(rec, TumRecording):
-        files = [p for _, c, d in rec.pairs for p in (c, d)]
-        extra = [rec.path / n for n in ("rgb.txt", "depth.txt", "intrinsics.json")]
-    else:
-        files, extra = [rec.path], []
-    return files + [p for p in extra if p.is_file()]
-
-
 def content_signature(rec: Recording) -> str:
     """A cheap fingerprint of a recording's content: the name, size and modification time
-    (ns) of every file its frames come from (:func:`recording_files`). Replacing, adding or
+    (ns) of every file its frames come from (:meth:`Recording.files`). Replacing, adding or
     removing a frame, or rewriting one, changes it; so does only touching a file."""
     h = hashlib.sha1()
-    for p in recording_files(rec):
+    for p in rec.files():
         st = p.stat()
         h.update(f"{p.name}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
     return h.hexdigest()[:16]

@@ -351,8 +351,7 @@ def run_recording(
     if recs:
         state = _restore_state(model, recs, cfg.tracker.blink_window)
     else:
-        w0 = None if identity is None else np.asarray(identity, np.float32)
-        state = TrackState(subject_rig(model, w0))
+        state = TrackState(subject_rig(model, identity))
     if recs:
         log.info("resuming %s after frame %d of %d", out, len(recs) - 1, n)
     if observer is not None:

@@ -57,7 +57,6 @@ def default_regressor_path(model: fm.FaceModel, cfg: Config) -> Path:
 
 def save_regressor(reg: ShapeRegressor, path: Path) -> None:
     """Write atomically (a temporary file renamed into place)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
     with atomic.atomic_path(path) as tmp:
         np.savez(tmp, **reg.save_arrays())
 

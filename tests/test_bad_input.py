@@ -125,7 +125,7 @@ def test_frames_are_read_in_numeric_order_with_their_names(tmp_path, caplog):
     rec = open_recording(_plain(tmp_path, 6, names))
     assert [rec[i].name for i in range(6)] == [f"{n}.png" for n in names]
     assert rec.gaps == [3, 4, 6, 7, 8, 9]
-    assert "skip 6 value(s) (3, 4, 6, 7, 8...)" in caplog.text
+    assert "skip values, 6 missing (3, 4, 6, 7, 8 and 1 more)" in caplog.text
 
 
 def test_the_track_names_every_frames_file(tmp_path, tiny_regressor_file, monkeypatch):
