@@ -24,7 +24,8 @@ demo: setup
 	@echo "demo: recording $(OUT)/recording (contact sheet $(OUT)/contact_sheet.png); in $(OUT)/run:"
 	@echo "  track.json, depth_filtered/, mesh/face.{ply,obj,glb}, rig.glb, animation.csv"
 
-test: setup
+test:
+	@bash scripts/bootstrap.sh test
 	$(BIN)/python -m pytest
 
 lint: setup

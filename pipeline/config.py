@@ -130,6 +130,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "identity.pairs": ("projective", "nearest"),
     "fusion.region": ("face", "head"),
     "synth.expression_motion": ("random", "performance"),
+    "export.blendshapes": ("arkit52", "model"),
 }
 """Settings with a fixed set of values."""
 

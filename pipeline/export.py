@@ -1,20 +1,32 @@
 """Files the run exports: the cleaned face mesh (PLY, OBJ, GLB), the personalised rig with its
-animation (GLB with morph targets), and the per-frame animation as CSV.
+animation (GLB with morph targets), and the per-frame animation as CSV (the model's own weights,
+and a Live Link Face-style CSV of ARKit's 52).
 
-Coordinates: meshes are in the head (model) frame, metres, which is y up with the face looking
-down +z, the glTF convention. The rig's animation moves a ``head`` node under a ``camera`` node
-that turns the OpenCV camera frame (y down, z forward) into glTF's (a half turn about x), so the
-animated head sits in front of the camera as it did in the recording.
+Coordinates: meshes are in the head (model) frame, metres, y up with the face looking down +z,
+the glTF convention. ``rig.glb``'s scene (see :func:`write_rig_glb`): a node ``head`` whose
+child ``face`` holds the mesh at the origin (its neutral pose when the animation is not played),
+and a node ``sensor``, the recording's colour camera as a glTF camera. The world is the colour
+camera's frame turned to glTF's axes (x right, y up, z towards the viewer; a half turn about
+x of OpenCV's) and moved so that the head's mean tracked position is the origin. The animation
+moves ``head`` (rotation, translation) and the morph weights of ``face``: seen through
+``sensor``, the head moves as it did in the recording.
 
-Morph targets are named like ARKit's blendshapes: ICT-FaceKit's ``eyeBlink_L`` becomes
-``eyeBlinkLeft``. Frames that were not tracked hold the last tracked pose and weights in the
-GLB; in the CSV their values are empty and ``status`` says why.
+Morph targets are named like ARKit's blendshapes. With ``export.blendshapes=arkit52`` (the
+default) the rig carries exactly ARKit's 52 (:data:`ARKIT_52`, Apple's order): ICT-FaceKit's
+``eyeBlink_L`` becomes ``eyeBlinkLeft``, its left and right halves of ``browInnerUp`` and
+``cheekPuff`` are one target each (their deltas summed, their weights averaged), and
+``tongueOut``, which the model lacks, is present and 0. With ``model`` it carries the model's
+own expressions (ICT-FaceKit's 53) in ARKit spelling. Frames that were not tracked hold the last
+tracked pose and weights in the GLB and the Live Link CSV; in ``animation.csv`` their values are
+empty and ``status`` says why.
 """
 
 from __future__ import annotations
 
 import csv
+import logging
 import re
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -22,14 +34,140 @@ import pygltflib as gl
 from scipy.spatial.transform import Rotation
 
 from recon.atomic import atomic_path
+from recon.camera import PinholeCamera
 from recon.fusion import FusedMesh
 
-_CV_TO_GLTF = [1.0, 0.0, 0.0, 0.0]  # quaternion (x, y, z, w): half turn about x
+log = logging.getLogger(__name__)
+
+_CV_TO_GLTF = np.diag([1.0, -1.0, -1.0])
+"""OpenCV camera axes (x right, y down, z forward) to glTF's (x right, y up, z backward)."""
+
+ARKIT_52 = (
+    "eyeBlinkLeft",
+    "eyeLookDownLeft",
+    "eyeLookInLeft",
+    "eyeLookOutLeft",
+    "eyeLookUpLeft",
+    "eyeSquintLeft",
+    "eyeWideLeft",
+    "eyeBlinkRight",
+    "eyeLookDownRight",
+    "eyeLookInRight",
+    "eyeLookOutRight",
+    "eyeLookUpRight",
+    "eyeSquintRight",
+    "eyeWideRight",
+    "jawForward",
+    "jawLeft",
+    "jawRight",
+    "jawOpen",
+    "mouthClose",
+    "mouthFunnel",
+    "mouthPucker",
+    "mouthLeft",
+    "mouthRight",
+    "mouthSmileLeft",
+    "mouthSmileRight",
+    "mouthFrownLeft",
+    "mouthFrownRight",
+    "mouthDimpleLeft",
+    "mouthDimpleRight",
+    "mouthStretchLeft",
+    "mouthStretchRight",
+    "mouthRollLower",
+    "mouthRollUpper",
+    "mouthShrugLower",
+    "mouthShrugUpper",
+    "mouthPressLeft",
+    "mouthPressRight",
+    "mouthLowerDownLeft",
+    "mouthLowerDownRight",
+    "mouthUpperUpLeft",
+    "mouthUpperUpRight",
+    "browDownLeft",
+    "browDownRight",
+    "browInnerUp",
+    "browOuterUpLeft",
+    "browOuterUpRight",
+    "cheekPuff",
+    "cheekSquintLeft",
+    "cheekSquintRight",
+    "noseSneerLeft",
+    "noseSneerRight",
+    "tongueOut",
+)
+"""ARKit's 52 blendshape names in Apple's order (``ARFaceAnchor.BlendShapeLocation``, the order
+of Live Link Face's CSV)."""
+
+BLENDSHAPE_SETS = ("arkit52", "model")
+"""The choices of ``export.blendshapes``."""
+
+LIVELINK_EXTRA = (
+    "HeadYaw",
+    "HeadPitch",
+    "HeadRoll",
+    "LeftEyeYaw",
+    "LeftEyePitch",
+    "LeftEyeRoll",
+    "RightEyeYaw",
+    "RightEyePitch",
+    "RightEyeRoll",
+)
+"""The columns after the 52 weights in a Live Link Face CSV (radians)."""
+
+SKIN_RGBA = (0.80, 0.62, 0.53, 1.0)
+"""The rig's material colour (linear RGB)."""
 
 
 def arkit_name(name: str) -> str:
     """ICT-FaceKit's expression name in ARKit's spelling (``eyeBlink_L`` -> ``eyeBlinkLeft``)."""
     return re.sub(r"_L$", "Left", re.sub(r"_R$", "Right", name))
+
+
+@dataclass(frozen=True)
+class BlendshapeSet:
+    """The rig's morph targets as linear maps of the model's expressions.
+
+    Attributes:
+        names: the K target names.
+        weights: (K, N_e) a target's weight is ``weights @ e`` (an average of its sources).
+        deltas: (K, N_e) a target's delta is ``deltas @ dB`` (the sum of its sources).
+        unused: the model's expressions no target uses.
+    """
+
+    names: tuple[str, ...]
+    weights: np.ndarray
+    deltas: np.ndarray
+    unused: tuple[str, ...]
+
+
+def blendshape_set(expression_names, kind: str = "arkit52") -> BlendshapeSet:
+    """The targets ``kind`` (one of :data:`BLENDSHAPE_SETS`) makes of the model's expressions.
+
+    ``arkit52``: each of :data:`ARKIT_52` from the expression of that name (ARKit spelling), else
+    from its ``Left`` and ``Right`` halves (ICT-FaceKit's ``browInnerUp_L/_R``), else none (a
+    target that does not move, weight 0). ``model``: one target per expression.
+    """
+    spelled = [arkit_name(n) for n in expression_names]
+    n = len(spelled)
+    if kind == "model":
+        eye = np.eye(n)
+        return BlendshapeSet(tuple(spelled), eye, eye.copy(), ())
+    if kind != "arkit52":
+        raise ValueError(
+            f"export.blendshapes must be one of {', '.join(BLENDSHAPE_SETS)}, not {kind!r}"
+        )
+    W = np.zeros((len(ARKIT_52), n))
+    D = np.zeros((len(ARKIT_52), n))
+    for k, name in enumerate(ARKIT_52):
+        src = [j for j, s in enumerate(spelled) if s == name]
+        if not src:
+            src = [j for j, s in enumerate(spelled) if s in (name + "Left", name + "Right")]
+        D[k, src] = 1.0
+        if src:
+            W[k, src] = 1.0 / len(src)
+    unused = tuple(expression_names[j] for j in np.flatnonzero(~D.any(0)))
+    return BlendshapeSet(ARKIT_52, W, D, unused)
 
 
 class _Builder:
@@ -68,7 +206,18 @@ class _Builder:
         (morph-target deltas move a third of the face on average)."""
         a = np.ascontiguousarray(arr, np.float32)
         rows = np.flatnonzero(np.any(a != 0, axis=1)).astype(np.uint32)
-        if len(rows) == 0 or 16 * len(rows) >= 12 * len(a):  # dense is no larger
+        if len(rows) == 0:  # an accessor without a buffer view is all zeros
+            acc = gl.Accessor(
+                byteOffset=None,
+                componentType=gl.FLOAT,
+                count=len(a),
+                type=gl.VEC3,
+                min=[0.0] * 3,
+                max=[0.0] * 3,
+            )
+            self.gltf.accessors.append(acc)
+            return len(self.gltf.accessors) - 1
+        if 16 * len(rows) >= 12 * len(a):  # dense is no larger
             return self.add(a, gl.VEC3, gl.ARRAY_BUFFER, True)
         views = []
         for block in (rows, a[rows]):
@@ -80,6 +229,7 @@ class _Builder:
             self.blob += np.ascontiguousarray(block).tobytes()
             views.append(len(self.gltf.bufferViews) - 1)
         acc = gl.Accessor(
+            byteOffset=None,  # no bufferView: the base is zeros
             componentType=gl.FLOAT,
             count=len(a),
             type=gl.VEC3,
@@ -173,8 +323,72 @@ def _held(frames: list[dict], n_exp: int) -> tuple[np.ndarray, np.ndarray, np.nd
             continue
         q[i] = Rotation.from_matrix(np.asarray(last["R"])).as_quat()
         t[i] = last["T"]
-        w[i] = last["e"]
+        if n_exp:
+            w[i] = last["e"]
     return q, t, w
+
+
+def _vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals (+z where a vertex's triangles cancel out)."""
+    fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    N = np.zeros_like(V, dtype=np.float64)
+    for k in range(3):
+        np.add.at(N, F[:, k], fn)
+    length = np.linalg.norm(N, axis=1, keepdims=True)
+    N = np.where(length > 1e-20, N / np.maximum(length, 1e-30), [0.0, 0.0, 1.0])
+    return N.astype(np.float32)
+
+
+@dataclass(frozen=True)
+class RigPoses:
+    """The head's motion in the rig's world (see the module docstring).
+
+    Attributes:
+        rotation: (N, 4) quaternions (x, y, z, w), consecutive ones in the same hemisphere.
+        translation: (N, 3) metres, relative to ``origin``.
+        origin: (3,) the head's mean tracked position in the glTF-axes camera frame; the camera
+            sits at ``-origin`` in the world.
+    """
+
+    rotation: np.ndarray
+    translation: np.ndarray
+    origin: np.ndarray
+
+
+def rig_poses(frames: list[dict]) -> RigPoses:
+    """The track's poses (``S = R V + T``, OpenCV camera) as the rig's ``head`` node's motion;
+    untracked frames hold the last tracked pose (the first one before the first)."""
+    q, t, _ = _held(frames, 0)
+    tracked = [f for f in frames if f.get("status") == "tracked"]
+    R = Rotation.from_quat(q).as_matrix() if len(q) else np.zeros((0, 3, 3))
+    Rw = _CV_TO_GLTF @ R if tracked else np.tile(np.eye(3), (len(frames), 1, 1))
+    Tw = t.astype(np.float64) @ _CV_TO_GLTF.T
+    origin = (
+        np.mean([_CV_TO_GLTF @ np.asarray(f["T"], np.float64) for f in tracked], axis=0)
+        if tracked
+        else np.zeros(3)
+    )
+    quat = Rotation.from_matrix(Rw).as_quat() if len(Rw) else np.zeros((0, 4))
+    for i in range(1, len(quat)):  # no half-way flips for a linear interpolation
+        if np.dot(quat[i], quat[i - 1]) < 0:
+            quat[i] = -quat[i]
+    trans = Tw - origin if tracked else np.zeros_like(Tw)
+    return RigPoses(quat.astype(np.float32), trans.astype(np.float32), origin)
+
+
+def _sensor_camera(camera: PinholeCamera) -> gl.Camera:
+    """The colour camera as a glTF perspective camera (its vertical field of view and aspect;
+    glTF has no principal point, so the view is centred)."""
+    return gl.Camera(
+        name="sensor",
+        type="perspective",
+        perspective=gl.Perspective(
+            yfov=float(2 * np.arctan(camera.height / (2 * camera.fy))),
+            aspectRatio=float(camera.width / camera.height),
+            znear=0.01,
+            zfar=100.0,
+        ),
+    )
 
 
 def write_rig_glb(
@@ -185,23 +399,59 @@ def write_rig_glb(
     expression_names: list[str] | tuple[str, ...],
     frames: list[dict],
     times_s: np.ndarray,
-) -> None:
-    """The personalised rig: neutral mesh, one morph target per expression, and an animation.
+    camera: PinholeCamera | None = None,
+    blendshapes: str = "arkit52",
+) -> BlendshapeSet:
+    """The personalised rig: neutral mesh with normals and a skin material, one morph target
+    per blendshape of ``blendshapes`` (:func:`blendshape_set`), and the recording's animation.
+
+    The scene (see the module docstring): ``head`` (animated rotation and translation) with the
+    mesh node ``face`` (animated weights) as its child, and ``sensor``, the colour camera, when
+    ``camera`` is given. Vertices no triangle uses are left out.
 
     Args:
         vertices: (N, 3) the subject's neutral shape B_0, model frame, metres.
         triangles: (F, 3) the triangles to draw.
         deltas: (N_e, N, 3) ``B_j - B_0`` (stored as sparse accessors: the rows that move).
-        expression_names: the N_e names (written in ARKit spelling).
+        expression_names: the N_e names.
         frames: the track's frame records (status, R, T, e).
         times_s: (len(frames),) time of each frame, seconds, increasing.
+        camera: the recording's colour camera.
+        blendshapes: ``arkit52`` or ``model``.
+
+    Returns:
+        The blendshape set written.
     """
     if len(frames) != len(times_s):
         raise ValueError(f"{len(frames)} frames but {len(times_s)} times")
+    bset = blendshape_set(list(expression_names), blendshapes)
+    if bset.unused:
+        log.warning(
+            "rig: the model's %s have no ARKit name and are left out of rig.glb "
+            "(export.blendshapes=model keeps them)",
+            ", ".join(bset.unused),
+        )
+    used = np.unique(np.asarray(triangles).reshape(-1))
+    remap = np.full(len(vertices), -1, np.int64)
+    remap[used] = np.arange(len(used))
+    V = np.asarray(vertices, np.float64)[used]
+    F = remap[np.asarray(triangles)]
+    D = np.tensordot(bset.deltas, np.asarray(deltas, np.float64)[:, used], axes=1)
+
     b = _Builder()
-    prim = _mesh_primitive(b, vertices, triangles, None)
-    prim.targets = [gl.Attributes(POSITION=b.add_sparse_vec3(d)) for d in deltas]
-    names = [arkit_name(n) for n in expression_names]
+    prim = _mesh_primitive(b, V, F, None)
+    prim.attributes.NORMAL = b.add(_vertex_normals(V, F), gl.VEC3, gl.ARRAY_BUFFER)
+    prim.material = 0
+    prim.targets = [gl.Attributes(POSITION=b.add_sparse_vec3(d)) for d in D]
+    b.gltf.materials = [
+        gl.Material(
+            name="skin",
+            pbrMetallicRoughness=gl.PbrMetallicRoughness(
+                baseColorFactor=list(SKIN_RGBA), metallicFactor=0.0, roughnessFactor=0.6
+            ),
+        )
+    ]
+    names = list(bset.names)
     b.gltf.meshes = [
         gl.Mesh(
             name="face_rig",
@@ -210,28 +460,49 @@ def write_rig_glb(
             extras={"targetNames": names},
         )
     ]
-    b.gltf.nodes = [
-        gl.Node(name="camera", rotation=_CV_TO_GLTF, children=[1]),
-        gl.Node(name="head", mesh=0),
-    ]
-    b.gltf.scenes = [gl.Scene(nodes=[0])]
+    poses = rig_poses(frames)
+    b.gltf.nodes = [gl.Node(name="head", children=[1]), gl.Node(name="face", mesh=0)]
+    if camera is not None:
+        b.gltf.cameras = [_sensor_camera(camera)]
+        b.gltf.nodes.append(
+            gl.Node(
+                name="sensor",
+                camera=0,
+                translation=[float(x) for x in -poses.origin],
+                extras={
+                    "fx": camera.fx,
+                    "fy": camera.fy,
+                    "cx": camera.cx,
+                    "cy": camera.cy,
+                    "width": camera.width,
+                    "height": camera.height,
+                },
+            )
+        )
+    b.gltf.scenes = [gl.Scene(name="recording", nodes=[0, 2] if camera is not None else [0])]
     b.gltf.scene = 0
     if len(frames):
-        q, t, w = _held(frames, len(names))
+        _, _, e = _held(frames, len(expression_names))
+        w = np.clip(e.astype(np.float64) @ bset.weights.T, 0.0, 1.0).astype(np.float32)
         ti = b.add(np.asarray(times_s, np.float32), gl.SCALAR, None, True)
         samplers = [
-            gl.AnimationSampler(input=ti, output=b.add(q, gl.VEC4), interpolation="LINEAR"),
-            gl.AnimationSampler(input=ti, output=b.add(t, gl.VEC3), interpolation="LINEAR"),
+            gl.AnimationSampler(
+                input=ti, output=b.add(poses.rotation, gl.VEC4), interpolation="LINEAR"
+            ),
+            gl.AnimationSampler(
+                input=ti, output=b.add(poses.translation, gl.VEC3), interpolation="LINEAR"
+            ),
             gl.AnimationSampler(
                 input=ti, output=b.add(w.reshape(-1), gl.SCALAR), interpolation="LINEAR"
             ),
         ]
         channels = [
-            gl.AnimationChannel(sampler=k, target=gl.AnimationChannelTarget(node=1, path=p))
-            for k, p in enumerate(("rotation", "translation", "weights"))
+            gl.AnimationChannel(sampler=k, target=gl.AnimationChannelTarget(node=node, path=p))
+            for k, (node, p) in enumerate(((0, "rotation"), (0, "translation"), (1, "weights")))
         ]
         b.gltf.animations = [gl.Animation(name="track", samplers=samplers, channels=channels)]
     b.save(path)
+    return bset
 
 
 def write_animation_csv(
@@ -254,4 +525,52 @@ def write_animation_csv(
                 row += [f"{x:.5f}" for x in f["e"]]
             else:
                 row += [""] * (7 + len(names))
+            wr.writerow(row)
+
+
+def _timecode(t: float, fps: float) -> str:
+    """``HH:MM:SS:FF.fff`` (frames at ``fps``, with the fraction of a frame) as Live Link Face
+    writes it."""
+    whole = int(np.floor(t))
+    frame = (t - whole) * fps
+    h, rem = divmod(whole, 3600)
+    m, sec = divmod(rem, 60)
+    return f"{h:02d}:{m:02d}:{sec:02d}:{int(frame):02d}.{int(round((frame % 1) * 1000)) % 1000:03d}"
+
+
+def head_yaw_pitch_roll(R: np.ndarray) -> tuple[float, float, float]:
+    """Yaw, pitch, roll (radians) of a head pose ``S = R V + T`` (OpenCV camera), as angles of
+    the head relative to facing the camera: yaw about its up axis (positive: the head turns to
+    its own left), pitch about its left-right axis (positive: it looks up), roll about its
+    forward axis (positive: it tilts towards its own right shoulder) — intrinsic y, x, z."""
+    M = _CV_TO_GLTF @ np.asarray(R, np.float64)  # identity when facing the camera
+    yaw, pitch, roll = Rotation.from_matrix(M).as_euler("YXZ")
+    return float(yaw), float(-pitch), float(roll)
+
+
+def write_livelink_csv(
+    path: Path,
+    frames: list[dict],
+    times_s: np.ndarray,
+    expression_names: list[str] | tuple[str, ...],
+    fps: float = 30.0,
+) -> None:
+    """The track as Live Link Face writes a take: ``Timecode, BlendShapeCount``, ARKit's 52
+    weights (Live Link's capitalised names, Apple's order), then :data:`LIVELINK_EXTRA` in radians
+    (head yaw / pitch / roll from :func:`head_yaw_pitch_roll`; the eyes' angles 0: the tracker
+    reads gaze only as the ``eyeLook*`` weights). Timecodes count from the recording's start at
+    ``fps``. Untracked frames hold the last tracked values, as in the rig."""
+    if len(frames) != len(times_s):
+        raise ValueError(f"{len(frames)} frames but {len(times_s)} times")
+    bset = blendshape_set(list(expression_names), "arkit52")
+    q, _, e = _held(frames, len(expression_names))
+    w = np.clip(e.astype(np.float64) @ bset.weights.T, 0.0, 1.0)
+    names = [n[0].upper() + n[1:] for n in ARKIT_52]
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
+        wr = csv.writer(fh)
+        wr.writerow(["Timecode", "BlendShapeCount", *names, *LIVELINK_EXTRA])
+        for k, ts in enumerate(times_s):
+            ypr = head_yaw_pitch_roll(Rotation.from_quat(q[k]).as_matrix())
+            row = [_timecode(float(ts), fps), len(names) + len(LIVELINK_EXTRA)]
+            row += [f"{x:.6f}" for x in w[k]] + [f"{x:.6f}" for x in ypr] + ["0"] * 6
             wr.writerow(row)

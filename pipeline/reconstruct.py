@@ -11,7 +11,8 @@ output) and, for every tracked frame:
    expression-neutralised by default, into a TSDF volume in the head frame;
 
 then extracts the mesh once, cleans it with pymeshlab and writes ``OUT/mesh/face.{ply,obj,glb}``
-(and the uncleaned ``OUT/mesh/fused.ply``), the rig ``OUT/rig.glb`` and ``OUT/animation.csv``.
+(and the uncleaned ``OUT/mesh/fused.ply``), the rig ``OUT/rig.glb``, ``OUT/animation.csv`` and
+``OUT/animation_livelink.csv``.
 ``OUT/recon.json`` records what was made, with timings; it is written last, atomically, and a
 run whose ``recon.json`` matches the track and settings skips this stage. The per-frame work is
 cheap next to tracking (tens of ms), so an interrupted reconstruction is redone from its first
@@ -32,7 +33,12 @@ import numpy as np
 from tqdm import tqdm
 
 from pipeline.config import to_dict
-from pipeline.export import write_animation_csv, write_mesh_files, write_rig_glb
+from pipeline.export import (
+    write_animation_csv,
+    write_livelink_csv,
+    write_mesh_files,
+    write_rig_glb,
+)
 from pipeline.io import depth_to_png, open_recording, write_png_atomic
 from recon import atomic
 from recon import face_model as fm
@@ -253,9 +259,14 @@ def reconstruct(
             model.expression_names,
             frames,
             times_s,
+            camera=rec[0].camera,
+            blendshapes=cfg.export.blendshapes,
         )
         write_animation_csv(out / "animation.csv", frames, times_s, model.expression_names)
-        summary["outputs"]["rig"] = ["rig.glb", "animation.csv"]
+        write_livelink_csv(
+            out / "animation_livelink.csv", frames, times_s, model.expression_names, cfg.export.fps
+        )
+        summary["outputs"]["rig"] = ["rig.glb", "animation.csv", "animation_livelink.csv"]
     atomic.write_json(summary_path, summary, indent=1)
     return summary
 

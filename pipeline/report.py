@@ -32,6 +32,14 @@ def _ypr_deg(R: np.ndarray) -> tuple[float, float, float]:
     return float(yaw), float(pitch), float(roll)
 
 
+def _tick(v: float, span: float) -> str:
+    """A tick label with the decimals the axis's span needs (2070.5, not 2.07e+03)."""
+    if not np.isfinite(v) or abs(v) >= 1e6 or span <= 0:
+        return f"{v:.3g}"
+    decimals = int(np.clip(1 - np.floor(np.log10(span)), 0, 6))
+    return f"{v:.{decimals}f}"
+
+
 def svg_plot(
     x: np.ndarray,
     series: dict[str, np.ndarray],
@@ -42,7 +50,7 @@ def svg_plot(
     height: int = 220,
 ) -> str:
     """A line chart as an SVG string; NaN breaks a line; ``bad`` frames are shaded."""
-    pad_l, pad_r, pad_t, pad_b = 55, 150, 24, 28
+    pad_l, pad_r, pad_t, pad_b = 72, 150, 24, 30
     w, h = width - pad_l - pad_r, height - pad_t - pad_b
     vals = (
         np.concatenate([np.asarray(v, float) for v in series.values()]) if series else np.zeros(1)
@@ -77,12 +85,19 @@ def svg_plot(
         yv = lo + frac * (hi - lo)
         out.append(
             f'<text x="{pad_l - 4}" y="{py(yv) + 4:.1f}" font-size="10" text-anchor="end">'
-            f"{yv:.3g}</text>"
+            f"{_tick(yv, hi - lo)}</text>"
         )
-    out.append(f'<text x="4" y="{pad_t + h / 2:.0f}" font-size="10">{html.escape(unit)}</text>')
+    if unit:  # the axis's unit, turned, left of the tick labels
+        yc = pad_t + h / 2
+        out.append(
+            f'<text x="12" y="{yc:.0f}" font-size="11" text-anchor="middle" '
+            f'transform="rotate(-90 12 {yc:.0f})">{html.escape(unit)}</text>'
+        )
     out.append(
-        f'<text x="{pad_l}" y="{height - 8}" font-size="10">frame {x0:g}</text>'
-        f'<text x="{pad_l + w}" y="{height - 8}" font-size="10" text-anchor="end">{x1:g}</text>'
+        f'<text x="{pad_l}" y="{pad_t + h + 13}" font-size="10">{x0:g}</text>'
+        f'<text x="{pad_l + w}" y="{pad_t + h + 13}" font-size="10" text-anchor="end">{x1:g}</text>'
+        f'<text x="{pad_l + w / 2:.0f}" y="{height - 4}" font-size="10" text-anchor="middle">'
+        "frame</text>"
     )
     for k, (name, v) in enumerate(series.items()):
         col = _COLORS[k % len(_COLORS)]
@@ -219,6 +234,21 @@ def expression_strip(recording, track: dict, model, n: int = 6) -> str:
     )
 
 
+def _timing_plot(frames: list[dict], idx: np.ndarray, stages: list[str], bad) -> str:
+    """Time per stage, without the first timed frame (the start-up: compiling the tracker's
+    numba code, loading the networks), whose times are given in the title instead."""
+    ms = {s: np.array([f.get("timing_ms", {}).get(s, np.nan) for f in frames]) for s in stages}
+    timed = [i for i, f in enumerate(frames) if f.get("timing_ms")]
+    title = "Time per stage"
+    if timed:
+        first = timed[0]
+        total = sum(v[first] for v in ms.values() if np.isfinite(v[first]))
+        title += f" (frame {frames[first]['index']}, the start-up, took {total:.0f} ms: not shown)"
+        for v in ms.values():
+            v[first] = np.nan
+    return svg_plot(idx, ms, title, "ms", bad)
+
+
 def write_report(
     recording: str | Path, out: str | Path, n_depth_frames: int = 3, model=None
 ) -> Path:
@@ -256,13 +286,17 @@ def write_report(
             "deg",
             ~ok,
         ),
-        svg_plot(
-            idx,
-            {"x": T[:, 0], "y": T[:, 1], "z": T[:, 2]},
-            "Head translation (colour camera)",
-            "mm",
-            ~ok,
-        ),
+        *[
+            svg_plot(
+                idx,
+                {axis: T[:, k]},
+                f"Head translation {axis} (colour camera)",
+                "mm",
+                ~ok,
+                height=140,
+            )
+            for k, axis in enumerate("xyz")
+        ],
         svg_plot(
             idx,
             {track["expressions"][j]: E[:, j] for j in active},
@@ -282,13 +316,7 @@ def write_report(
             "",
             ~ok,
         ),
-        svg_plot(
-            idx,
-            {s: np.array([f.get("timing_ms", {}).get(s, np.nan) for f in frames]) for s in stages},
-            "Time per stage",
-            "ms",
-            ~ok,
-        ),
+        _timing_plot(frames, idx, stages, ~ok),
     ]
     run = track["run"]
     lost = [f["index"] for f in frames if f["status"] != "tracked"]

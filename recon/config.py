@@ -658,7 +658,11 @@ class ExportConfig:
     depth_png: bool = True
     """Write the filtered depth maps as uint16 millimetre PNGs under OUT/depth_filtered/."""
     rig: bool = True
-    """Write the personalised rig with its animation (OUT/rig.glb) and OUT/animation.csv."""
+    """Write the personalised rig with its animation (OUT/rig.glb), OUT/animation.csv and
+    OUT/animation_livelink.csv."""
+    blendshapes: str = "arkit52"
+    """The rig's morph targets: ``arkit52`` (exactly ARKit's 52 names) or ``model`` (the face
+    model's own expressions, ICT-FaceKit's 53, in ARKit spelling)."""
     fps: float = 30.0
     """Frame rate for the animation when the recording has no timestamps."""
     report: bool = True

@@ -1,9 +1,13 @@
 #!/usr/bin/env bash
 # Set up everything `make demo` and `make test` need on a Debian machine with Python 3.11:
-# system packages (libusb-1.0-0 for Open3D), a virtual environment in .venv, and the project.
+# system packages (libusb-1.0-0 for Open3D; Node.js for the viewer page's bundled three.js and
+# the glTF validator), a virtual environment in .venv, the project, and web/'s npm packages.
+# `bootstrap.sh test` also installs what the tests drive for real: Chromium (the viewer page,
+# headless), Xvfb and Mesa's Vulkan drivers (the rerun viewer's screenshot).
 # Re-running is cheap: each step is skipped when already done.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+MODE=${1:-demo}
 
 PY=${PYTHON:-}
 if [ -z "$PY" ]; then
@@ -21,6 +25,14 @@ need=()
 if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then need+=(libusb-1.0-0); fi
 if [ ! -x .venv/bin/python ] && ! "$PY" -c 'import ensurepip, venv' >/dev/null 2>&1; then
   need+=("python3-venv")
+fi
+command -v node >/dev/null 2>&1 || need+=(nodejs)
+command -v npm >/dev/null 2>&1 || need+=(npm)
+if [ "$MODE" = test ]; then
+  command -v chromium >/dev/null 2>&1 || need+=(chromium)
+  command -v xvfb-run >/dev/null 2>&1 || need+=(xvfb xauth)
+  [ -e /usr/share/vulkan/icd.d/lvp_icd.x86_64.json ] || [ -n "$(ls /usr/share/vulkan/icd.d/lvp_icd.*.json 2>/dev/null)" ] \
+    || need+=(mesa-vulkan-drivers)
 fi
 if [ ${#need[@]} -gt 0 ]; then
   if [ "$(id -u)" -eq 0 ]; then SUDO=""
@@ -51,3 +63,15 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
 fi
 .venv/bin/python -c 'import open3d, pymeshlab, rerun, cv2, mediapipe' \
   || { echo "bootstrap: the installed packages do not import (see above)" >&2; exit 1; }
+
+# web/: three.js (bundled into OUT/viewer.html), esbuild (the bundler), the glTF validator.
+if [ ! -d web/node_modules ] || [ web/package-lock.json -nt web/node_modules/.package-lock.json ]; then
+  echo "bootstrap: installing web/'s npm packages"
+  (cd web && npm ci --no-audit --no-fund --loglevel=error) \
+    || { echo "bootstrap: npm ci in web/ failed (see above)" >&2; exit 1; }
+fi
+if [ -f web/viewer.js ] && { [ ! -f web/dist/viewer.bundle.js ] || [ web/viewer.js -nt web/dist/viewer.bundle.js ] \
+    || [ web/package-lock.json -nt web/dist/viewer.bundle.js ]; }; then
+  (cd web && npm run --silent build >/dev/null) \
+    || { echo "bootstrap: building web/dist/viewer.bundle.js failed (see above)" >&2; exit 1; }
+fi

@@ -81,3 +81,28 @@ def tiny_regressor_file(tiny_regressor, tmp_path_factory):
     path = tmp_path_factory.mktemp("reg") / "tiny.npz"
     save_regressor(tiny_regressor[3], path)
     return path
+
+
+@pytest.fixture(scope="session")
+def gltf_validator():
+    """The Khronos glTF-Validator (npm ``gltf-validator`` under Node, installed in web/ by
+    scripts/bootstrap.sh): a function of paths returning each file's report (errors, warnings,
+    infos, hints, messages)."""
+    import json
+    import shutil
+    import subprocess
+
+    script = ROOT / "web" / "validate.mjs"
+    assert shutil.which("node"), "node is missing: run `make setup` (scripts/bootstrap.sh)"
+    assert (ROOT / "web" / "node_modules" / "gltf-validator").is_dir(), (
+        "web/node_modules/gltf-validator is missing: run `make setup` (scripts/bootstrap.sh)"
+    )
+
+    def validate(*paths) -> list[dict]:
+        p = subprocess.run(
+            ["node", str(script), *map(str, paths)], capture_output=True, text=True, timeout=300
+        )
+        assert p.returncode in (0, 1), p.stderr
+        return [json.loads(line) for line in p.stdout.splitlines()]
+
+    return validate

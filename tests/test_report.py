@@ -1,7 +1,10 @@
+import json
+import re
+
 import numpy as np
 import pytest
 
-from pipeline.report import _ypr_deg, svg_plot
+from pipeline.report import _ypr_deg, svg_plot, write_report
 from pipeline.viz import LANDMARK_CONNECTIONS
 from recon.geometry import head_rotation
 
@@ -29,3 +32,60 @@ def test_landmark_connections_outline_the_68_points():
     assert pts == set(range(68))
     assert (36, 41) not in LANDMARK_CONNECTIONS and (41, 36) in LANDMARK_CONNECTIONS  # eyes closed
     assert len(LANDMARK_CONNECTIONS) == 16 + 4 + 4 + 3 + 4 + 6 + 6 + 12 + 8
+
+
+def _ticks_and_unit(svg: str):
+    ticks = [  # the y axis's: right-aligned left of the plot
+        (float(x), label)
+        for x, label in re.findall(
+            r'<text x="([\d.]+)" y="[\d.]+" font-size="10" '
+            r'text-anchor="end">([^<]+)</text>',
+            svg,
+        )
+    ]
+    ticks = [(x, label) for x, label in ticks if x < 72]
+    unit = re.findall(r'<text x="([\d.]+)" [^>]*transform="rotate\(-90[^>]*>([^<]+)</text>', svg)
+    return ticks, unit
+
+
+def test_the_unit_label_sits_beside_the_tick_labels_not_over_them():
+    x = np.arange(5.0)
+    svg = svg_plot(x, {"z": 1040.0 + x}, "t", "mm")
+    ticks, unit = _ticks_and_unit(svg)
+    assert [u for _, u in unit] == ["mm"]
+    # 10 px text is at most ~6.5 px a character; the turned unit label is ~11 px wide.
+    assert len(ticks) == 3
+    assert min(x - 6.5 * len(label) for x, label in ticks) > float(unit[0][0]) + 6
+
+
+def _track(n: int) -> dict:
+    frames = []
+    for i in range(n):
+        f = {"index": i, "status": "lost" if i == 3 else "tracked", "time_s": i / 30.0}
+        if f["status"] == "tracked":
+            f |= {
+                "R": head_rotation(0.05 * i, 0.0, 0.0).tolist(),
+                "T": [0.01 * i, -0.02, 2.0 + 0.001 * i],
+                "e": [0.1 * i, 0.0],
+                "energies": {"after": {"e2d": 1.0, "e3d": 2.0}},
+                "timing_ms": {"regress": 4000.0 if i == 0 else 10.0 + i, "refine": 7.0},
+            }
+        frames.append(f)
+    run = {"recording": "r", "frames": n, "tracked": n - 1, "lost": 1, "no_face": 0}
+    return {"expressions": ["jawOpen", "eyeBlink_L"], "identity": [], "frames": frames, "run": run}
+
+
+def test_report_plots_each_translation_axis_and_the_times_without_the_start_up(tmp_path):
+    (tmp_path / "track.json").write_text(json.dumps(_track(8)))
+    page = write_report(tmp_path / "no-recording", tmp_path).read_text()
+    charts = {
+        re.search(r'font-weight="bold">([^<]+)<', c).group(1): c for c in page.split("<svg")[1:]
+    }
+    for axis in "xyz":
+        assert f"Head translation {axis} (colour camera)" in charts
+    z_ticks, _ = _ticks_and_unit(charts["Head translation z (colour camera)"])
+    assert [float(t) for _, t in z_ticks] == pytest.approx([2000, 2003.5, 2007], abs=0.01)
+    timing = next(c for t, c in charts.items() if t.startswith("Time per stage"))
+    assert "frame 0, the start-up, took 4007 ms" in timing
+    ticks, _ = _ticks_and_unit(timing)
+    assert max(float(t) for _, t in ticks) == pytest.approx(17.0)  # 10 + 7: frame 0 left out

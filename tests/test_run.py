@@ -130,7 +130,7 @@ def _rrd_frames(path) -> dict:
     return out
 
 
-def test_cli_run(recording, tmp_path, tiny_regressor_file):
+def test_cli_run(recording, tmp_path, tiny_regressor_file, gltf_validator):
     rc = main(
         [
             "run",
@@ -161,6 +161,11 @@ def test_cli_run(recording, tmp_path, tiny_regressor_file):
         assert (out / "mesh" / name).stat().st_size > 0
     assert (out / "rig.glb").is_file()
     assert len((out / "animation.csv").read_text().splitlines()) == 1 + len(track["frames"])
+    live = (out / "animation_livelink.csv").read_text().splitlines()
+    assert len(live) == 1 + len(track["frames"]) and live[0].startswith("Timecode,")
+    # What the pipeline exports passes the Khronos validator with no error and no warning.
+    for checked in gltf_validator(out / "rig.glb", out / "mesh" / "face.glb"):
+        assert (checked["errors"], checked["warnings"]) == (0, 0), checked["messages"][:5]
     recon = json.loads((out / "recon.json").read_text())
     assert recon["frames_used"] == len(tracked) and recon["mesh"]["triangles"] > 100
     import cv2
@@ -195,9 +200,10 @@ def test_cli_run(recording, tmp_path, tiny_regressor_file):
     assert again["/world/head"] >= set(tracked)
     assert again["/world/camera/image/filtered"] == set(tracked)
     page = (out / "report.html").read_text()
-    # 5 charts, and one per performance channel the model has, each with the truth.
+    # 7 charts (rotation, translation x / y / z, weights, energies, timing), and one per
+    # performance channel the model has, each with the truth.
     perf = [n for n in report.PERFORMANCE_PLOT if n in track["expressions"]]
-    assert perf and page.count("<svg") == 5 + len(perf) and "data:image/png;base64," in page
+    assert perf and page.count("<svg") == 7 + len(perf) and "data:image/png;base64," in page
     assert all(f"{n}: tracked and true" in page for n in perf)
     # The expression strip: colour crop, rig with the tracked and with the true weights.
     assert "colour, the rig with the tracked weights, with the true ones" in page
