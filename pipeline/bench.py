@@ -671,8 +671,10 @@ def _md_tracking(r: dict) -> str:
 
 
 def _suites() -> dict:
+    from pipeline.bench_batch import bench_batch, md_batch
     from pipeline.bench_real import bench_real, md_real
     from pipeline.bench_recon import bench_depth, bench_recon, bench_viz, md_depth, md_recon, md_viz
+    from pipeline.bench_speed import bench_speed, md_speed
 
     return {
         "foundation": (bench_foundation, _md_foundation),
@@ -681,10 +683,12 @@ def _suites() -> dict:
         "recon": (bench_recon, md_recon),
         "viz": (bench_viz, md_viz),
         "real": (bench_real, md_real),
+        "batch": (bench_batch, md_batch),
+        "speed": (bench_speed, md_speed),
     }
 
 
-SUITE_NAMES = ("foundation", "tracking", "depth", "recon", "viz", "real")
+SUITE_NAMES = ("foundation", "tracking", "depth", "recon", "viz", "real", "batch", "speed")
 
 
 def run_bench(

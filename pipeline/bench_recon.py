@@ -331,7 +331,11 @@ def bench_viz(
     for mode in ("plain", "logged"):
         d = out / "viz" / mode
         shutil.rmtree(d, ignore_errors=True)
-        obs = RerunObserver(d / "run.rrd", recording_name=path.name) if mode == "logged" else None
+        obs = (
+            RerunObserver(d / "run.rrd", recording_name=path.name, export=cfg.export)
+            if mode == "logged"
+            else None
+        )
         t0 = time.perf_counter()
         s = run_recording(path, d, cfg, progress=False, observer=obs)
         reconstruct(path, d, cfg, model, progress=False, observer=obs)

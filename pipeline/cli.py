@@ -5,6 +5,8 @@ Subcommands:
     preview  write a contact sheet PNG of any recording (colour, depth, landmarks)
     train    train the 3D shape regressor on synthetic renders
     run      track a recording: OUT/track.json
+    batch    many recordings on Ray, one task each: DIR/<name>/ as ``run`` writes them
+    fetch-model  clone ICT-FaceKit into the cache when no face model is configured
     check    what a recording holds (frames, sizes, depth range and unit, times, intrinsics)
     bench    run a benchmark suite into DIR/bench.json and DIR/bench.md
 
@@ -100,6 +102,39 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--spawn", action="store_true", help="also open the rerun viewer")
     _common(r)
 
+    bt = sub.add_parser(
+        "batch",
+        help="run many recordings on Ray, one task each, into DIR/<name>/ (as `run` writes them)",
+    )
+    bt.add_argument(
+        "recordings",
+        nargs="+",
+        metavar="RECORDING",
+        help="recording folders or .bag files, globs (quoted: 'recs/*'), or .txt files of paths",
+    )
+    bt.add_argument(
+        "--out", required=True, type=Path, help="output folder (one folder a recording)"
+    )
+    bt.add_argument(
+        "--workers", type=int, metavar="N", help="most recordings at a time (default: all cores)"
+    )
+    bt.add_argument(
+        "--address",
+        metavar="HOST:PORT",
+        help="join this running Ray cluster (default: start a local Ray on 127.0.0.1)",
+    )
+    bt.add_argument(
+        "--regressor", type=Path, metavar="NPZ", help="trained regressor shared by every task"
+    )
+    bt.add_argument("--no-rrd", action="store_true", help="do not write run.rrd files")
+    _common(bt)
+
+    f = sub.add_parser(
+        "fetch-model",
+        help="clone ICT-FaceKit into the cache when no face model is configured (else say which)",
+    )
+    _common(f)
+
     c = sub.add_parser(
         "check",
         help="check a recording without tracking it: frames, sizes, depth range and unit, "
@@ -111,7 +146,7 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="run a benchmark suite (bench.json + bench.md)")
     b.add_argument(
         "suite",
-        choices=["foundation", "tracking", "depth", "recon", "viz", "real"],
+        choices=["foundation", "tracking", "depth", "recon", "viz", "real", "batch", "speed"],
         help="which measurements",
     )
     b.add_argument("--out", required=True, type=Path, help="folder for bench.json and bench.md")
@@ -256,6 +291,59 @@ def cmd_check(args: argparse.Namespace) -> int:
     return 1 if rep.problems else 0
 
 
+FETCH_FALLBACK = 3
+"""``facerecon fetch-model``'s exit status when no real face model could be had (the procedural
+stand-in is what runs)."""
+
+
+def cmd_fetch_model(args: argparse.Namespace) -> int:
+    from pipeline.fetch import fetch_ict_facekit
+
+    cfg = load_config(args.config, args.overrides, _extra(args))
+    path, line = fetch_ict_facekit(cfg.model)
+    print(line)
+    return 0 if path is not None else FETCH_FALLBACK
+
+
+def cmd_batch(args: argparse.Namespace) -> int:
+    from pipeline.batch import FAILED, run_batch
+
+    cfg = load_config(args.config, args.overrides, _extra(args))
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers must be 1 or more, got {args.workers}")
+    check_out_dir(args.out)
+    run_args = ["-q"]
+    if args.config:
+        run_args += ["--config", str(args.config)]
+    for kv in args.overrides:
+        run_args += ["--set", kv]
+    if args.ict_dir:
+        run_args += ["--ict-dir", str(Path(args.ict_dir).resolve())]
+    if args.no_rrd:
+        run_args.append("--no-rrd")
+    items = run_batch(
+        args.recordings,
+        args.out,
+        cfg,
+        run_args,
+        workers=args.workers,
+        address=args.address,
+        regressor_path=str(args.regressor) if args.regressor else "",
+        progress=not args.quiet,
+    )
+    failed = [it.name for it in items if it.status == FAILED]
+    log.info("batch: %s/batch.json: %d recordings, %d failed", args.out, len(items), len(failed))
+    if failed:
+        print(
+            f"facerecon batch: {len(failed)} of {len(items)} recordings failed "
+            f"({', '.join(failed)}); {args.out}/batch.json has each one's error; run the same "
+            "command again to redo them",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from pipeline.run import out_lock
 
@@ -282,6 +370,7 @@ def _run(args: argparse.Namespace, cfg) -> int:
             None if args.no_rrd else Path(args.out) / "run.rrd",
             spawn=args.spawn,
             recording_name=Path(args.recording).name,
+            export=cfg.export,
         )
     t_run = time.perf_counter()
     s = run_recording(
@@ -289,6 +378,7 @@ def _run(args: argparse.Namespace, cfg) -> int:
         args.out,
         cfg,
         regressor_path=str(args.regressor) if args.regressor else "",
+        regressor=getattr(args, "shared_regressor", None),
         progress=not args.quiet,
         observer=observer,
     )
@@ -318,10 +408,13 @@ def _run(args: argparse.Namespace, cfg) -> int:
     from pipeline.reconstruct import reconstruct
     from recon import face_model as fm
 
+    spent = {"tracking": time.perf_counter() - t_run}
+    t0 = time.perf_counter()
     model = fm.load_face_model(cfg.model, progress=False)
     r = reconstruct(
         args.recording, args.out, cfg, model, progress=not args.quiet, observer=observer
     )
+    spent["reconstruction"] = time.perf_counter() - t0
     outs = [p for v in r.get("outputs", {}).values() for p in v]
     log.info(
         "reconstruction: %d frames fused; wrote %s",
@@ -331,8 +424,21 @@ def _run(args: argparse.Namespace, cfg) -> int:
     if cfg.export.report:
         from pipeline.report import write_report
 
+        t0 = time.perf_counter()
         log.info("report: %s", write_report(args.recording, args.out, model=model))
+        spent["report"] = time.perf_counter() - t0
+    if cfg.export.viewer:
+        from pipeline.viewer import write_viewer
+
+        t0 = time.perf_counter()
+        viewer = write_viewer(args.recording, args.out, cfg)
+        spent["viewer"] = time.perf_counter() - t0
+        if viewer is not None:
+            log.info("viewer: %s", viewer)
+    t0 = time.perf_counter()
     _close_observer(observer, time.perf_counter() - t_run)
+    spent["rerun_close"] = time.perf_counter() - t0
+    log.info("time: %s", ", ".join(f"{k} {v:.2f} s" for k, v in spent.items()))
     return 0
 
 
@@ -400,6 +506,14 @@ def _terminated(signum, frame) -> None:
     raise _Terminated
 
 
+def run_command(argv: list[str], regressor=None) -> int:
+    """``facerecon run`` with these arguments (``main(["run", *argv])``), given a regressor
+    already loaded (``facerecon batch``'s tasks share one through Ray's object store)."""
+    args = build_parser().parse_args(["run", *argv])
+    args.shared_regressor = regressor
+    return _main(args)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if threading.current_thread() is not threading.main_thread():
@@ -424,6 +538,8 @@ def _main(args: argparse.Namespace) -> int:
             "preview": cmd_preview,
             "train": cmd_train,
             "run": cmd_run,
+            "batch": cmd_batch,
+            "fetch-model": cmd_fetch_model,
             "check": cmd_check,
             "bench": cmd_bench,
         }[args.command](args)

@@ -90,6 +90,12 @@ POSITIVE = frozenset(
         "fusion.max_gap_m",
         "fusion.color_frames",
         "export.fps",
+        "export.viewer_max_images",
+        "export.viewer_image_px",
+        "export.rrd_image_every",
+        "export.rrd_image_scale",
+        "export.rrd_jpeg_quality",
+        "export.rrd_3d_every",
     ]
 )
 """Settings that must be > 0."""
@@ -105,6 +111,7 @@ UNIT_INTERVAL = frozenset(
         "tracker.min_depth_agreement",
         "tracker.blink_floor",
         "tracker.blink_ceiling",
+        "export.rrd_image_scale",
     ]
 )
 """Fractions: 0..1."""
@@ -207,6 +214,9 @@ def validate(cfg: Config) -> Config:
         raise ConfigError(
             f"refine.projective_radius_px must be an integer in 0..7, got {r.projective_radius_px}"
         )
+    q = cfg.export.rrd_jpeg_quality
+    if q > 100:
+        raise ConfigError(f"export.rrd_jpeg_quality must be an integer in 1..100, got {q}")
     return cfg
 
 

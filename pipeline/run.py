@@ -256,10 +256,12 @@ def _read_partial(path: Path, fingerprint: str) -> list[dict]:
 def _observe(observer, fr, r: dict, res, B: fm.Blendshapes, fit: fm.Blendshapes | None) -> None:
     """Feed the observer a frame: its inputs, then the tracking result (with the fitted mesh
     from the subject's blendshapes ``B``, and the cloud and ICP pairs when the result is at
-    hand, not when re-logged from a record)."""
-    observer.frame_inputs(r["index"], r["time_s"], fr.color, fr.depth_m)
+    hand, not when re-logged from a record). ``fr`` is None where the observer logs no images
+    for the frame; the mesh and the pairs are made only for frames it logs 3D for."""
+    if fr is not None:
+        observer.frame_inputs(r["index"], r["time_s"], fr.color, fr.depth_m)
     verts = cloud = icp = None
-    if r["status"] == TRACKED:
+    if r["status"] == TRACKED and observer.logs_3d(r["index"]):
         e = np.asarray(r["e"], np.float32)
         verts = B.blend(e)
         if res is not None and res.cloud is not None and not res.cloud.empty:
@@ -280,7 +282,8 @@ def _relog(observer, rec, model: fm.FaceModel, records: list[dict], identity=Non
         w = identity if identity is not None else r["state"]["identity"]
         if w != key:  # the identity changes only while it adapts
             key, B = w, model.blendshapes(np.asarray(w, np.float32))
-        _observe(observer, rec[r["index"]], r, None, B, None)
+        i = r["index"]
+        _observe(observer, rec[i] if observer.logs_images(i) else None, r, None, B, None)
 
 
 def run_recording(
@@ -290,8 +293,12 @@ def run_recording(
     regressor_path: str = "",
     progress: bool = True,
     observer=None,
+    regressor=None,
 ) -> RunSummary:
     """Track a recording into ``out`` (see the module docstring), resuming when possible.
+
+    The regressor (for ``tracker.landmarks`` regressor or hybrid) is ``regressor`` when given,
+    else the one at ``regressor_path``, else the cached default (trained once if missing).
 
     ``observer`` (a :class:`pipeline.viz.RerunObserver`) is fed every frame; frames finished
     by an earlier run are fed again from their records, so its recording covers them all.
@@ -309,7 +316,11 @@ def run_recording(
     validate(cfg)  # every setting is checked before a long track, not when its stage comes
     reg = None
     if cfg.tracker.landmarks in ("regressor", "hybrid"):
-        reg = ensure_regressor(cfg, model, regressor_path, progress)
+        reg = (
+            regressor
+            if regressor is not None
+            else ensure_regressor(cfg, model, regressor_path, progress)
+        )
     from recon.mediapipe_landmarks import landmark_tools
 
     source, evidence = landmark_tools(cfg.tracker, reg)
@@ -321,7 +332,7 @@ def run_recording(
             cfg, tracker=dataclasses.replace(cfg.tracker, second_pass=False)
         )
         log.info("first pass (the identity adapts) into %s", out / "pass1")
-        run_recording(recording, out / "pass1", first, regressor_path, progress)
+        run_recording(recording, out / "pass1", first, regressor_path, progress, None, reg)
         identity = json.loads((out / "pass1" / "track.json").read_text())["identity"]
         cfg = dataclasses.replace(cfg, identity=dataclasses.replace(cfg.identity, enabled=False))
         log.info("second pass with the first pass's identity, fixed")

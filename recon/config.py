@@ -667,6 +667,22 @@ class ExportConfig:
     """Frame rate for the animation when the recording has no timestamps."""
     report: bool = True
     """Write OUT/report.html (pose, expression, energy and timing curves; depth before/after)."""
+    rrd_image_every: int = 5
+    """Log the images (colour, depth, prior, filtered) and 2D landmarks to OUT/run.rrd every this
+    many frames (1: all); scalar curves, head poses and events go in at every frame."""
+    rrd_image_scale: float = 0.5
+    """Size of the images in OUT/run.rrd, a fraction (0-1] of the recording's (pinhole scaled)."""
+    rrd_jpeg_quality: int = 85
+    """JPEG quality (1-100) of the colour images in OUT/run.rrd."""
+    rrd_3d_every: int = 15
+    """Log the fitted mesh, the depth cloud and the ICP pairs to OUT/run.rrd every this many
+    frames (and on the first tracked frame after a loss)."""
+    viewer: bool = True
+    """Write OUT/viewer.html (the rig's animation beside the colour frames, one timeline)."""
+    viewer_max_images: int = 600
+    """Most colour frames OUT/viewer.html embeds (beyond that every k-th frame), images."""
+    viewer_image_px: int = 240
+    """Width of the colour frames OUT/viewer.html embeds, pixels."""
 
 
 @dataclass(frozen=True)

@@ -40,7 +40,7 @@ import numpy as np
 from recon import face_model as fm
 from recon.camera import PinholeCamera
 from recon.config import DepthFilterConfig
-from recon.render import RenderResult, projected_roi, render_mesh
+from recon.render import RenderResult, projected_roi, rasterize_mesh
 
 # numba tries TBB first; the TBB that ships beside Open3D is too old for it and warns on every
 # run before numba falls back to OpenMP. Ask for OpenMP (then the workqueue) directly.
@@ -88,7 +88,7 @@ def render_prior(
     """Render the tracked blendshape (eq. 3 with the subject's blendshapes, pose R, T)."""
     V = fm.transform(blendshapes.blend(e), R, T)
     roi = projected_roi(V[model.sets.face], cam, margin_px=0)
-    return FacePrior(render_mesh(V, model.render_triangles, cam), roi)
+    return FacePrior(rasterize_mesh(V, model.render_triangles, cam), roi)
 
 
 def expand_roi(

@@ -571,6 +571,21 @@ def cache_root(cache_dir: str = "") -> Path:
     return Path(base) / "facerecon"
 
 
+ICT_CLONE_DIR = "ICT-FaceKit"
+"""The folder under :func:`cache_root` that ``facerecon fetch-model`` clones ICT-FaceKit into."""
+
+
+def fetched_ict_dir(cache_dir: str = "", candidate: Path | None = None) -> Path | None:
+    """The fetched ICT-FaceKit clone (``candidate``, default ``cache_root()/ICT-FaceKit``) when
+    it holds the model's files, else None."""
+    d = candidate if candidate is not None else cache_root(cache_dir) / ICT_CLONE_DIR
+    try:
+        _resolve_ict(d)
+    except FaceModelError:
+        return None
+    return d
+
+
 def _write_cache(cache: Path, arrays: dict[str, np.ndarray]) -> None:
     try:
         with atomic.atomic_path(cache) as tmp:
@@ -916,7 +931,8 @@ def procedural_face_model(n_identity: int = 5) -> FaceModel:
 def load_face_model(cfg, n_identity: int | None = None, progress: bool = True) -> FaceModel:
     """The face model a config asks for.
 
-    Order: ``cfg.ict_dir``, else the environment variable ``FACERECON_ICT_DIR``, else (when
+    Order: ``cfg.ict_dir``, else the environment variable ``FACERECON_ICT_DIR``, else the clone
+    ``facerecon fetch-model`` made in the cache (:func:`fetched_ict_dir`), else (when
     ``cfg.allow_procedural``) the procedural stand-in, with a warning; otherwise an error that
     says how to get ICT-FaceKit.
 
@@ -926,7 +942,7 @@ def load_face_model(cfg, n_identity: int | None = None, progress: bool = True) -
         progress: progress bar while parsing.
     """
     n_id = cfg.n_identity if n_identity is None else n_identity
-    path = cfg.ict_dir or os.environ.get(ENV_ICT_DIR, "")
+    path = cfg.ict_dir or os.environ.get(ENV_ICT_DIR, "") or fetched_ict_dir(cfg.cache_dir)
     if path:
         return load_ict_facekit(path, n_identity=n_id, cache_dir=cfg.cache_dir, progress=progress)
     if not cfg.allow_procedural:

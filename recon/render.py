@@ -11,12 +11,19 @@ Barycentric weights ``(w0, w1, w2)`` give the hit point ``w0 p0 + w1 p1 + w2 p2`
 ``(p0, p1, p2)``. Triangles facing away from the camera are culled before the ray scene is built
 (as a rasteriser does): on a consistently oriented mesh they are never the first hit, and
 leaving them out nearly halves the cost of building the ray scene.
+
+:func:`rasterize_mesh` gives the same result by z-buffer rasterisation (numba), with the same
+pixel centres, depth and perspective-correct barycentric weights, for a mesh that changes every
+frame (the face prior): it needs no acceleration structure, which ray casting rebuilds per mesh.
+The two differ only on pixels whose centre lies on a triangle edge (a different, equally valid
+triangle of the two that share it).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import open3d as o3d
 
@@ -164,4 +171,88 @@ def render_mesh(
     b = np.stack([1.0 - uv[..., 0] - uv[..., 1], uv[..., 0], uv[..., 1]], axis=-1)
     bary[r0:r1, c0:c1] = np.where(ok[..., None], b, 0.0)
     normal[r0:r1, c0:c1] = hit["primitive_normals"].numpy()
+    return result
+
+
+@numba.njit(cache=True)
+def _raster(V, tris, fx, fy, cx, cy, r0, r1, c0, c1, depth, tri_id, bary):  # pragma: no cover
+    """Z-buffer the front-facing triangles ``tris`` (M, 3) of the camera-frame vertices ``V``
+    (N, 3) onto the pixel centres of rows r0..r1-1 and columns c0..c1-1; ``depth``, ``tri_id``
+    (the row of ``tris``) and ``bary`` (perspective-correct weights) are the ROI's own arrays."""
+    n = V.shape[0]
+    P = np.empty((n, 2))
+    for i in range(n):
+        z = V[i, 2]
+        if z > 0.0:
+            P[i, 0] = fx * V[i, 0] / z + cx
+            P[i, 1] = fy * V[i, 1] / z + cy
+    for k in range(tris.shape[0]):
+        a, b, c = tris[k, 0], tris[k, 1], tris[k, 2]
+        za, zb, zc = V[a, 2], V[b, 2], V[c, 2]
+        if za <= 0.0 or zb <= 0.0 or zc <= 0.0:
+            continue
+        # Back faces culled: the normal (b - a) x (c - a) must point towards the camera.
+        ux, uy, uz = V[b, 0] - V[a, 0], V[b, 1] - V[a, 1], zb - za
+        vx, vy, vz = V[c, 0] - V[a, 0], V[c, 1] - V[a, 1], zc - za
+        nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+        if nx * V[a, 0] + ny * V[a, 1] + nz * za >= 0.0:
+            continue
+        xa, ya = P[a, 0], P[a, 1]
+        xb, yb = P[b, 0], P[b, 1]
+        xc, yc = P[c, 0], P[c, 1]
+        area = (xb - xa) * (yc - ya) - (xc - xa) * (yb - ya)
+        if abs(area) < 1e-12:
+            continue
+        x0 = max(int(np.ceil(min(xa, xb, xc))), c0)
+        x1 = min(int(np.floor(max(xa, xb, xc))), c1 - 1)
+        y0 = max(int(np.ceil(min(ya, yb, yc))), r0)
+        y1 = min(int(np.floor(max(ya, yb, yc))), r1 - 1)
+        inv = 1.0 / area
+        for y in range(y0, y1 + 1):
+            for x in range(x0, x1 + 1):
+                la = ((xb - x) * (yc - y) - (xc - x) * (yb - y)) * inv
+                lb = ((xc - x) * (ya - y) - (xa - x) * (yc - y)) * inv
+                lc = 1.0 - la - lb
+                if la < 0.0 or lb < 0.0 or lc < 0.0:
+                    continue
+                wa, wb, wc = la / za, lb / zb, lc / zc
+                z = 1.0 / (wa + wb + wc)
+                d = depth[y - r0, x - c0]
+                if d == 0.0 or z < d:
+                    depth[y - r0, x - c0] = z
+                    tri_id[y - r0, x - c0] = k
+                    bary[y - r0, x - c0, 0] = wa * z
+                    bary[y - r0, x - c0, 1] = wb * z
+                    bary[y - r0, x - c0, 2] = wc * z
+
+
+def rasterize_mesh(
+    vertices_cam: np.ndarray, triangles: np.ndarray, camera: PinholeCamera
+) -> RenderResult:
+    """:func:`render_mesh` (back faces culled, no pixel offsets) by z-buffer rasterisation; see
+    the module docstring."""
+    H, W = camera.height, camera.width
+    depth = np.zeros((H, W), np.float32)
+    tri_id = np.full((H, W), -1, np.int32)
+    bary = np.zeros((H, W, 3), np.float32)
+    normal = np.zeros((H, W, 3), np.float32)
+    result = RenderResult(depth, tri_id, bary, normal, np.asarray(triangles))
+    roi = projected_roi(vertices_cam, camera, margin_px=3)
+    if roi is None or len(triangles) == 0:
+        return result
+    V = np.ascontiguousarray(vertices_cam, np.float64)
+    t = np.ascontiguousarray(triangles, np.int64)
+    r0, r1, c0, c1 = roi
+    d = np.zeros((r1 - r0, c1 - c0))
+    ids = np.full((r1 - r0, c1 - c0), -1, np.int64)
+    b = np.zeros((r1 - r0, c1 - c0, 3), np.float32)
+    _raster(V, t, camera.fx, camera.fy, camera.cx, camera.cy, r0, r1, c0, c1, d, ids, b)
+    hit = ids >= 0
+    k = ids[hit]
+    depth[r0:r1, c0:c1][hit] = d[hit]
+    tri_id[r0:r1, c0:c1][hit] = k
+    bary[r0:r1, c0:c1][hit] = b[hit]
+    p0 = V[t[k, 0]]
+    n = np.cross(V[t[k, 1]] - p0, V[t[k, 2]] - p0)
+    normal[r0:r1, c0:c1][hit] = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
     return result

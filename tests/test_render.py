@@ -3,7 +3,10 @@ import open3d as o3d
 import pytest
 
 from recon.geometry import vertex_normals
-from recon.render import projected_roi, render_mesh
+from recon.render import projected_roi, rasterize_mesh, render_mesh
+
+RENDERERS = pytest.mark.parametrize("render", [render_mesh, rasterize_mesh])
+"""The known answers hold for the ray caster and for the rasteriser alike."""
 
 
 def _plane(z, half=5.0):
@@ -13,9 +16,10 @@ def _plane(z, half=5.0):
     return V, F
 
 
-def test_plane_depth_and_linear_attribute(cam_asym):
+@RENDERERS
+def test_plane_depth_and_linear_attribute(cam_asym, render):
     V, F = _plane(2.0)
-    r = render_mesh(V, F, cam_asym)
+    r = render(V, F, cam_asym)
     assert r.mask.all()
     np.testing.assert_allclose(r.depth_m, 2.0, rtol=1e-6)
     # x is linear on the plane, so barycentric interpolation gives it exactly per pixel.
@@ -31,11 +35,12 @@ def test_plane_depth_and_linear_attribute(cam_asym):
     assert r.normal_cam[5, 5, 2] == pytest.approx(-1.0)
 
 
-def test_sphere_depth_and_silhouette(cam_asym):
+@RENDERERS
+def test_sphere_depth_and_silhouette(cam_asym, render):
     mesh = o3d.geometry.TriangleMesh.create_sphere(radius=0.1, resolution=60)
     V = np.asarray(mesh.vertices) + [0.0, 0.0, 1.0]
     F = np.asarray(mesh.triangles)
-    r = render_mesh(V, F, cam_asym)
+    r = render(V, F, cam_asym)
     cu, cv = round(cam_asym.cx), round(cam_asym.cy)
     assert r.depth_m[cv, cu] == pytest.approx(0.9, abs=1e-3)
     # Silhouette half-width along the row through the centre: f r / sqrt(d^2 - r^2).
@@ -50,14 +55,15 @@ def test_sphere_depth_and_silhouette(cam_asym):
     assert (nv[r.mask] >= 0).all() and (nv[~r.mask] == -1).all()
 
 
-def test_roi_and_misses(cam_asym):
+@RENDERERS
+def test_roi_and_misses(cam_asym, render):
     V, F = _plane(1.0, half=0.02)  # small square in the middle
-    r = render_mesh(V, F, cam_asym)
+    r = render(V, F, cam_asym)
     assert 0 < r.mask.sum() < 0.2 * r.mask.size
     assert (r.depth_m[~r.mask] == 0).all() and (r.tri_id[~r.mask] == -1).all()
     assert projected_roi(V - [0, 0, 2.0], cam_asym) is None  # behind the camera
-    assert not render_mesh(V - [0, 0, 2.0], F, cam_asym).mask.any()
-    assert not render_mesh(V + [5.0, 0, 0], F, cam_asym).mask.any()  # outside the image
+    assert not render(V - [0, 0, 2.0], F, cam_asym).mask.any()
+    assert not render(V + [5.0, 0, 0], F, cam_asym).mask.any()  # outside the image
 
 
 def test_pixel_offsets_shift_the_rays(cam_asym):
@@ -71,3 +77,28 @@ def test_pixel_offsets_shift_the_rays(cam_asym):
     np.testing.assert_allclose(shifted.depth_m[20, 10:100], base.depth_m[20, 11:101], rtol=1e-5)
     with pytest.raises(ValueError, match="pixel_offsets"):
         render_mesh(V, F, cam_asym, pixel_offsets=off[:, :-1])
+
+
+def test_the_rasteriser_sees_what_the_ray_caster_sees(ict_model):
+    """The face prior's rasteriser against Open3D's ray casting on the real head, near and far,
+    turned: the same pixels, the same triangles, the same depth and weights."""
+    from recon import face_model as fm
+    from recon.camera import PinholeCamera
+    from recon.geometry import head_rotation
+
+    cam = PinholeCamera(fx=525.0, fy=525.0, cx=319.5, cy=239.5, width=640, height=480)
+    bs = ict_model.blendshapes()
+    e = np.full(ict_model.n_exp, 0.2, np.float32)
+    for dist, yaw in ((2.0, 0.3), (0.5, -0.5), (1.2, 0.8)):
+        R, T = head_rotation(yaw, 0.1, 0.05), np.array([0.02, -0.01, dist])
+        V = fm.transform(bs.blend(e), R, T)
+        a = render_mesh(V, ict_model.render_triangles, cam)
+        b = rasterize_mesh(V, ict_model.render_triangles, cam)
+        assert a.mask.sum() > 1000
+        assert (a.mask != b.mask).sum() <= 1e-3 * a.mask.sum()  # edge pixels at most
+        both = a.mask & b.mask
+        assert (a.tri_id[both] == b.tri_id[both]).mean() > 0.999
+        same = both & (a.tri_id == b.tri_id)
+        np.testing.assert_allclose(b.depth_m[same], a.depth_m[same], atol=1e-5)
+        np.testing.assert_allclose(b.bary[same], a.bary[same], atol=2e-3)
+        np.testing.assert_allclose(b.normal_cam[same], a.normal_cam[same], atol=1e-5)

@@ -147,6 +147,9 @@ def test_cli_run(recording, tmp_path, tiny_regressor_file, gltf_validator):
             # frame to frame); the evidence checks have their own tests on ICT renders.
             "--set",
             "tracker.evidence=none",
+            # Every frame's images in run.rrd (tests/test_rrd.py checks the default rates).
+            "--set",
+            "export.rrd_image_every=1",
             "-q",
         ]
     )
@@ -194,6 +197,7 @@ def test_cli_run(recording, tmp_path, tiny_regressor_file, gltf_validator):
     # frame (re-logged from the track's records).
     args = ["run", str(recording), "--out", str(out), "--regressor", str(tiny_regressor_file)]
     reg_src = ["--set", "tracker.landmarks=regressor", "--set", "tracker.evidence=none"]
+    reg_src += ["--set", "export.rrd_image_every=1"]
     assert main([*args, "--set", "model.n_identity=5", *reg_src, "-q"]) == 0
     again = _rrd_frames(out / "run.rrd")
     assert again["/world/camera/image/rgb"] == all_frames
