@@ -3,7 +3,8 @@
 # system packages (libusb-1.0-0 for Open3D; Node.js for the viewer page's bundled three.js and
 # the glTF validator), a virtual environment in .venv, the project, and web/'s npm packages.
 # `bootstrap.sh test` also installs what the tests drive for real: Chromium (the viewer page,
-# headless), Xvfb and Mesa's Vulkan drivers (the rerun viewer's screenshot).
+# headless), Blender (its glTF importer reads the rig), Xvfb and Mesa's Vulkan drivers (the rerun
+# viewer's screenshot).
 # Re-running is cheap: each step is skipped when already done.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -30,6 +31,8 @@ command -v node >/dev/null 2>&1 || need+=(nodejs)
 command -v npm >/dev/null 2>&1 || need+=(npm)
 if [ "$MODE" = test ]; then
   command -v chromium >/dev/null 2>&1 || need+=(chromium)
+  command -v blender >/dev/null 2>&1 || need+=(blender)
+  /usr/bin/python3 -c 'import numpy' >/dev/null 2>&1 || need+=(python3-numpy)  # Blender's
   command -v xvfb-run >/dev/null 2>&1 || need+=(xvfb xauth)
   [ -e /usr/share/vulkan/icd.d/lvp_icd.x86_64.json ] || [ -n "$(ls /usr/share/vulkan/icd.d/lvp_icd.*.json 2>/dev/null)" ] \
     || need+=(mesa-vulkan-drivers)
@@ -65,13 +68,17 @@ fi
   || { echo "bootstrap: the installed packages do not import (see above)" >&2; exit 1; }
 
 # web/: three.js (bundled into OUT/viewer.html), esbuild (the bundler), the glTF validator.
-if [ ! -d web/node_modules ] || [ web/package-lock.json -nt web/node_modules/.package-lock.json ]; then
+# Installed when web/package-lock.json's content differs from what was installed last (its hash
+# is kept in web/node_modules/.facerecon-lock), not by file times: a fresh checkout is no reason.
+lock_sum=$(sha1sum web/package-lock.json | cut -d' ' -f1)
+if [ "$(cat web/node_modules/.facerecon-lock 2>/dev/null)" != "$lock_sum" ]; then
   echo "bootstrap: installing web/'s npm packages"
   (cd web && npm ci --no-audit --no-fund --loglevel=error) \
     || { echo "bootstrap: npm ci in web/ failed (see above)" >&2; exit 1; }
+  echo "$lock_sum" > web/node_modules/.facerecon-lock
 fi
 if [ -f web/viewer.js ] && { [ ! -f web/dist/viewer.bundle.js ] || [ web/viewer.js -nt web/dist/viewer.bundle.js ] \
-    || [ web/package-lock.json -nt web/dist/viewer.bundle.js ]; }; then
+    || [ web/node_modules/.facerecon-lock -nt web/dist/viewer.bundle.js ]; }; then
   (cd web && npm run --silent build >/dev/null) \
     || { echo "bootstrap: building web/dist/viewer.bundle.js failed (see above)" >&2; exit 1; }
 fi

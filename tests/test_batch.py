@@ -32,6 +32,12 @@ RUN_SETTINGS = [
 ]
 
 
+@pytest.fixture(autouse=True)
+def _procedural(monkeypatch):
+    """The tiny regressor is the procedural model's: no ICT-FaceKit in this process either."""
+    monkeypatch.delenv("FACERECON_ICT_DIR", raising=False)
+
+
 def _env() -> dict:
     env = dict(os.environ)
     env.pop("FACERECON_ICT_DIR", None)

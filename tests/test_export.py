@@ -305,3 +305,55 @@ def test_mesh_files(tmp_path):
     assert len(o3d.io.read_triangle_mesh(str(paths[1])).triangles) == len(F)
     g = pygltflib.GLTF2().load(str(paths[2]))
     assert g.meshes[0].primitives[0].attributes.COLOR_0 is not None
+
+
+def test_blender_imports_the_rig_upright_facing_the_camera(ict_model, tmp_path):
+    """Blender's own glTF importer (Debian's Blender, headless): the 52 ARKit shape keys, the
+    head upright (Blender's z up), the face towards its default camera and the sensor."""
+    import json
+    import subprocess
+    from pathlib import Path
+
+    bs = ict_model.blendshapes()
+    frames = [
+        {
+            "index": i,
+            "status": "tracked",
+            "R": np.diag([1.0, -1.0, -1.0]).tolist(),
+            "T": [0.0, 0.0, 2.0],
+            "e": [0.0] * ict_model.n_exp,
+        }
+        for i in range(3)
+    ]
+    cam = PinholeCamera(fx=525.0, fy=525.0, cx=319.5, cy=239.5, width=640, height=480)
+    path = tmp_path / "rig.glb"
+    write_rig_glb(
+        path,
+        bs.B0,
+        ict_model.render_triangles,
+        bs.dB,
+        ict_model.expression_names,
+        frames,
+        np.arange(3) / 30.0,
+        cam,
+    )
+    script = Path(__file__).parent / "scripts" / "blender_import.py"
+    p = subprocess.run(
+        ["blender", "-b", "--factory-startup", "--python", str(script), "--", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    line = next((ln for ln in p.stdout.splitlines() if ln.startswith("RESULT")), None)
+    assert line is not None, p.stdout[-2000:] + p.stderr[-2000:]
+    got = json.loads(line[len("RESULT") :])
+    assert got["shape_keys"] == ["Basis", *ARKIT_52]
+    V = np.asarray(got["vertices"])
+    ext = np.ptp(V, axis=0)
+    assert ext[2] > ext[1] and ext[2] > ext[0]  # taller (z) than deep (y) or wide (x): upright
+    nose = V[np.argmin(V[:, 1])]  # the most forward point, Blender's front is -y
+    assert abs(nose[0]) < 0.01 and nose[2] > np.median(V[:, 2])
+    # Blender's default camera and the sensor both look at the face from the front.
+    for name in ("Camera", "sensor"):
+        assert np.asarray(got["cameras"][name])[1] < -1.0, got["cameras"]
+    assert np.asarray(got["cameras"]["sensor"]) == pytest.approx([0.0, -2.0, 0.0], abs=1e-4)
