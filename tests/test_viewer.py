@@ -23,7 +23,7 @@ import pytest
 
 from pipeline import viewer
 from pipeline.cli import main
-from pipeline.config import load_config
+from pipeline.config import ConfigError, load_config
 from pipeline.io import load_ground_truth
 from pipeline.report import PERFORMANCE_PLOT
 from pipeline.synthesize import write_synthetic_recording
@@ -324,8 +324,9 @@ def test_bad_input_is_a_clear_error(run_out, tmp_path):
     (tmp_path / "track.json").write_text(json.dumps(track))
     with pytest.raises(ValueError, match="has frame 99 but .* has 8 frames"):
         viewer.write_viewer(rec, tmp_path, cfg)
-    with pytest.raises(ValueError, match="export.viewer_max_images must be at least 1"):
-        viewer.write_viewer(rec, out, load_config(overrides=["export.viewer_max_images=0"]))
+    # The page's limits are refused when the settings load, before any work.
+    with pytest.raises(ConfigError, match="export.viewer_max_images must be a number above 0"):
+        load_config(overrides=["export.viewer_max_images=0"])
     assert not (tmp_path / "viewer.html").exists()
 
 
