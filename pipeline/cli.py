@@ -83,6 +83,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("train", help="train the 3D shape regressor on synthetic renders")
     t.add_argument("--out", required=True, type=Path, help="regressor file to write (.npz)")
+    t.add_argument(
+        "--workers",
+        type=int,
+        default=0,
+        metavar="N",
+        help="subjects rendered and forests fitted at a time (default 0: all cores); the "
+        "regressor is the same for any number",
+    )
     _common(t)
 
     r = sub.add_parser(
@@ -264,6 +272,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     from pipeline.train import save_regressor, train
 
     cfg = load_config(args.config, args.overrides, _extra(args))
+    if args.workers < 0:
+        raise ConfigError(f"--workers must be 0 (all cores) or more, got {args.workers}")
     if args.out.is_dir():
         raise OutputError(
             f"--out {args.out} is a folder; give a file name, e.g. {args.out}/regressor.npz"
@@ -271,7 +281,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     out = args.out if args.out.suffix == ".npz" else args.out.with_suffix(".npz")
     check_out_dir(out.parent, "the folder of --out")
     model = load_face_model(cfg.model, progress=not args.quiet)
-    reg = train(cfg, model, progress=not args.quiet)
+    reg = train(cfg, model, progress=not args.quiet, workers=args.workers)
     save_regressor(reg, out)
     save_config(cfg, out.with_suffix(".config.yaml"))
     log.info(

@@ -11,6 +11,7 @@ import dataclasses
 import hashlib
 import json
 import logging
+import os
 import time
 import zipfile
 from pathlib import Path
@@ -91,21 +92,41 @@ def load_regressor(path: str | Path) -> ShapeRegressor:
         ) from exc
 
 
-def train(cfg: Config, track_model: fm.FaceModel, progress: bool = True) -> ShapeRegressor:
-    """Render the training set from all identity modes and train for ``track_model``."""
+def resolve_workers(workers: int) -> int:
+    """Worker count for training: ``workers`` itself, or every core this process may use if it
+    is 0 or less."""
+    if workers > 0:
+        return workers
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def train(
+    cfg: Config, track_model: fm.FaceModel, progress: bool = True, workers: int = 0
+) -> ShapeRegressor:
+    """Render the training set from all identity modes and train for ``track_model``.
+
+    ``workers`` (0: every core) renders subjects and fits forests in parallel; the regressor is
+    the same bit for bit for any number, so it is not part of :func:`regressor_key`.
+    """
+    workers = resolve_workers(workers)
     true_model = fm.load_face_model(cfg.model, n_identity=cfg.synth.n_identity, progress=progress)
     if track_model.is_procedural:
         true_model = track_model
     t0 = time.perf_counter()
     rigs, samples = render_training_set(
-        true_model, track_model, cfg.regressor, cfg.synth, progress=progress
+        true_model, track_model, cfg.regressor, cfg.synth, progress=progress, workers=workers
     )
     t_render = time.perf_counter() - t0
     cam = PinholeCamera.from_fov(
         cfg.synth.camera.width, cfg.synth.camera.height, cfg.synth.camera.focal_px
     )
     t0 = time.perf_counter()
-    reg = train_regressor(track_model, rigs, samples, cam, cfg.regressor, progress=progress)
+    reg = train_regressor(
+        track_model, rigs, samples, cam, cfg.regressor, progress=progress, workers=workers
+    )
     t_train = time.perf_counter() - t0
     meta = dict(
         reg.meta,
@@ -113,13 +134,15 @@ def train(cfg: Config, track_model: fm.FaceModel, progress: bool = True) -> Shap
         train_s=t_train,
         n_images=len(samples),
         procedural=track_model.is_procedural,
+        workers=workers,
     )
     log.info(
-        "regressor trained on %d images in %.0f s (render %.0f s, fit %.0f s)",
+        "regressor trained on %d images in %.0f s (render %.0f s, fit %.0f s; %d workers)",
         len(samples),
         t_render + t_train,
         t_render,
         t_train,
+        workers,
     )
     return dataclasses.replace(reg, meta=meta)
 

@@ -33,8 +33,12 @@ offsets) lifted the slope from a neutral start above 0.15.
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import json
 import logging
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 
 import numba
@@ -373,10 +377,18 @@ def train_regressor(
     cam: PinholeCamera,
     cfg: RegressorConfig,
     progress: bool = True,
+    workers: int = 1,
 ) -> ShapeRegressor:
-    """Algorithm 1 on guess-truth pairs made by perturbing each sample ``cfg.augment`` times."""
-    from sklearn.ensemble import RandomForestRegressor
+    """Algorithm 1 on guess-truth pairs made by perturbing each sample ``cfg.augment`` times.
+
+    A stage's 68 forests are fitted ``workers`` at a time (threads: scikit-learn grows trees
+    without the GIL). Each forest's seed is drawn before any is fitted, in landmark order, so
+    the regressor is the same bit for bit for any number of workers.
+    """
     from tqdm import tqdm
+
+    if workers < 1:
+        raise ValueError(f"workers must be at least 1, got {workers}")
 
     rng = np.random.default_rng(cfg.seed)
     pairs = []  # (sample index, guess)
@@ -418,36 +430,32 @@ def train_regressor(
         right = left.copy()
         leaf = np.full((68, cfg.n_trees, n_nodes), -1, np.int32)
         phi = np.empty((N, 68 * cfg.n_trees), np.int64)
-        it = tqdm(
-            range(68), desc=f"stage {t + 1}/{cfg.stages} forests", disable=not progress, leave=False
+        # One seed per landmark, drawn in landmark order before any forest is fitted.
+        seeds = [int(rng.integers(1 << 31)) for _ in range(68)]
+        fit = functools.partial(
+            _fit_landmark, stack, img_idx, origins, lm, scale, roll, offsets, local, cfg
         )
-        for i in it:
-            X = _features(stack, img_idx, origins, lm[:, i], scale, roll, offsets[i])
-            rf = RandomForestRegressor(
-                n_estimators=cfg.n_trees,
-                max_depth=cfg.tree_depth,
-                max_features=cfg.max_features,
-                min_samples_leaf=5,
-                bootstrap=True,
-                max_samples=0.7,
-                random_state=int(rng.integers(1 << 31)),
-                n_jobs=1,
+        with ordered_map(fit, range(68), seeds, workers=workers) as fitted:
+            it = tqdm(
+                fitted,
+                total=68,
+                desc=f"stage {t + 1}/{cfg.stages} forests",
+                disable=not progress,
+                leave=False,
             )
-            rf.fit(X, local[:, i])
-            applied = rf.apply(X)  # (N, n_trees) node ids
-            for tr, est in enumerate(rf.estimators_):
-                tree = est.tree_
-                nn = tree.node_count
-                base = (i * cfg.n_trees + tr) * n_leaves_tree
-                is_leaf = tree.children_left[:nn] < 0
-                leaf_ids = np.full(nn, -1, np.int32)
-                leaf_ids[is_leaf] = base + np.arange(is_leaf.sum())
-                feat[i, tr, :nn] = np.where(is_leaf, -1, tree.feature[:nn])
-                thr[i, tr, :nn] = tree.threshold[:nn]
-                left[i, tr, :nn] = np.where(is_leaf, np.arange(nn), tree.children_left[:nn])
-                right[i, tr, :nn] = np.where(is_leaf, np.arange(nn), tree.children_right[:nn])
-                leaf[i, tr, :nn] = leaf_ids
-                phi[:, i * cfg.n_trees + tr] = leaf_ids[applied[:, tr]]
+            for i, (trees, applied) in enumerate(it):
+                for tr, tree in enumerate(trees):
+                    nn = tree.node_count
+                    base = (i * cfg.n_trees + tr) * n_leaves_tree
+                    is_leaf = tree.children_left[:nn] < 0
+                    leaf_ids = np.full(nn, -1, np.int32)
+                    leaf_ids[is_leaf] = base + np.arange(is_leaf.sum())
+                    feat[i, tr, :nn] = np.where(is_leaf, -1, tree.feature[:nn])
+                    thr[i, tr, :nn] = tree.threshold[:nn]
+                    left[i, tr, :nn] = np.where(is_leaf, np.arange(nn), tree.children_left[:nn])
+                    right[i, tr, :nn] = np.where(is_leaf, np.arange(nn), tree.children_right[:nn])
+                    leaf[i, tr, :nn] = leaf_ids
+                    phi[:, i * cfg.n_trees + tr] = leaf_ids[applied[:, tr]]
         n_cols = 68 * cfg.n_trees * n_leaves_tree
         dq = np.stack([params_delta(p, g, cam) for p, g in zip(cur, truth, strict=True)])
         W, bias = _ridge_sparse(phi, n_cols, dq, cfg.ridge)
@@ -476,6 +484,42 @@ def train_regressor(
         )
     meta = {"config": asdict(cfg), "n_samples": N, "stages": stats}
     return ShapeRegressor(tuple(stages), model.name, tuple(model.expression_names), meta)
+
+
+@contextlib.contextmanager
+def ordered_map(fn, *iterables, workers: int) -> Iterator[Iterator]:
+    """``map(fn, *iterables)`` on ``workers`` threads (1: in this thread), results in input
+    order. Leaving the block early (an error, Ctrl-C) cancels the calls not yet started."""
+    if workers == 1:
+        yield map(fn, *iterables)
+        return
+    ex = ThreadPoolExecutor(workers)
+    try:
+        yield ex.map(fn, *iterables)
+    finally:
+        ex.shutdown(wait=True, cancel_futures=True)
+
+
+def _fit_landmark(
+    stack, img_idx, origins, lm, scale, roll, offsets, local, cfg: RegressorConfig, i, seed
+) -> tuple[list, np.ndarray]:
+    """Landmark ``i``'s forest of the stage, fitted to its local offsets: its trees
+    (scikit-learn ``Tree``) and the node each sample reaches in each, (N, n_trees)."""
+    from sklearn.ensemble import RandomForestRegressor
+
+    X = _features(stack, img_idx, origins, lm[:, i], scale, roll, offsets[i])
+    rf = RandomForestRegressor(
+        n_estimators=cfg.n_trees,
+        max_depth=cfg.tree_depth,
+        max_features=cfg.max_features,
+        min_samples_leaf=5,
+        bootstrap=True,
+        max_samples=0.7,
+        random_state=seed,
+        n_jobs=1,
+    )
+    rf.fit(X, local[:, i])
+    return [est.tree_ for est in rf.estimators_], rf.apply(X)
 
 
 def _batch_landmarks(

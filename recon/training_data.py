@@ -13,6 +13,7 @@ Subjects, poses, distances, expressions, lights and backgrounds are drawn from
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import cv2
 import numpy as np
@@ -21,7 +22,7 @@ from recon import face_model as fm
 from recon.config import RegressorConfig, SynthConfig
 from recon.fitting import FaceParams, SubjectRig
 from recon.geometry import head_rotation
-from recon.regressor import TrainingSample, face_scale_px
+from recon.regressor import TrainingSample, face_scale_px, ordered_map
 from recon.synth import BLINKS, EXPRESSION_POOL, Trajectory, make_scene, render_frame
 
 
@@ -56,8 +57,12 @@ def render_training_set(
     cfg: RegressorConfig,
     scfg: SynthConfig,
     progress: bool = True,
+    workers: int = 1,
 ) -> tuple[list[SubjectRig], list[TrainingSample]]:
     """Render ``cfg.n_subjects x cfg.images_per_subject`` training faces.
+
+    Each subject is drawn from its own seed ``(cfg.seed, s)``, so the subjects render
+    independently: ``workers`` of them at a time, and the result is the same for any number.
 
     Args:
         model_true: the model subjects are drawn from (all identity modes).
@@ -65,49 +70,68 @@ def render_training_set(
         cfg: regressor training settings.
         scfg: synthesis settings (camera, pose bounds, colour); depth noise is not rendered.
         progress: progress bar.
+        workers: subjects rendered at a time (1: one after the other, in this process).
+
+    Returns:
+        one rig per subject and the samples, subject by subject, as a sequential render.
     """
     from tqdm import tqdm
 
     if tuple(model_true.expression_names) != tuple(model_track.expression_names):
         raise ValueError("the render and tracker models must share their expressions")
-    rigs, samples = [], []
-    names = list(model_track.expression_names)
+    if workers < 1:
+        raise ValueError(f"workers must be at least 1, got {workers}")
     bar = tqdm(
         total=cfg.n_subjects * cfg.images_per_subject,
         desc="training renders",
         unit="img",
         disable=not progress,
     )
-    for s in range(cfg.n_subjects):
-        rng = np.random.default_rng([cfg.seed, s])
-        sc = dataclasses.replace(
-            scfg,
-            seed=cfg.seed + s,
-            frames=cfg.images_per_subject,
-            distance_m=float(rng.uniform(cfg.min_distance_m, cfg.max_distance_m)),
-            noise=dataclasses.replace(scfg.noise, enabled=False),
-        )
-        scene = make_scene(model_true, sc)
-        traj = _random_poses(rng, cfg.images_per_subject, sc, cfg, names)
-        B = model_true.blendshapes(scene.subject.w_id)
-        rig = SubjectRig(model_track, scene.subject.w_id[: model_track.n_id])
-        rigs.append(rig)
-        cam = scene.camera
-        for i in range(cfg.images_per_subject):
-            fr = render_frame(model_true, scene, traj, i, sc, B)
-            p = FaceParams(traj.R[i], traj.T[i], traj.e[i])
-            D = fr.landmarks_2d - rig.landmarks_2d(p, cam, with_d=False)
-            lm = fr.landmarks_2d
-            half = 0.5 * np.ptp(lm, axis=0).max() + 0.12 * face_scale_px(traj.T[i], cam)
-            c = lm.mean(axis=0)
-            c0, r0 = int(max(c[0] - half, 0)), int(max(c[1] - half, 0))
-            c1, r1 = int(min(c[0] + half, cam.width)), int(min(c[1] + half, cam.height))
-            gray = cv2.cvtColor(fr.color[r0:r1, c0:c1], cv2.COLOR_RGB2GRAY)
-            samples.append(
-                TrainingSample(
-                    gray, np.array([c0, r0], np.float64), FaceParams(p.R, p.T, p.e, D), s
-                )
-            )
-            bar.update()
+    render = functools.partial(_render_subject, model_true, model_track, cfg, scfg)
+    rigs, samples = [], []
+    n = max(1, min(workers, cfg.n_subjects))
+    with ordered_map(render, range(cfg.n_subjects), workers=n) as results:
+        for rig, subject_samples in results:
+            rigs.append(rig)
+            samples.extend(subject_samples)
+            bar.update(len(subject_samples))
     bar.close()
     return rigs, samples
+
+
+def _render_subject(
+    model_true: fm.FaceModel,
+    model_track: fm.FaceModel,
+    cfg: RegressorConfig,
+    scfg: SynthConfig,
+    s: int,
+) -> tuple[SubjectRig, list[TrainingSample]]:
+    """Subject ``s`` of the training set: its rig and its ``cfg.images_per_subject`` samples."""
+    rng = np.random.default_rng([cfg.seed, s])
+    sc = dataclasses.replace(
+        scfg,
+        seed=cfg.seed + s,
+        frames=cfg.images_per_subject,
+        distance_m=float(rng.uniform(cfg.min_distance_m, cfg.max_distance_m)),
+        noise=dataclasses.replace(scfg.noise, enabled=False),
+    )
+    scene = make_scene(model_true, sc)
+    traj = _random_poses(rng, cfg.images_per_subject, sc, cfg, list(model_track.expression_names))
+    B = model_true.blendshapes(scene.subject.w_id)
+    rig = SubjectRig(model_track, scene.subject.w_id[: model_track.n_id])
+    cam = scene.camera
+    samples = []
+    for i in range(cfg.images_per_subject):
+        fr = render_frame(model_true, scene, traj, i, sc, B)
+        p = FaceParams(traj.R[i], traj.T[i], traj.e[i])
+        D = fr.landmarks_2d - rig.landmarks_2d(p, cam, with_d=False)
+        lm = fr.landmarks_2d
+        half = 0.5 * np.ptp(lm, axis=0).max() + 0.12 * face_scale_px(traj.T[i], cam)
+        c = lm.mean(axis=0)
+        c0, r0 = int(max(c[0] - half, 0)), int(max(c[1] - half, 0))
+        c1, r1 = int(min(c[0] + half, cam.width)), int(min(c[1] + half, cam.height))
+        gray = cv2.cvtColor(fr.color[r0:r1, c0:c1], cv2.COLOR_RGB2GRAY)
+        samples.append(
+            TrainingSample(gray, np.array([c0, r0], np.float64), FaceParams(p.R, p.T, p.e, D), s)
+        )
+    return rig, samples

@@ -1,4 +1,5 @@
 import dataclasses
+import os
 
 import numpy as np
 import pytest
@@ -130,3 +131,85 @@ def test_compiled_walk_matches_the_vectorised_walk(tiny):
             )
             np.testing.assert_array_equal(a[0], b)
             assert len(np.unique(b)) > 1
+
+
+def _assert_same_renders(a, b):
+    (rigs_a, samples_a), (rigs_b, samples_b) = a, b
+    assert len(rigs_a) == len(rigs_b) and len(samples_a) == len(samples_b)
+    for ra, rb in zip(rigs_a, rigs_b, strict=True):
+        np.testing.assert_array_equal(ra.w_id, rb.w_id)
+    for sa, sb in zip(samples_a, samples_b, strict=True):
+        assert sa.rig_index == sb.rig_index
+        np.testing.assert_array_equal(sa.gray, sb.gray)
+        np.testing.assert_array_equal(sa.origin, sb.origin)
+        for f in ("R", "T", "e", "D"):
+            np.testing.assert_array_equal(getattr(sa.truth, f), getattr(sb.truth, f))
+
+
+def test_renders_do_not_depend_on_the_number_of_workers(tiny, proc_model):
+    """Subjects rendered in parallel come back in subject order, the same as one by one (the
+    fixture renders with one worker)."""
+    from recon.config import SynthConfig
+    from recon.training_data import render_training_set
+
+    cfg, rigs, samples, _ = tiny
+    assert len({s.rig_index for s in samples}) == cfg.n_subjects > 2  # more subjects than workers
+    par = render_training_set(proc_model, proc_model, cfg, SynthConfig(), False, workers=2)
+    _assert_same_renders((rigs, samples), par)
+
+
+def test_regressor_does_not_depend_on_the_number_of_workers(tiny, proc_model):
+    """Every array of the regressor (and its training statistics) is the same bit for bit with
+    forests fitted in parallel as with one worker (the fixture): the forests' seeds are drawn in
+    landmark order before any is fitted."""
+    from recon.regressor import train_regressor
+
+    cfg, rigs, samples, reg = tiny
+    par = train_regressor(proc_model, rigs, samples, CAM, cfg, progress=False, workers=2)
+    a, b = reg.save_arrays(), par.save_arrays()
+    assert a.keys() == b.keys()
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    with pytest.raises(ValueError, match="workers must be at least 1"):
+        train_regressor(proc_model, rigs, samples, CAM, cfg, progress=False, workers=0)
+
+
+def test_workers_zero_means_every_core():
+    from pipeline.train import resolve_workers
+
+    assert resolve_workers(3) == 3
+    assert 1 <= resolve_workers(0) <= (os.cpu_count() or 1)
+
+
+def test_ordered_map_keeps_the_order_and_stops_on_an_error():
+    """Results come in input order however the calls finish; an error ends the map and the
+    calls not yet started are cancelled (else Ctrl-C would wait for every render)."""
+    import time
+
+    from recon.regressor import ordered_map
+
+    def late_first(i):
+        time.sleep(0.002 * (10 - i))
+        return i * i
+
+    with ordered_map(late_first, range(10), workers=3) as it:
+        assert list(it) == [i * i for i in range(10)]
+    started = []
+
+    def slow(i):
+        started.append(i)
+        if i == 2:
+            raise RuntimeError("render failed")
+        time.sleep(0.01)
+
+    with (
+        pytest.raises(RuntimeError, match="render failed"),
+        ordered_map(slow, range(200), workers=2) as it,
+    ):
+        list(it)
+    assert len(started) < 200
+    started.clear()
+    with pytest.raises(KeyError), ordered_map(slow, range(3, 203), workers=2) as it:
+        for _ in it:
+            raise KeyError("the caller fails (as Ctrl-C would) while calls are queued")
+    assert len(started) < 200
