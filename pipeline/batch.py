@@ -21,7 +21,7 @@ so that N tasks use N cores. The driver
     {"settings": fingerprint, "recordings": [{"name", "recording", "out", "status": "done" |
      "no_face" (no frame tracked) | "failed", "skipped" (done by an earlier batch), "signature"
      (the recording's content), "frames", "tracked", "tracked_pct", "seconds", "attempts",
-     "error"}], "workers", "seconds"}
+     "error"}], "workers", "seconds", "ray_start_s" (of those seconds, starting or joining Ray)}
 """
 
 from __future__ import annotations
@@ -294,8 +294,9 @@ def run_batch(
     todo = [it for it in items if it.status == "pending"]
     t_batch = time.perf_counter()
     n_workers = workers or os.cpu_count() or 1
+    ray_start_s = 0.0
     if todo:
-        _dispatch(
+        ray_start_s = _dispatch(
             todo,
             out,
             fp,
@@ -308,12 +309,19 @@ def run_batch(
             regressor_path,
             progress,
         )
-    _write(out, fp, items, n_workers, time.perf_counter() - t_batch)
+    _write(out, fp, items, n_workers, time.perf_counter() - t_batch, ray_start_s)
     print(_table(items))
     return items
 
 
-def _write(out: Path, fp: str, items: Sequence[BatchItem], workers: int, seconds: float) -> None:
+def _write(
+    out: Path,
+    fp: str,
+    items: Sequence[BatchItem],
+    workers: int,
+    seconds: float,
+    ray_start_s: float = 0.0,
+) -> None:
     atomic.write_json(
         out / BATCH_FILE,
         {
@@ -321,6 +329,7 @@ def _write(out: Path, fp: str, items: Sequence[BatchItem], workers: int, seconds
             "recordings": [asdict(it) for it in items],
             "workers": workers,
             "seconds": round(seconds, 3),
+            "ray_start_s": round(ray_start_s, 3),
         },
         indent=1,
     )
@@ -330,10 +339,12 @@ def _dispatch(
     todo, out, fp, items, totals, cfg, run_args, n_workers, address, regressor_path, progress
 ):
     """Run ``todo`` on Ray, at most ``n_workers`` at a time, writing ``batch.json`` as each
-    one ends."""
+    one ends; returns the seconds Ray took to start (or to join)."""
     import ray
 
+    t0 = time.perf_counter()
     started = _start_ray(address, n_workers)
+    ray_start_s = time.perf_counter() - t0
     try:
         _dispatch_on(
             ray, todo, out, fp, items, totals, cfg, run_args, n_workers, regressor_path, progress
@@ -341,6 +352,7 @@ def _dispatch(
     finally:
         if started:
             ray.shutdown()
+    return ray_start_s
 
 
 def _dispatch_on(

@@ -83,14 +83,18 @@ def bench_batch(
             [str(p) for p in recs], d, cfg, run_args, workers=workers, progress=progress
         )
         seconds = time.perf_counter() - t0
+        ray_s = json.loads((d / "batch.json").read_text())["ray_start_s"]
         res["workers"][str(workers)] = {
             "seconds": seconds,
             "frames_per_s": frames / seconds,
+            "ray_start_s": ray_s,
+            "tasks_frames_per_s": frames / (seconds - ray_s),
             "done": sum(it.status == "done" for it in items),
             "per_recording_s": [round(it.seconds, 2) for it in items],
         }
     w1, w2 = res["workers"]["1"], res["workers"]["2"]
     res["speedup"] = w2["frames_per_s"] / w1["frames_per_s"]
+    res["speedup_after_ray_start"] = w2["tasks_frames_per_s"] / w1["tasks_frames_per_s"]
     d = out / "batch" / "killed"
     shutil.rmtree(d, ignore_errors=True)
     total = len(open_recording(recs[0]))
@@ -125,12 +129,17 @@ def md_batch(r: dict) -> str:
             "single-threaded `facerecon run` task (tracking, depth, fusion, mesh, rig, report, "
             "viewer, rrd):",
             "",
-            "| workers | seconds | frames/s | done |",
-            "| --- | --- | --- | --- |",
-            f"| 1 | {w1['seconds']:.1f} | {w1['frames_per_s']:.2f} | {w1['done']} |",
-            f"| 2 | {w2['seconds']:.1f} | {w2['frames_per_s']:.2f} | {w2['done']} |",
+            "| workers | seconds | of which Ray's start | frames/s | frames/s after the start "
+            "| done |",
+            "| --- | --- | --- | --- | --- | --- |",
+            *[
+                f"| {k} | {w['seconds']:.1f} | {w['ray_start_s']:.1f} | {w['frames_per_s']:.2f} "
+                f"| {w['tasks_frames_per_s']:.2f} | {w['done']} |"
+                for k, w in (("1", w1), ("2", w2))
+            ],
             "",
-            f"2 workers: {r['speedup']:.2f}x the throughput of 1. A worker killed halfway "
+            f"2 workers: {r['speedup']:.2f}x the throughput of 1 "
+            f"({r['speedup_after_ray_start']:.2f}x after Ray's start). A worker killed halfway "
             f"({', '.join(k['killed']) or 'none'}): {k['done']} of {len(r['recordings'])} done, "
             f"tries {k['attempts']}, tracks equal to the undisturbed batch's: "
             f"{'yes' if k['same_tracks'] else 'NO'}.",

@@ -149,7 +149,18 @@ def blueprint() -> rrb.Blueprint:
                 ),
             ),
             rrb.Vertical(
-                rrb.Spatial3DView(name="3D", origin="world"),
+                rrb.Spatial3DView(
+                    name="3D",
+                    origin="world",
+                    # The depth images have their own views; back-projected here they would
+                    # be a wall of points in front of the head, and slow to draw.
+                    contents=[
+                        "+ world/**",
+                        "- world/camera/image/depth",
+                        "- world/camera/image/filtered",
+                        "- world/camera/image/prior",
+                    ],
+                ),
                 rrb.Tabs(
                     rrb.TimeSeriesView(name="energies", origin="plots/energy"),
                     rrb.TimeSeriesView(name="expressions", origin="plots/expression"),
