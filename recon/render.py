@@ -107,6 +107,21 @@ def projected_roi(
     return (r0, r1, c0, c1)
 
 
+def _blank(vertices_cam, triangles, camera: PinholeCamera):
+    """An all-miss :class:`RenderResult` at the camera's resolution, and the box of pixels to
+    render (None: nothing of the mesh can be seen)."""
+    H, W = camera.height, camera.width
+    result = RenderResult(
+        np.zeros((H, W), np.float32),
+        np.full((H, W), -1, np.int32),
+        np.zeros((H, W, 3), np.float32),
+        np.zeros((H, W, 3), np.float32),
+        np.asarray(triangles),
+    )
+    roi = projected_roi(vertices_cam, camera, margin_px=3)
+    return result, (roi if len(triangles) else None)
+
+
 def render_mesh(
     vertices_cam: np.ndarray,
     triangles: np.ndarray,
@@ -128,15 +143,10 @@ def render_mesh(
     Returns:
         The :class:`RenderResult` at the camera's full resolution.
     """
-    H, W = camera.height, camera.width
-    depth = np.zeros((H, W), np.float32)
-    tri_id = np.full((H, W), -1, np.int32)
-    bary = np.zeros((H, W, 3), np.float32)
-    normal = np.zeros((H, W, 3), np.float32)
-    result = RenderResult(depth, tri_id, bary, normal, np.asarray(triangles))
-    roi = projected_roi(vertices_cam, camera, margin_px=3)
-    if roi is None or len(triangles) == 0:
+    result, roi = _blank(vertices_cam, triangles, camera)
+    if roi is None:
         return result
+    depth, tri_id, bary, normal = result.depth_m, result.tri_id, result.bary, result.normal_cam
     V = np.ascontiguousarray(vertices_cam, dtype=np.float32)
     tri_idx = np.arange(len(triangles))
     if cull_backfaces:
@@ -150,8 +160,9 @@ def render_mesh(
     r0, r1, c0, c1 = roi
     u, v = np.meshgrid(np.arange(c0, c1, dtype=np.float32), np.arange(r0, r1, dtype=np.float32))
     if pixel_offsets is not None:
-        if pixel_offsets.shape != (H, W, 2):
-            raise ValueError(f"pixel_offsets must be {(H, W, 2)}, got {pixel_offsets.shape}")
+        want = (camera.height, camera.width, 2)
+        if pixel_offsets.shape != want:
+            raise ValueError(f"pixel_offsets must be {want}, got {pixel_offsets.shape}")
         u = u + pixel_offsets[r0:r1, c0:c1, 0]
         v = v + pixel_offsets[r0:r1, c0:c1, 1]
     rays = np.zeros((r1 - r0, c1 - c0, 6), np.float32)
@@ -231,15 +242,10 @@ def rasterize_mesh(
 ) -> RenderResult:
     """:func:`render_mesh` (back faces culled, no pixel offsets) by z-buffer rasterisation; see
     the module docstring."""
-    H, W = camera.height, camera.width
-    depth = np.zeros((H, W), np.float32)
-    tri_id = np.full((H, W), -1, np.int32)
-    bary = np.zeros((H, W, 3), np.float32)
-    normal = np.zeros((H, W, 3), np.float32)
-    result = RenderResult(depth, tri_id, bary, normal, np.asarray(triangles))
-    roi = projected_roi(vertices_cam, camera, margin_px=3)
-    if roi is None or len(triangles) == 0:
+    result, roi = _blank(vertices_cam, triangles, camera)
+    if roi is None:
         return result
+    depth, tri_id, bary, normal = result.depth_m, result.tri_id, result.bary, result.normal_cam
     V = np.ascontiguousarray(vertices_cam, np.float64)
     t = np.ascontiguousarray(triangles, np.int64)
     r0, r1, c0, c1 = roi
