@@ -3,7 +3,8 @@ animation (GLB with morph targets), and the per-frame animation as CSV (the mode
 and a Live Link Face-style CSV of ARKit's 52).
 
 Coordinates: meshes are in the head (model) frame, metres, y up with the face looking down +z,
-the glTF convention. ``rig.glb``'s scene (see :func:`write_rig_glb`): a node ``head`` whose
+the glTF convention. Colours are sRGB in PLY / OBJ and linear in glTF's ``COLOR_0``, as each
+format wants. ``rig.glb``'s scene (see :func:`write_rig_glb`): a node ``head`` whose
 child ``face`` holds the mesh at the origin (its neutral pose when the animation is not played),
 and a node ``sensor``, the recording's colour camera as a glTF camera. The world is the colour
 camera's frame turned to glTF's axes (x right, y up, z towards the viewer; a half turn about
@@ -253,10 +254,35 @@ class _Builder:
             self.gltf.save_binary(str(tmp))
 
 
+def srgb_to_linear(c: np.ndarray) -> np.ndarray:
+    """sRGB-encoded values in [0, 1] (a camera's) to linear ones (glTF's ``COLOR_0``)."""
+    c = np.clip(np.asarray(c, np.float64), 0.0, 1.0)
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+def bake_colors(
+    vertices: np.ndarray, mesh: FusedMesh, max_dist_m: float = 0.005
+) -> np.ndarray | None:
+    """Per-vertex sRGB colours for ``vertices`` (the rig's neutral, head frame) from the fused
+    mesh's nearest vertex within ``max_dist_m``; farther vertices (the back of the head, what
+    the camera never saw) get :data:`SKIN_RGBA`'s colour. None when the mesh has no colours."""
+    from scipy.spatial import cKDTree
+
+    if mesh.colors is None or len(mesh.vertices) == 0:
+        return None
+    dist, idx = cKDTree(mesh.vertices).query(vertices, distance_upper_bound=max_dist_m)
+    skin = (np.asarray(SKIN_RGBA[:3]) ** (1 / 2.2)).clip(0, 1)  # the material's colour, sRGB
+    out = np.tile(skin, (len(vertices), 1))
+    near = np.isfinite(dist)
+    out[near] = np.asarray(mesh.colors)[idx[near]]
+    return out
+
+
 def _mesh_primitive(b: _Builder, V: np.ndarray, F: np.ndarray, colors: np.ndarray | None):
+    """Positions, indices and, given sRGB ``colors``, glTF's linear ``COLOR_0``."""
     attrs = gl.Attributes(POSITION=b.add(V.astype(np.float32), gl.VEC3, gl.ARRAY_BUFFER, True))
     if colors is not None:
-        attrs.COLOR_0 = b.add(colors.astype(np.float32), gl.VEC3, gl.ARRAY_BUFFER)
+        attrs.COLOR_0 = b.add(srgb_to_linear(colors).astype(np.float32), gl.VEC3, gl.ARRAY_BUFFER)
     idx = b.add(F.astype(np.uint32).reshape(-1), gl.SCALAR, gl.ELEMENT_ARRAY_BUFFER)
     return gl.Primitive(attributes=attrs, indices=idx, mode=gl.TRIANGLES)
 
@@ -401,9 +427,11 @@ def write_rig_glb(
     times_s: np.ndarray,
     camera: PinholeCamera | None = None,
     blendshapes: str = "arkit52",
+    colors: np.ndarray | None = None,
 ) -> BlendshapeSet:
-    """The personalised rig: neutral mesh with normals and a skin material, one morph target
-    per blendshape of ``blendshapes`` (:func:`blendshape_set`), and the recording's animation.
+    """The personalised rig: neutral mesh with normals and a skin material (and the subject's
+    own colours per vertex, when given), one morph target per blendshape of ``blendshapes``
+    (:func:`blendshape_set`), and the recording's animation.
 
     The scene (see the module docstring): ``head`` (animated rotation and translation) with the
     mesh node ``face`` (animated weights) as its child, and ``sensor``, the colour camera, when
@@ -418,6 +446,8 @@ def write_rig_glb(
         times_s: (len(frames),) time of each frame, seconds, increasing.
         camera: the recording's colour camera.
         blendshapes: ``arkit52`` or ``model``.
+        colors: (N, 3) sRGB in [0, 1] per vertex (:func:`bake_colors`), stored as glTF's linear
+            ``COLOR_0`` under a white material.
 
     Returns:
         The blendshape set written.
@@ -439,7 +469,8 @@ def write_rig_glb(
     D = np.tensordot(bset.deltas, np.asarray(deltas, np.float64)[:, used], axes=1)
 
     b = _Builder()
-    prim = _mesh_primitive(b, V, F, None)
+    C = None if colors is None else np.asarray(colors, np.float64)[used]
+    prim = _mesh_primitive(b, V, F, C)
     prim.attributes.NORMAL = b.add(_vertex_normals(V, F), gl.VEC3, gl.ARRAY_BUFFER)
     prim.material = 0
     prim.targets = [gl.Attributes(POSITION=b.add_sparse_vec3(d)) for d in D]
@@ -447,7 +478,9 @@ def write_rig_glb(
         gl.Material(
             name="skin",
             pbrMetallicRoughness=gl.PbrMetallicRoughness(
-                baseColorFactor=list(SKIN_RGBA), metallicFactor=0.0, roughnessFactor=0.6
+                baseColorFactor=list(SKIN_RGBA) if C is None else [1.0, 1.0, 1.0, 1.0],
+                metallicFactor=0.0,
+                roughnessFactor=0.6,
             ),
         )
     ]

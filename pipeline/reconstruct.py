@@ -34,6 +34,7 @@ from tqdm import tqdm
 
 from pipeline.config import to_dict
 from pipeline.export import (
+    bake_colors,
     write_animation_csv,
     write_livelink_csv,
     write_mesh_files,
@@ -222,6 +223,7 @@ def reconstruct(
         "timing_ms": {k: float(np.median(v)) if v else 0.0 for k, v in times.items()},
         "outputs": {},
     }
+    clean = None  # the cleaned face mesh, when one was made (its colours go to the rig)
     if fusion is not None:
         t0 = time.perf_counter()
         raw = fusion.extract()
@@ -261,6 +263,7 @@ def reconstruct(
             times_s,
             camera=rec[0].camera,
             blendshapes=cfg.export.blendshapes,
+            colors=bake_colors(bs.B0, clean) if clean is not None else None,
         )
         write_animation_csv(out / "animation.csv", frames, times_s, model.expression_names)
         write_livelink_csv(

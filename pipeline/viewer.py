@@ -111,10 +111,12 @@ def _image_positions(n: int, max_images: int) -> tuple[int, list[int]]:
     return every, list(range(0, n, every))
 
 
-def _jpeg_b64(bgr: np.ndarray, width_px: int) -> str:
-    h, w = bgr.shape[:2]
+def _jpeg_b64(rgb: np.ndarray, width_px: int) -> str:
+    """A recording's colour frame (RGB, as :mod:`pipeline.io` gives it), ``width_px`` wide, as
+    base64 JPEG."""
+    h, w = rgb.shape[:2]
     size = (width_px, max(1, round(h * width_px / w)))
-    small = cv2.resize(bgr, size, interpolation=cv2.INTER_AREA)
+    small = cv2.cvtColor(cv2.resize(rgb, size, interpolation=cv2.INTER_AREA), cv2.COLOR_RGB2BGR)
     ok, buf = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
     if not ok:
         raise ValueError(f"a {w}x{h} colour frame could not be encoded as JPEG")

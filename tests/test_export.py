@@ -10,9 +10,11 @@ from pipeline.export import (
     ARKIT_52,
     BLENDSHAPE_SETS,
     arkit_name,
+    bake_colors,
     blendshape_set,
     head_yaw_pitch_roll,
     rig_poses,
+    srgb_to_linear,
     write_animation_csv,
     write_livelink_csv,
     write_mesh_files,
@@ -211,6 +213,7 @@ def test_rigs_of_the_real_model_pass_the_khronos_validator(ict_model, tmp_path, 
     frames = _frames(4, ict_model.n_exp)
     cam = PinholeCamera(fx=525.0, fy=525.0, cx=319.5, cy=239.5, width=640, height=480)
     paths = []
+    colors = np.random.default_rng(3).uniform(0, 1, (len(bs.B0), 3))
     for kind in BLENDSHAPE_SETS:
         paths.append(tmp_path / f"{kind}.glb")
         write_rig_glb(
@@ -223,6 +226,7 @@ def test_rigs_of_the_real_model_pass_the_khronos_validator(ict_model, tmp_path, 
             np.arange(4) / 30.0,
             cam,
             kind,
+            colors=colors if kind == "arkit52" else None,
         )
     reports = gltf_validator(*paths)
     assert len(reports) == 2
@@ -230,6 +234,11 @@ def test_rigs_of_the_real_model_pass_the_khronos_validator(ict_model, tmp_path, 
         assert (r["errors"], r["warnings"], r["infos"]) == (0, 0, 0), r["messages"][:5]
     g = pygltflib.GLTF2().load(str(paths[0]))
     assert len(g.meshes[0].primitives[0].targets) == 52
+    # The baked colours, linear as glTF wants them, under a white material.
+    used = np.unique(ict_model.render_triangles)
+    col = _accessor(g, g.meshes[0].primitives[0].attributes.COLOR_0)
+    np.testing.assert_allclose(col, srgb_to_linear(colors[used]), atol=1e-6)
+    assert g.materials[0].pbrMetallicRoughness.baseColorFactor == [1.0, 1.0, 1.0, 1.0]
     # ICT-FaceKit's render mesh has vertices no triangle uses; the rig drops them.
     n_used = len(np.unique(ict_model.render_triangles))
     assert n_used < len(bs.B0) and g.accessors[0].count == n_used
@@ -357,3 +366,19 @@ def test_blender_imports_the_rig_upright_facing_the_camera(ict_model, tmp_path):
     for name in ("Camera", "sensor"):
         assert np.asarray(got["cameras"][name])[1] < -1.0, got["cameras"]
     assert np.asarray(got["cameras"]["sensor"]) == pytest.approx([0.0, -2.0, 0.0], abs=1e-4)
+
+
+def test_colours_are_baked_from_the_fused_mesh_where_it_lies_near():
+    V = np.array([[0.0, 0.0, 0.1], [0.01, 0.0, 0.1], [0.0, 0.0, -0.1]])
+    fused = FusedMesh(
+        np.array([[0.0, 0.0, 0.102], [0.011, 0.0, 0.1]]),
+        np.array([[0, 1, 1]]),
+        np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]),
+    )
+    got = bake_colors(V, fused, max_dist_m=0.005)
+    np.testing.assert_allclose(got[:2], [[1, 0, 0], [0, 1, 0]])
+    assert got[2, 0] > got[2, 2] > 0  # the back of the head, never seen: skin
+    assert bake_colors(V, FusedMesh(fused.vertices, fused.triangles, None)) is None
+    np.testing.assert_allclose(
+        srgb_to_linear([0.0, 0.04045, 0.5, 1.0]), [0.0, 0.04045 / 12.92, 0.214041, 1.0], atol=1e-6
+    )

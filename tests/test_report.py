@@ -89,3 +89,38 @@ def test_report_plots_each_translation_axis_and_the_times_without_the_start_up(t
     assert "frame 0, the start-up, took 4007 ms" in timing
     ticks, _ = _ticks_and_unit(timing)
     assert max(float(t) for _, t in ticks) == pytest.approx(17.0)  # 10 + 7: frame 0 left out
+
+
+def test_the_expression_strip_keeps_the_colours(tmp_path, proc_model):
+    """The colour crop of the strip is the frame as it looks (RGB in, a PNG that decodes to the
+    same colours)."""
+    import base64
+
+    import cv2
+
+    from pipeline.io import RecordingWriter
+    from pipeline.report import expression_strip
+    from recon.camera import PinholeCamera
+
+    cam = PinholeCamera(100.0, 100.0, 31.5, 23.5, 64, 48)
+    rgb = np.zeros((48, 64, 3), np.uint8)
+    rgb[..., 0] = 255  # red
+    RecordingWriter(tmp_path / "rec", cam).write(0, rgb, np.full((48, 64), 1.0, np.float32))
+    l68 = np.c_[np.linspace(22, 42, 68), np.linspace(14, 34, 68)]
+    track = {
+        "expressions": list(proc_model.expression_names),
+        "identity": [0.0] * proc_model.n_id,
+        "frames": [
+            {
+                "index": 0,
+                "status": "tracked",
+                "landmarks_2d": l68.tolist(),
+                "e": [0.0] * proc_model.n_exp,
+            }
+        ],
+    }
+    html_ = expression_strip(tmp_path / "rec", track, proc_model, n=1)
+    png = base64.b64decode(html_.split("base64,", 1)[1].split('"', 1)[0])
+    bgr = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+    top = bgr[: bgr.shape[1]]  # the first cell of the column: the colour crop
+    assert top[..., 2].mean() > 200 and top[..., 0].mean() < 30

@@ -242,13 +242,17 @@ def test_screenshot_shows_the_head_where_its_box_projects(browser_run):
     assert abs(cy - (canvas["top"] + h / 2)) < 0.05 * h
     assert box["left"] > canvas["left"] and box["right"] < canvas["right"]
     bg = state["background"]
-    assert _foreground(_crop(img, box), bg).mean() > 0.3  # the head fills much of its box
+    # The head fills much of its box (its own colours, baked from the fused mesh, include dark
+    # ones near the background's: 0.29 here; without the head, 0).
+    assert _foreground(_crop(img, box), bg).mean() > 0.25
     centre = {"left": cx - 3, "top": cy - 3, "right": cx + 3, "bottom": cy + 3}
     assert _foreground(_crop(img, centre), bg).all()
     outside = fg.sum() - _foreground(_crop(img, box, -2), bg).sum()
     assert outside <= 0.002 * fg.size  # nothing drawn outside the head's box
     assert 0.02 < fg.mean() < 0.6  # a head, not an empty or a filled view
-    assert view[fg].mean() > 90  # lit (unlit, the skin would be black on the dark background)
+    # Lit: unlit, the head would be black on the dark background (its baked colours are those
+    # of the synthetic subject's dark skin: about 50 lit).
+    assert view[fg].mean() > 35
     assert abs(entry["image"]["width"] / entry["image"]["height"] - 640 / 480) < 0.01
 
 
@@ -339,3 +343,13 @@ def test_long_recordings_keep_every_kth_image(run_out, tmp_path):
     data = json.loads(page.split("id='viewer-data'>", 1)[1].split("</script>", 1)[0])
     assert data["images"]["every"] == 3 and data["images"]["positions"] == [0, 3, 6]
     assert viewer._image_positions(108_000, 600) == (180, list(range(0, 108_000, 180)))
+
+
+def test_colour_frames_keep_their_colours():
+    """The recording's RGB frames are embedded as they look: red stays red."""
+    rgb = np.zeros((48, 64, 3), np.uint8)
+    rgb[..., 0] = 255  # red
+    jpg = base64.b64decode(viewer._jpeg_b64(rgb, 32))
+    bgr = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_COLOR)
+    assert bgr.shape[:2] == (24, 32)
+    assert bgr[..., 2].mean() > 240 and bgr[..., 0].mean() < 15
