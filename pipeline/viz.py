@@ -170,6 +170,9 @@ def blueprint() -> rrb.Blueprint:
             ),
             column_shares=[3, 2],
         ),
+        # A finished run opens paused on the frame timeline, every curve whole: playing it back
+        # at 1x is the user's choice (and, on a software renderer, costs a frame every seconds).
+        rrb.TimePanel(state="collapsed", timeline="frame", play_state="paused"),
         collapse_panels=True,
     )
 
