@@ -137,18 +137,28 @@ def settings_fingerprint(cfg: Config, run_args: Sequence[str]) -> str:
     return hashlib.sha1(blob.encode()).hexdigest()[:16]
 
 
-def _frames_done(out: Path) -> int:
-    """Frames finished in ``out`` so far (the partial track's lines, or the whole track)."""
-    part = out / "track.partial.jsonl"
-    try:
-        if part.is_file():
+class _FrameCounter:
+    """Frames finished so far in each output folder, from its partial track's lines (the first
+    is the header), reading only what was appended since the last look: a long recording's
+    partial track is not read again every second."""
+
+    def __init__(self) -> None:
+        self._seen: dict[Path, tuple[int, int]] = {}  # path: (bytes read, newlines in them)
+
+    def __call__(self, out: Path) -> int:
+        part = out / "track.partial.jsonl"
+        offset, lines = self._seen.get(part, (0, 0))
+        try:
+            size = part.stat().st_size
+            if size < offset:  # rewritten (the run started the track again)
+                offset, lines = 0, 0
             with open(part, "rb") as fh:
-                return max(sum(1 for _ in fh) - 1, 0)  # the first line is the header
-        if (out / "track.json").is_file():
-            return -1  # finished: the caller knows the total
-    except OSError:
-        pass
-    return 0
+                fh.seek(offset)
+                chunk = fh.read(size - offset)
+        except OSError:
+            return 0
+        self._seen[part] = (offset + len(chunk), lines + chunk.count(b"\n"))
+        return max(lines + chunk.count(b"\n") - 1, 0)
 
 
 def _run_task(recording: str, out: str, run_args: list[str], regressor) -> dict:
@@ -380,6 +390,7 @@ def _dispatch_on(
         ),
     )
     done_frames = 0
+    frames_done = _FrameCounter()
     while queue or running:
         while queue and len(running) < n_workers:
             it = queue.pop(0)
@@ -404,9 +415,9 @@ def _dispatch_on(
             bars[0].update(1)
             _write(out, fp, items, n_workers, time.perf_counter() - t_start)
         now = sum(
-            totals[it.out] if it.status in (DONE, NO_FACE) else max(_frames_done(Path(it.out)), 0)
+            totals[it.out] if it.status in (DONE, NO_FACE) else frames_done(Path(it.out))
             for it in todo
-            if it.out in totals
+            if it.out in totals and it.status != FAILED
         )
         bars[1].update(max(now - done_frames, 0))
         done_frames = max(now, done_frames)

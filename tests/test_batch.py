@@ -218,3 +218,17 @@ def test_a_worker_killed_halfway_is_retried_and_its_result_unchanged(
     row = json.loads((out / "batch.json").read_text())["recordings"][0]
     assert row["status"] == "done" and row["attempts"] == 2, row
     assert _track(out / "rec1") == _track(undisturbed / "rec1")
+
+
+def test_the_progress_count_reads_only_what_was_appended(tmp_path):
+    from pipeline.batch import _FrameCounter
+
+    part, count = tmp_path / "track.partial.jsonl", _FrameCounter()
+    assert count(tmp_path) == 0  # no track yet
+    part.write_text('{"fingerprint": "a"}\n{"index": 0}\n')
+    assert count(tmp_path) == 1  # the header is not a frame
+    with part.open("a") as fh:
+        fh.write('{"index": 1}\n{"index": 2}\n')
+    assert count(tmp_path) == 3
+    part.write_text('{"fingerprint": "b"}\n')  # the run started its track again
+    assert count(tmp_path) == 0
