@@ -40,7 +40,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from pipeline.config import to_dict
+from pipeline.config import fingerprint_dict
 from recon import atomic
 from recon.config import Config
 
@@ -133,7 +133,7 @@ def output_names(recordings: Sequence[Path]) -> list[str]:
 def settings_fingerprint(cfg: Config, run_args: Sequence[str]) -> str:
     """What a finished recording's outputs depend on besides the recording: the resolved
     settings and the ``run`` flags."""
-    blob = json.dumps({"config": to_dict(cfg), "args": list(run_args)}, sort_keys=True)
+    blob = json.dumps({"config": fingerprint_dict(cfg), "args": list(run_args)}, sort_keys=True)
     return hashlib.sha1(blob.encode()).hexdigest()[:16]
 
 

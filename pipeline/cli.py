@@ -29,7 +29,7 @@ from pathlib import Path
 import cv2
 
 from pipeline.config import ConfigError, load_config, save_config
-from pipeline.io import RecordingError, load_ground_truth, open_recording
+from pipeline.io import RecordingError, frame_cache, load_ground_truth, open_recording
 from recon.face_model import FaceModelError, load_face_model
 
 log = logging.getLogger("facerecon")
@@ -365,7 +365,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             "or leave --regressor out"
         )
     check_out_dir(args.out)
-    with out_lock(args.out):
+    with out_lock(args.out), frame_cache(cfg.recording.frame_cache_mb):
         return _run(args, cfg)
 
 

@@ -302,6 +302,19 @@ def to_dict(cfg: Any) -> dict:
     return conv(cfg)
 
 
+RUNTIME_ONLY = (("recording", "frame_cache_mb"),)
+"""Settings that change how fast a run goes, never what it writes: left out of the
+fingerprints that decide whether finished work is redone."""
+
+
+def fingerprint_dict(cfg: Any) -> dict:
+    """:func:`to_dict` without the :data:`RUNTIME_ONLY` settings."""
+    d = to_dict(cfg)
+    for section, name in RUNTIME_ONLY:
+        d.get(section, {}).pop(name, None)
+    return d
+
+
 def parse_override(text: str) -> dict:
     """``"a.b.c=value"`` to ``{"a": {"b": {"c": value}}}``, the value read as YAML."""
     if "=" not in text:

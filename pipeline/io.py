@@ -27,6 +27,7 @@ Ground truth of synthetic recordings (written by ``facerecon synth``)::
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
@@ -126,7 +127,10 @@ def read_depth(path: Path, units_per_m: float) -> np.ndarray:
             f"found {img.dtype}; convert it, e.g. (depth_m * "
             f"{units_per_m:g}).astype(np.uint16)"
         )
-    nz = img[img > 0]
+    # The unit checks are statistics of the measured pixels: every 4th row and column of a
+    # large image tells the same and costs a sixteenth (the full image took 5 ms a frame).
+    sample = img[::4, ::4] if img.size > 40_000 else img
+    nz = sample[sample > 0]
     if nz.size > 100 and np.mean(nz == 65535) > 0.5:
         raise RecordingError(
             f"{path}: {100 * np.mean(nz == 65535):.0f} % of the depth pixels hold 65535, the "
@@ -136,7 +140,7 @@ def read_depth(path: Path, units_per_m: float) -> np.ndarray:
         )
     if nz.size > 100 and np.percentile(nz, 99) < 20:
         raise RecordingError(
-            f"{path}: depth values only reach {int(nz.max())}: this looks like "
+            f"{path}: depth values only reach {int(img.max())}: this looks like "
             f"metres; depth PNGs hold {units_per_m:g} units per metre"
         )
     return img.astype(np.float32) / np.float32(units_per_m)
@@ -150,9 +154,13 @@ def write_png_atomic(path: Path, img: np.ndarray) -> None:
 
 
 def depth_to_png(depth_m: np.ndarray, units_per_m: float) -> np.ndarray:
-    """Metres to uint16 in ``units_per_m`` (0 stays 0, out of range clipped)."""
-    d = np.nan_to_num(np.asarray(depth_m, np.float64), nan=0.0, posinf=0.0, neginf=0.0)
-    return np.clip(np.round(d * units_per_m), 0, 65535).astype(np.uint16)
+    """Metres to uint16 in ``units_per_m`` (0 stays 0, NaN and infinities 0, out of range
+    clipped)."""
+    d = np.multiply(depth_m, units_per_m, dtype=np.float64)  # one float64 copy, worked in place
+    d[~np.isfinite(d)] = 0.0
+    np.rint(d, out=d)
+    np.clip(d, 0, 65535, out=d)
+    return d.astype(np.uint16)
 
 
 def read_intrinsics(path: Path) -> PinholeCamera:
@@ -178,8 +186,74 @@ def write_intrinsics(path: Path, camera: PinholeCamera) -> None:
 # Readers
 
 
+class FrameCache:
+    """Decoded frames kept in memory up to ``max_bytes``, so that several passes over a
+    recording in one process (the track, the reconstruction, the viewer page) decode each
+    frame once.
+
+    The stages read the frames in order, one pass after another: a cache that evicted the
+    oldest frame would have dropped frame 0 before the next pass asks for it and never hit.
+    So frames are kept first come, first kept, until the budget is spent, and never dropped:
+    the first frames are read once, the rest once per pass. A kept frame's arrays are made
+    read-only (every caller shares them; one writing into them would change the others').
+    Keys name the files a frame came from with their size and modification time, so a
+    rewritten file is read again.
+    """
+
+    def __init__(self, max_bytes: int):
+        self.max_bytes = int(max_bytes)
+        self.used = 0
+        self.hits = 0
+        self.misses = 0
+        self._frames: dict = {}
+
+    def get(self, key) -> Frame | None:
+        f = self._frames.get(key)
+        if f is None:
+            self.misses += 1
+        else:
+            self.hits += 1
+        return f
+
+    def put(self, key, frame: Frame) -> None:
+        size = frame.color.nbytes + frame.depth_m.nbytes
+        if key in self._frames or self.used + size > self.max_bytes:
+            return
+        frame.color.flags.writeable = False
+        frame.depth_m.flags.writeable = False
+        self._frames[key] = frame
+        self.used += size
+
+
+_FRAME_CACHE: FrameCache | None = None
+
+
+@contextlib.contextmanager
+def frame_cache(max_mb: float) -> Iterator[FrameCache | None]:
+    """Within the block, every recording keeps up to ``max_mb`` megabytes of decoded frames
+    (:class:`FrameCache`, shared by all recordings opened in it); ``max_mb`` <= 0: none."""
+    global _FRAME_CACHE
+    prev = _FRAME_CACHE
+    _FRAME_CACHE = FrameCache(int(max_mb * 2**20)) if max_mb > 0 else None
+    try:
+        yield _FRAME_CACHE
+    finally:
+        _FRAME_CACHE = prev
+
+
+def _file_key(*paths: Path) -> tuple:
+    out = []
+    for p in paths:
+        st = p.stat()
+        out += [str(p), st.st_size, st.st_mtime_ns]
+    return tuple(out)
+
+
 class Recording:
-    """A lazily read RGBD recording; index it or iterate it for :class:`Frame` objects."""
+    """A lazily read RGBD recording; index it or iterate it for :class:`Frame` objects.
+
+    Inside :func:`frame_cache` decoded frames are shared between readers of the same files.
+    """
 
     path: Path
     camera: PinholeCamera
@@ -189,7 +263,34 @@ class Recording:
         raise NotImplementedError
 
     def __getitem__(self, i: int) -> Frame:
+        i = self._check_index(i)
+        cache = _FRAME_CACHE
+        key = self._cache_key(i) if cache is not None else None
+        if key is not None:
+            frame = cache.get(key)
+            if frame is not None:
+                return frame
+        frame = self._read(i)
+        if key is not None:
+            cache.put(key, frame)
+        return frame
+
+    def color(self, i: int) -> np.ndarray:
+        """Frame ``i``'s colour only, (H, W, 3) uint8 RGB (a kept frame's, or read alone)."""
+        return self[i].color
+
+    def _read(self, i: int) -> Frame:
+        """Frame ``i`` (a valid index) read from the files."""
         raise NotImplementedError
+
+    def _cache_key(self, i: int) -> tuple | None:
+        """What frame ``i``'s content depends on (None: not kept)."""
+        return None
+
+    def _cached(self, i: int) -> Frame | None:
+        cache = _FRAME_CACHE
+        key = self._cache_key(i) if cache is not None else None
+        return None if key is None else cache._frames.get(key)
 
     def __iter__(self) -> Iterator[Frame]:
         for i in range(len(self)):
@@ -217,6 +318,17 @@ class Recording:
                 f"{cpath} is {color.shape[1]}x{color.shape[0]} but the intrinsics say "
                 f"{self.camera.width}x{self.camera.height}"
             )
+
+    def _color_only(self, cpath: Path) -> np.ndarray:
+        """The colour file ``cpath`` read and checked against the intrinsics, without its
+        depth."""
+        color = read_color(cpath)
+        if color.shape[:2] != self.camera.shape:
+            raise RecordingError(
+                f"{cpath} is {color.shape[1]}x{color.shape[0]} but the intrinsics say "
+                f"{self.camera.width}x{self.camera.height}"
+            )
+        return color
 
 
 class FolderRecording(Recording):
@@ -289,13 +401,21 @@ class FolderRecording(Recording):
     def __len__(self) -> int:
         return len(self.stems)
 
-    def __getitem__(self, i: int) -> Frame:
-        i = self._check_index(i)
+    def _read(self, i: int) -> Frame:
         s = self.stems[i]
         color = read_color(self._color[s])
         depth = read_depth(self._depth[s], self.cfg.depth_scale)
         self._check_frame(color, depth, self._color[s], self._depth[s])
         return Frame(i, float(self.timestamps[i]), color, depth, self.camera, self._color[s].name)
+
+    def _cache_key(self, i: int) -> tuple:
+        s = self.stems[i]
+        return ("folder", self.cfg.depth_scale, *_file_key(self._color[s], self._depth[s]))
+
+    def color(self, i: int) -> np.ndarray:
+        i = self._check_index(i)
+        kept = self._cached(i)
+        return kept.color if kept is not None else self._color_only(self._color[self.stems[i]])
 
 
 def frame_order_key(stem: str) -> tuple:
@@ -437,13 +557,21 @@ class TumRecording(Recording):
     def __len__(self) -> int:
         return len(self.pairs)
 
-    def __getitem__(self, i: int) -> Frame:
-        i = self._check_index(i)
+    def _read(self, i: int) -> Frame:
         t, cp, dp = self.pairs[i]
         color = read_color(cp)
         depth = read_depth(dp, self.cfg.tum_depth_scale)
         self._check_frame(color, depth, cp, dp)
         return Frame(i, float(t), color, depth, self.camera, cp.name)
+
+    def _cache_key(self, i: int) -> tuple:
+        _, cp, dp = self.pairs[i]
+        return ("tum", self.cfg.tum_depth_scale, *_file_key(cp, dp))
+
+    def color(self, i: int) -> np.ndarray:
+        i = self._check_index(i)
+        kept = self._cached(i)
+        return kept.color if kept is not None else self._color_only(self.pairs[i][1])
 
 
 class BagRecording(Recording):
@@ -534,8 +662,10 @@ class BagRecording(Recording):
     def __len__(self) -> int:
         return len(self._stamps_us)
 
-    def __getitem__(self, i: int) -> Frame:
-        i = self._check_index(i)
+    def _cache_key(self, i: int) -> tuple:
+        return ("bag", *_file_key(self.path), i)
+
+    def _read(self, i: int) -> Frame:
         if self._reader is None or i != self._next:
             rgbd = self._jump_to(i)
         else:

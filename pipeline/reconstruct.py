@@ -181,7 +181,7 @@ def reconstruct(
     identity = np.asarray(track["identity"], np.float32)
     bs = model.blendshapes(identity)
     tracked = [f for f in frames if f["status"] == "tracked"]
-    fusion = FaceFusion(rec[0].camera, cfg.fusion) if cfg.fusion.enabled and tracked else None
+    fusion = FaceFusion(rec.camera, cfg.fusion) if cfg.fusion.enabled and tracked else None
     times: dict[str, list[float]] = {
         k: [] for k in ("prior", "filter", "fusion_filter", "neutralise", "fuse")
     }
@@ -261,7 +261,7 @@ def reconstruct(
             model.expression_names,
             frames,
             times_s,
-            camera=rec[0].camera,
+            camera=rec.camera,
             blendshapes=cfg.export.blendshapes,
             colors=bake_colors(bs.B0, clean) if clean is not None else None,
         )

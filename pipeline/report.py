@@ -219,7 +219,7 @@ def expression_strip(recording, track: dict, model, n: int = 6) -> str:
     for k in picks:
         f = frames[k]
         i = int(f["index"])
-        crop = _face_crop(rec[i].color, np.asarray(f["landmarks_2d"], float))
+        crop = _face_crop(rec.color(i), np.asarray(f["landmarks_2d"], float))
         imgs = [cv2.cvtColor(crop, cv2.COLOR_RGB2BGR)]  # the recording's RGB, OpenCV's BGR
         imgs.append(_render_face(model, B, f["e"]))
         if true_ok:

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from pipeline.config import save_config, to_dict, validate
+from pipeline.config import fingerprint_dict, save_config, validate
 from pipeline.io import content_signature, open_recording
 from pipeline.train import ensure_regressor, regressor_key
 from recon import atomic
@@ -97,7 +97,7 @@ def _fingerprint(
     identity: list | None = None,
     content: str = "",
 ) -> str:
-    c = to_dict(cfg)
+    c = fingerprint_dict(cfg)
     blob = json.dumps(
         {
             "recording": str(recording.resolve()),

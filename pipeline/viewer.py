@@ -195,7 +195,7 @@ def write_viewer(recording: str | Path, out: str | Path, cfg) -> Path | None:
         )
     times = _frame_times(frames, ex.fps)
     every, positions = _image_positions(len(frames), ex.viewer_max_images)
-    jpeg = [_jpeg_b64(rec[index[k]].color, ex.viewer_image_px) for k in positions]
+    jpeg = [_jpeg_b64(rec.color(index[k]), ex.viewer_image_px) for k in positions]
     data = {
         "aspect": rec.camera.width / rec.camera.height,
         "times": [round(float(t), 6) for t in times],

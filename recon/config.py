@@ -133,6 +133,12 @@ class RecordingConfig:
     """Before tracking, check the depth's unit against the face (``pipeline.checks``): a face
     whose eyes the depth puts far from 54-74 mm apart stops the run with a message naming the
     depth-scale setting."""
+    frame_cache_mb: float = 512.0
+    """Decoded frames ``facerecon run`` keeps in memory, megabytes (a 640 x 480 frame takes
+    2.1 MB), so that the track, the reconstruction and the viewer page decode each of the
+    first frames once instead of three times (decoding is ~17 ms a frame: as long as tracking
+    it); the frames beyond it are read again by each stage. 0: off. A speed setting only: no
+    output and no fingerprint depends on it."""
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,8 @@
 
 Where the paper is silent: 2D landmarks do not pin identity and depth together, so w_id carries
 a ridge prior (its modes are N(0, 1)); expression weights are bounded to [0, 1] and carry a small
-ridge; each Gauss-Newton step is a bounded linear least-squares problem (scipy ``lsq_linear``).
+ridge; each Gauss-Newton step is a bounded linear least-squares problem, solved on its normal
+equations by the refinement's box-constrained solver (:func:`recon.refine.box_qp`).
 """
 
 from __future__ import annotations
@@ -19,11 +20,11 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy.optimize import lsq_linear
 
 from recon.camera import PinholeCamera
 from recon.fitting import FaceParams, SubjectRig, landmark_terms
 from recon.geometry import FRONTAL_R, so3_exp
+from recon.refine import box_qp
 
 
 @dataclass(frozen=True)
@@ -77,6 +78,13 @@ def pnp_init(
 def _step(p: FaceParams, x: np.ndarray, n_e: int) -> FaceParams:
     R = p.R @ so3_exp(x[:3])
     return FaceParams(R, p.T + x[3:6], np.clip(p.e + x[6 : 6 + n_e], 0.0, 1.0))
+
+
+def _bounded_lstsq(A: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """``argmin ||A x - b||^2`` subject to ``lo <= x <= hi`` (bounds may be infinite): the
+    normal equations' box-constrained QP, exact at its active set (as scipy's BVLS, which this
+    replaced: the same steps to ~1e-9, without importing scipy.optimize, 0.6 s at start-up)."""
+    return box_qp(A.T @ A, -(A.T @ b), lo, hi)
 
 
 def fit_landmarks(
@@ -138,7 +146,7 @@ def fit_landmarks(
         b = -np.concatenate([r, *reg_r])
         lo = np.r_[np.full(6, -np.inf), -p.e, np.full(n_id if fit_identity else 0, -np.inf)]
         hi = np.r_[np.full(6, np.inf), 1.0 - p.e, np.full(n_id if fit_identity else 0, np.inf)]
-        x = lsq_linear(A, b, bounds=(lo, hi), method="bvls").x
+        x = _bounded_lstsq(A, b, lo, hi)
         p = _step(p, x, n_e)
         if fit_identity:
             w = w + x[6 + n_e :]

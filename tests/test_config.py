@@ -107,3 +107,19 @@ def test_every_setting_is_checked_before_any_work():
     for preset in PRESET_DIR.glob("*.yaml"):  # every shipped preset is valid
         load_config(str(preset))
     assert load_config(overrides=["synth.seed=-3"]).synth.seed == -3
+
+
+def test_speed_settings_leave_the_fingerprints_alone(tmp_path):
+    """How much memory a run keeps frames in changes no output, so finished work is not
+    redone for it; a setting that changes the output does change the fingerprint."""
+    from pipeline.batch import settings_fingerprint
+    from pipeline.run import _fingerprint
+
+    base = load_config(None)
+    more = load_config(None, ["recording.frame_cache_mb=0"])
+    other = load_config(None, ["recording.depth_scale=5000"])
+    rec = tmp_path / "rec"
+    assert _fingerprint(rec, 10, base, "k") == _fingerprint(rec, 10, more, "k")
+    assert _fingerprint(rec, 10, base, "k") != _fingerprint(rec, 10, other, "k")
+    assert settings_fingerprint(base, []) == settings_fingerprint(more, [])
+    assert settings_fingerprint(base, []) != settings_fingerprint(other, [])

@@ -176,3 +176,36 @@ def test_synthetic_recording_resumes_and_matches(tmp_path, monkeypatch):
     with pytest.raises(io.RecordingError, match="--overwrite"):
         write_synthetic_recording(out, m, cfg_b, progress=False)
     assert write_synthetic_recording(out, m, cfg_b, overwrite=True, progress=False).rendered == 4
+
+
+def test_frame_cache_decodes_each_frame_once_and_sees_rewrites(tmp_path, small_cam):
+    frames = _write(tmp_path / "rec", small_cam, n=4)
+    per_frame = small_cam.width * small_cam.height * (3 + 4)  # uint8 RGB + float32 depth
+    with io.frame_cache(2.5 * per_frame / 2**20) as cache:  # room for two frames
+        first = io.open_recording(tmp_path / "rec")
+        a = [first[i] for i in range(4)]
+        second = io.open_recording(tmp_path / "rec")  # another stage's reader
+        b = [second[i] for i in range(4)]
+        assert b[0] is a[0] and b[1] is a[1]  # the first two kept: decoded once
+        assert b[2] is not a[2] and b[3] is not a[3]  # beyond the budget: read again
+        assert cache.used <= cache.max_bytes
+        for (c, d), f in zip(frames, b, strict=True):
+            np.testing.assert_array_equal(f.color, c)
+            np.testing.assert_allclose(f.depth_m, d, atol=0.0005 + 1e-6)
+        with pytest.raises(ValueError, match="read-only"):
+            b[0].depth_m[0, 0] = 1.0  # shared arrays cannot be changed under another stage
+        np.testing.assert_array_equal(second.color(0), frames[0][0])
+        np.testing.assert_array_equal(second.color(3), frames[3][0])  # not kept: read alone
+        # A frame written again is read again, not served from memory.
+        c_new = np.full((small_cam.height, small_cam.width, 3), 7, np.uint8)
+        io.RecordingWriter(tmp_path / "rec", small_cam).write(0, c_new, frames[0][1])
+        np.testing.assert_array_equal(io.open_recording(tmp_path / "rec")[0].color, c_new)
+    after = io.open_recording(tmp_path / "rec")  # outside the block nothing is kept
+    assert after[1] is not after[1]
+
+
+def test_depth_to_png_units_and_non_finite():
+    d = np.array([[0.0, 1.2344, 1.2346, np.nan], [np.inf, -np.inf, -0.5, 70.0]], np.float32)
+    np.testing.assert_array_equal(
+        io.depth_to_png(d, 1000.0), np.array([[0, 1234, 1235, 0], [0, 0, 0, 65535]], np.uint16)
+    )

@@ -41,3 +41,24 @@ def test_subject_fit_lowers_the_error_of_the_mean_face(proc_model):
     after = np.mean([f.rmse_px for f in fits])
     assert after < before
     assert np.linalg.norm(rig.w_id) > 0
+
+
+def test_bounded_lstsq_matches_scipys_bvls():
+    """The Gauss-Newton step's box-bounded least squares (pose free, expressions in their box)
+    gives BVLS's solution, the reference it replaced."""
+    from scipy.optimize import lsq_linear
+
+    from recon.landmark_fit import _bounded_lstsq
+
+    rng = np.random.default_rng(3)
+    n_e = 20
+    for _ in range(50):
+        A = rng.standard_normal((80, 6 + n_e))
+        A = np.vstack([A, 0.1 * np.c_[np.zeros((n_e, 6)), np.eye(n_e)]])
+        b = 3 * rng.standard_normal(len(A))
+        e = rng.uniform(0, 1, n_e) * (rng.random(n_e) < 0.4)
+        lo, hi = np.r_[np.full(6, -np.inf), -e], np.r_[np.full(6, np.inf), 1 - e]
+        want = lsq_linear(A, b, bounds=(lo, hi), method="bvls").x
+        got = _bounded_lstsq(A, b, lo, hi)
+        np.testing.assert_allclose(got, want, atol=1e-9)
+        assert np.all(got[6:] >= lo[6:] - 1e-12) and np.all(got[6:] <= hi[6:] + 1e-12)
