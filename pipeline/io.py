@@ -27,14 +27,16 @@ Ground truth of synthetic recordings (written by ``facerecon synth``)::
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import hashlib
+import itertools
 import json
 import logging
 import os
 import re
 import weakref
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -239,6 +241,29 @@ def frame_cache(max_mb: float) -> Iterator[FrameCache | None]:
         yield _FRAME_CACHE
     finally:
         _FRAME_CACHE = prev
+
+
+def read_ahead(rec: Recording, indices: Iterable[int], ahead: int = 2) -> Iterator[Frame]:
+    """``rec[i]`` for each of ``indices`` in turn, the next ``ahead`` frames read meanwhile by a
+    background thread: decoding a PNG releases the GIL, so on a second core the reading costs
+    the consumer nothing (17 ms a 640 x 480 frame, as long as tracking it). A frame that cannot
+    be read raises its error where that frame is due."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    todo = iter(indices)
+    pending: collections.deque = collections.deque()
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="read-ahead") as pool:
+        try:
+            for i in itertools.islice(todo, ahead + 1):
+                pending.append(pool.submit(rec.__getitem__, i))
+            while pending:
+                frame = pending.popleft().result()
+                for i in itertools.islice(todo, 1):
+                    pending.append(pool.submit(rec.__getitem__, i))
+                yield frame
+        finally:
+            for f in pending:
+                f.cancel()
 
 
 def _file_key(*paths: Path) -> tuple:

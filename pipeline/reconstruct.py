@@ -21,11 +21,13 @@ frame rather than resumed.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import hashlib
 import json
 import logging
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -40,7 +42,7 @@ from pipeline.export import (
     write_mesh_files,
     write_rig_glb,
 )
-from pipeline.io import depth_to_png, open_recording, write_png_atomic
+from pipeline.io import depth_to_png, open_recording, read_ahead, write_png_atomic
 from recon import atomic
 from recon import face_model as fm
 from recon.camera import PinholeCamera
@@ -140,6 +142,40 @@ def frame_depth(
     return FrameDepth(prior, filtered, fuse, ms, fusion_filtered)
 
 
+def _fuse_frame(
+    f, fr, model, bs, cfg, fusion, observer, need_filtered, times, depth_dir, writer, writes
+) -> None:
+    """One tracked frame: its depth stages, its filtered depth PNG (into ``depth_dir``, or
+    none when None; encoded and written by ``writer``, its future appended to ``writes``), and
+    its depth into the ``fusion``."""
+    if not np.any(fr.depth_m > 0):
+        return
+    fd = frame_depth(
+        model,
+        bs,
+        f,
+        fr.color,
+        fr.depth_m,
+        fr.camera,
+        cfg,
+        need_filtered=need_filtered,
+        need_fuse=fusion is not None,
+    )
+    for k, v in fd.timing_ms.items():
+        times[k].append(v)
+    if observer is not None:
+        observer.depth(f["index"], f.get("time_s", np.nan), fd.prior.depth_m, fd.filtered_m)
+    if depth_dir is not None:
+        png = depth_to_png(fd.filtered_m, 1000.0)
+        writes.append(writer.submit(write_png_atomic, depth_dir / f"{f['index']:06d}.png", png))
+        while len(writes) > 4:  # a few in flight; an error surfaces at its frame
+            writes.popleft().result()
+    if fusion is not None:
+        t0 = time.perf_counter()
+        fusion.integrate(fd.fuse_m, fr.color, np.asarray(f["R"]), np.asarray(f["T"]))
+        times["fuse"].append((time.perf_counter() - t0) * 1e3)
+
+
 def _fingerprint(track: dict, cfg: Config) -> str:
     c = to_dict(cfg)
     blob = {"track": track["run"]["fingerprint"], **{k: c[k] for k in RECON_STAGES}}
@@ -190,33 +226,37 @@ def reconstruct(
     if write_png:
         depth_dir.mkdir(parents=True, exist_ok=True)
     need_filtered = write_png or observer is not None
-    for f in tqdm(tracked, desc="depth + fusion", unit="frame", disable=not progress):
-        fr = rec[f["index"]]
-        if not np.any(fr.depth_m > 0):
-            continue
-        fd = frame_depth(
-            model,
-            bs,
-            f,
-            fr.color,
-            fr.depth_m,
-            fr.camera,
-            cfg,
-            need_filtered=need_filtered,
-            need_fuse=fusion is not None,
-        )
-        for k, v in fd.timing_ms.items():
-            times[k].append(v)
-        if observer is not None:
-            observer.depth(f["index"], f.get("time_s", np.nan), fd.prior.depth_m, fd.filtered_m)
-        if write_png:
-            write_png_atomic(
-                depth_dir / f"{f['index']:06d}.png", depth_to_png(fd.filtered_m, 1000.0)
+    frames_in = read_ahead(rec, [f["index"] for f in tracked])
+    writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="depth-png")
+    writes: collections.deque = collections.deque()  # PNGs encoded on the other core
+    try:
+        for f, fr in tqdm(
+            zip(tracked, frames_in, strict=True),
+            total=len(tracked),
+            desc="depth + fusion",
+            unit="frame",
+            disable=not progress,
+        ):
+            _fuse_frame(
+                f,
+                fr,
+                model,
+                bs,
+                cfg,
+                fusion,
+                observer,
+                need_filtered,
+                times,
+                depth_dir if write_png else None,
+                writer,
+                writes,
             )
-        if fusion is not None:
-            t0 = time.perf_counter()
-            fusion.integrate(fd.fuse_m, fr.color, np.asarray(f["R"]), np.asarray(f["T"]))
-            times["fuse"].append((time.perf_counter() - t0) * 1e3)
+        for w in writes:
+            w.result()
+    finally:
+        for w in writes:
+            w.cancel()
+        writer.shutdown(wait=True)
     summary: dict = {
         "fingerprint": fp,
         "frames_used": len(times["prior"]),

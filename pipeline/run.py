@@ -31,7 +31,7 @@ import numpy as np
 from tqdm import tqdm
 
 from pipeline.config import fingerprint_dict, save_config, validate
-from pipeline.io import content_signature, open_recording
+from pipeline.io import content_signature, open_recording, read_ahead
 from pipeline.train import ensure_regressor, regressor_key
 from recon import atomic
 from recon import face_model as fm
@@ -378,15 +378,15 @@ def run_recording(
     t0 = time.perf_counter()
     processed = 0
     with partial.open("a") as f:
-        for i in tqdm(
-            range(len(recs), n),
+        for fr in tqdm(
+            read_ahead(rec, range(len(recs), n)),
             desc="track",
             unit="frame",
             disable=not progress,
             initial=len(recs),
             total=n,
         ):
-            fr = rec[i]
+            i = fr.index
             has_depth = bool(np.count_nonzero(fr.depth_m) > 0)
             state, res = track_frame(
                 state,

@@ -209,3 +209,20 @@ def test_depth_to_png_units_and_non_finite():
     np.testing.assert_array_equal(
         io.depth_to_png(d, 1000.0), np.array([[0, 1234, 1235, 0], [0, 0, 0, 65535]], np.uint16)
     )
+
+
+def test_read_ahead_yields_in_order_and_raises_at_the_bad_frame(tmp_path, small_cam):
+    frames = _write(tmp_path / "rec", small_cam, n=5)
+    rec = io.open_recording(tmp_path / "rec")
+    got = list(io.read_ahead(rec, [4, 0, 2]))
+    assert [f.index for f in got] == [4, 0, 2]
+    np.testing.assert_array_equal(got[0].color, frames[4][0])
+    (tmp_path / "rec" / "depth" / "000003.png").write_bytes(b"not a png")
+    seen = []
+    with pytest.raises(io.RecordingError, match="000003.png"):
+        for f in io.read_ahead(rec, range(5)):
+            seen.append(f.index)
+    assert seen == [0, 1, 2]  # the frames before the bad one arrive first
+    it = io.read_ahead(rec, range(5))
+    assert next(it).index == 0
+    it.close()  # a consumer that stops early leaves no reader behind
