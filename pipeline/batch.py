@@ -1,8 +1,9 @@
 """``facerecon batch RECORDING... --out DIR``: many recordings, one Ray task each.
 
 Orchestration only: each task is exactly ``facerecon run RECORDING --out DIR/<name>`` (the same
-:func:`pipeline.cli.run_command`, so the same files, resumable the same way), run single-threaded
-so that N tasks use N cores. The driver
+:func:`pipeline.cli.run_command`, so the same files, resumable the same way), its libraries held
+to one thread so that N tasks use N cores (its own second thread only decodes the next frame
+and writes PNGs while the first computes). The driver
 
 1. expands the recordings (paths, globs, or ``.txt`` files listing one path a line) and names
    each one's output folder after it (``DIR/<name>/``; a repeated name gets ``-2``, ``-3``, ...);
