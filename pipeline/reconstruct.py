@@ -165,15 +165,15 @@ def _fuse_frame(
         times[k].append(v)
     if observer is not None:
         observer.depth(f["index"], f.get("time_s", np.nan), fd.prior.depth_m, fd.filtered_m)
-    if depth_dir is not None:
-        png = depth_to_png(fd.filtered_m, 1000.0)
-        writes.append(writer.submit(write_png_atomic, depth_dir / f"{f['index']:06d}.png", png))
-        while len(writes) > 4:  # a few in flight; an error surfaces at its frame
-            writes.popleft().result()
     if fusion is not None:
         t0 = time.perf_counter()
         fusion.integrate(fd.fuse_m, fr.color, np.asarray(f["R"]), np.asarray(f["T"]))
         times["fuse"].append((time.perf_counter() - t0) * 1e3)
+    if depth_dir is not None:  # after the fusion, whose own threads want both cores
+        png = depth_to_png(fd.filtered_m, 1000.0)
+        writes.append(writer.submit(write_png_atomic, depth_dir / f"{f['index']:06d}.png", png))
+        while len(writes) > 4:  # a few in flight; an error surfaces at its frame
+            writes.popleft().result()
 
 
 def _fingerprint(track: dict, cfg: Config) -> str:
