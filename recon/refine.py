@@ -9,9 +9,10 @@
 e step with e bounded to [0, 1] (the paper's w3D = 0.5 there; 2 here, see
 :attr:`recon.config.RefineConfig.w3d_expr`). Each alternation takes fresh ICP pairs. The
 paper's alpha / beta are 100 / 10000 on R, 0.1 / 10 on T and 0 on e; the defaults in
-:class:`recon.config.RefineConfig` keep the pose step's w3D (up to 1.5 m; beyond, both w3D fall with the depth
-noise variance, ``noise_ref_m``) and alpha_R, and differ where the synthetic benchmark showed the
-paper's numbers (in our units) lagging or over-fitting; each field says why.
+:class:`recon.config.RefineConfig` keep the pose step's w3D (up to 1.5 m; beyond, both w3D fall
+with the depth noise variance, ``noise_ref_m``) and alpha_R, and differ where the synthetic
+benchmark showed the paper's numbers (in our units) lagging or over-fitting; each field says
+why.
 
 Choices where the paper is silent:
 - units: E2D in pixels^2, E3D in millimetres^2, T in millimetres and R as the head's rotation
