@@ -154,19 +154,19 @@ class RefineConfig:
 
     w3d_pose: float = 2.0
     """omega_3D in the (R, T) step."""
-    w3d_expr: float = 2.0
-    """omega_3D in the e step (the paper: 0.5). The depth sees what the face mesh's landmarks
-    on renders hardly do (the jaw, the cheeks of a smile, the brows' bulk). Chosen on the
-    validation split's performance recordings (3 x 150 frames a distance), median channel
-    correlation at 1.5 / 1.75 / 2.0 / 2.5 m: 0.5: 0.49 / 0.50 / 0.44 / 0.32; 1: 0.59 / 0.58 /
-    0.51 / 0.29; **2: 0.64 / 0.56 / 0.50 / 0.31** (largest |bias| 0.19-0.24 against 0.24-0.28,
-    false activity 0.09-0.12 against 0.11-0.13); 4: 0.68 / 0.56 / 0.51 / 0.28 (false activity
-    0.15 at 2.5 m); 8 at 2 m: 0.50. On the validation tracking recordings (5 x 100 frames a
-    distance) 2 against 0.5: RMSE 1.29 / 1.39 / 1.32 / 1.23 against 1.33 / 1.44 / 1.35 / 1.23
-    px, median rotation 1.68 / 1.59 / 1.47 / 1.49 against 1.76 / 1.57 / 1.59 / 1.54 deg,
-    translation 1.9 / 2.0 / 2.3 / 3.8 against 2.1 / 2.1 / 2.3 / 3.6 mm, one more frame of 500
-    lost at 2.5 m. 2 rather than 4: a face whose shape the identity has not matched yet puts its
-    error into the expression the more the depth weighs."""
+    w3d_expr: float = 0.5
+    """omega_3D in the e step (the paper's 0.5). Stronger, the depth reads what the face mesh's
+    landmarks on renders hardly do (the jaw, a smile's cheeks, the brows' bulk), but on faces
+    that are not the model's it also takes the shape the identity has not matched into the
+    expression. Measured with 2: the validation split's performance recordings (3 x 150 frames
+    a distance), median channel correlation at 1.5 / 1.75 / 2.0 / 2.5 m 0.49 / 0.50 / 0.44 /
+    0.32 -> 0.64 / 0.56 / 0.50 / 0.31 (1: 0.59 / 0.58 / 0.51 / 0.29; 4: 0.68 / 0.56 / 0.51 /
+    0.28), the validation tracking recordings' RMSE 1.33 / 1.44 / 1.35 / 1.23 -> 1.29 / 1.39 /
+    1.32 / 1.23 px; but on ``bench real`` the SFM renders' surprise -> jawOpen 0.65 / 0.60 /
+    0.32 -> 0.68 / 0.57 / 0.11 at 1.5 / 2.0 / 2.5 m, james's rotation 0.71 / 0.87 / 0.92 ->
+    0.73 / 0.94 / 1.03 deg, sven-truedepth's fused face 1.45 -> 1.53 mm from ``Expected.ply``
+    (close-range ICT renders improved: 2.04 / 1.29 / 0.99 -> 1.82 / 1.16 / 0.89 px). Kept at 0.5
+    until a depth weight for the expression helps faces that are not the model's too."""
     alpha_R: float = 100.0
     """Data-fidelity weight on R (rotation vector, rad^-2)."""
     beta_R: float = 100.0
