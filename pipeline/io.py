@@ -205,17 +205,10 @@ class FrameCache:
     def __init__(self, max_bytes: int):
         self.max_bytes = int(max_bytes)
         self.used = 0
-        self.hits = 0
-        self.misses = 0
         self._frames: dict = {}
 
     def get(self, key) -> Frame | None:
-        f = self._frames.get(key)
-        if f is None:
-            self.misses += 1
-        else:
-            self.hits += 1
-        return f
+        return self._frames.get(key)
 
     def put(self, key, frame: Frame) -> None:
         size = frame.color.nbytes + frame.depth_m.nbytes
@@ -254,7 +247,7 @@ def read_ahead(rec: Recording, indices: Iterable[int], ahead: int = 2) -> Iterat
     pending: collections.deque = collections.deque()
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="read-ahead") as pool:
         try:
-            for i in itertools.islice(todo, ahead + 1):
+            for i in itertools.islice(todo, max(ahead, 1)):
                 pending.append(pool.submit(rec.__getitem__, i))
             while pending:
                 frame = pending.popleft().result()
@@ -289,20 +282,26 @@ class Recording:
 
     def __getitem__(self, i: int) -> Frame:
         i = self._check_index(i)
-        cache = _FRAME_CACHE
-        key = self._cache_key(i) if cache is not None else None
-        if key is not None:
-            frame = cache.get(key)
-            if frame is not None:
-                return frame
-        frame = self._read(i)
-        if key is not None:
-            cache.put(key, frame)
+        key, frame = self._kept(i)
+        if frame is None:
+            frame = self._read(i)
+            if key is not None:
+                _FRAME_CACHE.put(key, frame)
         return frame
 
     def color(self, i: int) -> np.ndarray:
-        """Frame ``i``'s colour only, (H, W, 3) uint8 RGB (a kept frame's, or read alone)."""
-        return self[i].color
+        """Frame ``i``'s colour only, (H, W, 3) uint8 RGB: a kept frame's, or its colour file
+        read alone where the format has one (else the whole frame)."""
+        i = self._check_index(i)
+        frame = self._kept(i)[1]
+        if frame is not None:
+            return frame.color
+        cpath = self._color_path(i)
+        if cpath is None:
+            return self[i].color
+        color = read_color(cpath)
+        self._check_size(color, cpath)
+        return color
 
     def _read(self, i: int) -> Frame:
         """Frame ``i`` (a valid index) read from the files."""
@@ -312,10 +311,17 @@ class Recording:
         """What frame ``i``'s content depends on (None: not kept)."""
         return None
 
-    def _cached(self, i: int) -> Frame | None:
-        cache = _FRAME_CACHE
-        key = self._cache_key(i) if cache is not None else None
-        return None if key is None else cache._frames.get(key)
+    def _color_path(self, i: int) -> Path | None:
+        """Frame ``i``'s colour file, where it has one of its own."""
+        return None
+
+    def _kept(self, i: int) -> tuple[tuple | None, Frame | None]:
+        """(frame ``i``'s key in the open :func:`frame_cache`, or None; its kept frame, or
+        None)."""
+        if _FRAME_CACHE is None:
+            return None, None
+        key = self._cache_key(i)
+        return key, None if key is None else _FRAME_CACHE.get(key)
 
     def __iter__(self) -> Iterator[Frame]:
         for i in range(len(self)):
@@ -338,22 +344,14 @@ class Recording:
                 f"{depth.shape[1]}x{depth.shape[0]}: depth must be registered to colour at the "
                 "same size"
             )
-        if color.shape[:2] != self.camera.shape:
-            raise RecordingError(
-                f"{cpath} is {color.shape[1]}x{color.shape[0]} but the intrinsics say "
-                f"{self.camera.width}x{self.camera.height}"
-            )
+        self._check_size(color, cpath)
 
-    def _color_only(self, cpath: Path) -> np.ndarray:
-        """The colour file ``cpath`` read and checked against the intrinsics, without its
-        depth."""
-        color = read_color(cpath)
+    def _check_size(self, color: np.ndarray, cpath: Path) -> None:
         if color.shape[:2] != self.camera.shape:
             raise RecordingError(
                 f"{cpath} is {color.shape[1]}x{color.shape[0]} but the intrinsics say "
                 f"{self.camera.width}x{self.camera.height}"
             )
-        return color
 
 
 class FolderRecording(Recording):
@@ -437,10 +435,8 @@ class FolderRecording(Recording):
         s = self.stems[i]
         return ("folder", self.cfg.depth_scale, *_file_key(self._color[s], self._depth[s]))
 
-    def color(self, i: int) -> np.ndarray:
-        i = self._check_index(i)
-        kept = self._cached(i)
-        return kept.color if kept is not None else self._color_only(self._color[self.stems[i]])
+    def _color_path(self, i: int) -> Path:
+        return self._color[self.stems[i]]
 
 
 def frame_order_key(stem: str) -> tuple:
@@ -593,10 +589,8 @@ class TumRecording(Recording):
         _, cp, dp = self.pairs[i]
         return ("tum", self.cfg.tum_depth_scale, *_file_key(cp, dp))
 
-    def color(self, i: int) -> np.ndarray:
-        i = self._check_index(i)
-        kept = self._cached(i)
-        return kept.color if kept is not None else self._color_only(self.pairs[i][1])
+    def _color_path(self, i: int) -> Path:
+        return self.pairs[i][1]
 
 
 class BagRecording(Recording):

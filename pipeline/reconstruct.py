@@ -142,40 +142,6 @@ def frame_depth(
     return FrameDepth(prior, filtered, fuse, ms, fusion_filtered)
 
 
-def _fuse_frame(
-    f, fr, model, bs, cfg, fusion, observer, need_filtered, times, depth_dir, writer, writes
-) -> None:
-    """One tracked frame: its depth stages, its filtered depth PNG (into ``depth_dir``, or
-    none when None; encoded and written by ``writer``, its future appended to ``writes``), and
-    its depth into the ``fusion``."""
-    if not np.any(fr.depth_m > 0):
-        return
-    fd = frame_depth(
-        model,
-        bs,
-        f,
-        fr.color,
-        fr.depth_m,
-        fr.camera,
-        cfg,
-        need_filtered=need_filtered,
-        need_fuse=fusion is not None,
-    )
-    for k, v in fd.timing_ms.items():
-        times[k].append(v)
-    if observer is not None:
-        observer.depth(f["index"], f.get("time_s", np.nan), fd.prior.depth_m, fd.filtered_m)
-    if fusion is not None:
-        t0 = time.perf_counter()
-        fusion.integrate(fd.fuse_m, fr.color, np.asarray(f["R"]), np.asarray(f["T"]))
-        times["fuse"].append((time.perf_counter() - t0) * 1e3)
-    if depth_dir is not None:  # after the fusion, whose own threads want both cores
-        png = depth_to_png(fd.filtered_m, 1000.0)
-        writes.append(writer.submit(write_png_atomic, depth_dir / f"{f['index']:06d}.png", png))
-        while len(writes) > 4:  # a few in flight; an error surfaces at its frame
-            writes.popleft().result()
-
-
 def _fingerprint(track: dict, cfg: Config) -> str:
     c = to_dict(cfg)
     blob = {"track": track["run"]["fingerprint"], **{k: c[k] for k in RECON_STAGES}}
@@ -237,20 +203,33 @@ def reconstruct(
             unit="frame",
             disable=not progress,
         ):
-            _fuse_frame(
-                f,
-                fr,
+            if not np.any(fr.depth_m > 0):
+                continue
+            fd = frame_depth(
                 model,
                 bs,
+                f,
+                fr.color,
+                fr.depth_m,
+                fr.camera,
                 cfg,
-                fusion,
-                observer,
-                need_filtered,
-                times,
-                depth_dir if write_png else None,
-                writer,
-                writes,
+                need_filtered=need_filtered,
+                need_fuse=fusion is not None,
             )
+            for k, v in fd.timing_ms.items():
+                times[k].append(v)
+            if observer is not None:
+                observer.depth(f["index"], f.get("time_s", np.nan), fd.prior.depth_m, fd.filtered_m)
+            if fusion is not None:
+                t0 = time.perf_counter()
+                fusion.integrate(fd.fuse_m, fr.color, np.asarray(f["R"]), np.asarray(f["T"]))
+                times["fuse"].append((time.perf_counter() - t0) * 1e3)
+            if write_png:  # after the fusion, whose own threads want both cores
+                png = depth_to_png(fd.filtered_m, 1000.0)
+                path = depth_dir / f"{f['index']:06d}.png"
+                writes.append(writer.submit(write_png_atomic, path, png))
+                while len(writes) > 4:  # a few in flight; an error surfaces at its frame
+                    writes.popleft().result()
         for w in writes:
             w.result()
     finally:
