@@ -471,6 +471,17 @@ class TrackerConfig:
     against the mesh's points, per cent); else the mesh's do. A restart is always the mesh's."""
     mesh_roi_scale: float = 1.5
     """The face mesh's square region is this many times the face's extent (mediapipe's 1.5)."""
+    mesh_roi_retry_scales: tuple[float, ...] = (1.25, 1.5)
+    """Where the face mesh's presence is below ``restart_min_presence``, it runs again on its
+    region grown by each of these factors (each followed by a pass on the region of its own
+    points), keeping the highest presence (empty: never). The network's points shrink as its
+    confidence falls, and a region drawn round them cuts the face further: a track's region
+    set from a fit a few pixels low or a turned head's jaw line settles on a cut face read as
+    absent (presence 0.01-0.4 where the true face's region reads 0.9-1.0). Validation renders,
+    frames lost (no retry -> one pass on the mesh's own points while the presence rises, up to
+    3 -> these scales): 16 Surrey Face Model subjects x 60 frames at 2.0 / 2.5 m (seeds
+    320-327) 18 -> 0 -> 0; ICT-FaceKit validation recordings (2.0 / 2.5 m seeds 200-204 and
+    2.5 m performances 250-252, 1,300 frames) 58 -> 15 -> 1."""
     detect_min_score: float = 0.5
     """Face detections below this confidence are ignored (0-1)."""
     detect_window_px: int = 240

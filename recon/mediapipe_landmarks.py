@@ -179,10 +179,12 @@ class MediapipeSource:
     ``max_candidates`` detections and the one with the highest face presence is kept. With a
     track, the mesh runs on the ROI of the last frame's landmarks (its own, as mediapipe tracks:
     the refined model may sit a few pixels aside of them) and once more on the ROI of its own
-    points. P*: without a track, the model fitted to the 68 points (eq. 7) and moved along the
-    ray to the measured depth (:func:`snap_to_depth`); with a track, the last frame's refined
-    pose with a neutral expression (``TrackerConfig.mesh_fit_iters_tracking``), its D carrying
-    the mesh's landmarks. Returns a :class:`Sourced` (P* with D, the 68 mesh landmarks, and the face
+    points. Where the presence is still low, it runs again on that region grown
+    (``TrackerConfig.mesh_roi_retry_scales``), keeping the highest presence. P*: without a
+    track, the model fitted to the 68 points (eq. 7) and moved along the ray to the measured
+    depth (:func:`snap_to_depth`); with a track, the last frame's refined pose with a neutral
+    expression (``TrackerConfig.mesh_fit_iters_tracking``), its D carrying the mesh's
+    landmarks. Returns a :class:`Sourced` (P* with D, the 68 mesh landmarks, and the face
     presence) or None when no face is found.
     """
 
@@ -197,7 +199,7 @@ class MediapipeSource:
 
     def mesh(self, color: np.ndarray, last_l68: np.ndarray | None):
         """The best face mesh of a frame (:class:`recon.face_mesh.MeshResult`), or None."""
-        from recon.face_mesh import roi_from_detection, roi_from_points
+        from recon.face_mesh import Roi, roi_from_detection, roi_from_points
 
         s = self.tc.mesh_roi_scale
         if last_l68 is not None:
@@ -211,6 +213,16 @@ class MediapipeSource:
             r = self.net.run(color, roi_from_points(r.points, s))
             if best is None or r.presence > best.presence:
                 best = r
+        if best is not None and best.presence < self.tc.restart_min_presence:
+            # A low presence can be the region's fault: the network's points shrink with its
+            # confidence, and the region drawn round them shrinks the next read (a fixed point
+            # that loses the face). Try the region grown before calling the face absent.
+            roi = best.roi
+            for grow in self.tc.mesh_roi_retry_scales:
+                r = self.net.run(color, Roi(roi.cx, roi.cy, roi.size * grow, roi.angle))
+                r = self.net.run(color, roi_from_points(r.points, s))
+                if r.presence > best.presence:
+                    best = r
         return best
 
     def __call__(self, color, depth_m, rig, cam, last_p, last_l=None):

@@ -14,6 +14,7 @@ from recon.face_mesh import FaceDetector, FaceMeshNet, Roi, roi_from_points
 from recon.fitting import SubjectRig
 from recon.mediapipe_landmarks import (
     MP_68_OFFSET,
+    MediapipeSource,
     MP_TO_68,
     landmark_disagreement_pct,
     landmark_tools,
@@ -236,6 +237,27 @@ def test_the_disagreement_judges_a_turned_face_at_its_frontal_scale():
     assert landmark_disagreement_pct(a, b, 2.0) == pytest.approx(5.0)  # turned: 80 px frontal
     assert landmark_disagreement_pct(a, b, 10.0) == pytest.approx(10.0 / 3)  # at most 3x
     assert landmark_disagreement_pct(a, b, float("nan")) == pytest.approx(10.0)
+
+
+def test_a_region_that_cuts_the_face_is_grown_before_the_face_is_called_absent(render):
+    """A track's region drawn round landmarks that lie inside the face (here the true ones
+    shrunk to 0.6 about their centre) cuts it; the network then reads almost no face, and a
+    region round its own (shrunken) points does not recover. With the grown retries
+    (``tracker.mesh_roi_retry_scales``, the default) the same frame reads as a face; on noise
+    they find none."""
+    import dataclasses
+
+    f = render[0]
+    lm = f.landmarks_2d
+    cut = lm.mean(0) + 0.6 * (lm - lm.mean(0))
+    plain = MediapipeSource(dataclasses.replace(TrackerConfig(), mesh_roi_retry_scales=()))
+    grown = MediapipeSource(TrackerConfig())
+    assert plain.mesh(f.color, cut).presence < 0.1
+    m = grown.mesh(f.color, cut)
+    assert m.presence > 0.9
+    assert landmark_rmse(mesh_to_68(m.points), lm, f.landmark_visible) < 4.0
+    noise = np.random.default_rng(2).integers(0, 255, f.color.shape, dtype=np.uint8)
+    assert grown.mesh(noise, cut).presence < 0.5
 
 
 def test_a_track_keeps_the_last_pose_as_p_star(render, ict_model):
