@@ -14,8 +14,8 @@ from recon.face_mesh import FaceDetector, FaceMeshNet, Roi, roi_from_points
 from recon.fitting import SubjectRig
 from recon.mediapipe_landmarks import (
     MP_68_OFFSET,
-    MediapipeSource,
     MP_TO_68,
+    MediapipeSource,
     landmark_disagreement_pct,
     landmark_tools,
     mesh_to_68,
