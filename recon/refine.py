@@ -56,18 +56,24 @@ class DepthCloud:
 
     Attributes:
         points: (M, 3) float32 camera-frame points, metres.
-        normals: (M, 3) float32 unit normals, oriented towards the camera.
         nns: Open3D ``NearestNeighborSearch`` over ``points`` (KNN index built), or None if empty.
         box: (r0, r1, c0, c1) image box the cloud was cut from.
         depth: (r1 - r0, c1 - c0) float32 depth of the box, metres, 0 where missing or outside
             the head's depth range (every pixel, not only the cloud's grid).
+        coarse_normals: (ceil(M / normal_step), 3) float32 Open3D unit normals of
+            ``points[::normal_step]`` (:func:`_cloud_normals`); every point's normal is its
+            nearest such point's (:meth:`normals_of`), looked up only for the points asked.
+        normal_step: the step of that subset (1: a normal per point).
+        coarse_nns: Open3D ``NearestNeighborSearch`` over the subset (None when the step is 1).
     """
 
     points: np.ndarray
-    normals: np.ndarray
     nns: object | None
     box: tuple[int, int, int, int]
     depth: np.ndarray | None = None
+    coarse_normals: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.float32))
+    normal_step: int = 1
+    coarse_nns: object | None = None
 
     @property
     def empty(self) -> bool:
@@ -77,6 +83,24 @@ class DepthCloud:
         """Nearest cloud point of each query (n, 3): (indices (n,), distances (n,) metres)."""
         idx, d2 = self.nns.knn_search(o3d.core.Tensor(np.ascontiguousarray(q, np.float32)), 1)
         return idx.numpy()[:, 0].astype(np.int64), np.sqrt(d2.numpy()[:, 0])
+
+    def normals_of(self, j: np.ndarray) -> np.ndarray:
+        """(n, 3) float32 unit normals of the cloud points ``j`` (n,), oriented towards the
+        camera."""
+        j = np.asarray(j, np.int64)
+        if self.normal_step == 1 or len(j) == 0:
+            n = self.coarse_normals[j].copy()
+        else:
+            q = o3d.core.Tensor(np.ascontiguousarray(self.points[j]))
+            idx, _ = self.coarse_nns.knn_search(q, 1)
+            n = self.coarse_normals[idx.numpy()[:, 0]]
+        n[np.einsum("ij,ij->i", n, self.points[j]) > 0] *= -1
+        return n
+
+    @property
+    def normals(self) -> np.ndarray:
+        """(M, 3) float32 unit normals of every point (:meth:`normals_of` all of them)."""
+        return self.normals_of(np.arange(len(self.points)))
 
 
 def head_box(
@@ -108,19 +132,19 @@ def prepare_cloud(
         keep &= grid
     rows, cols = np.nonzero(keep)
     if len(rows) < 10:
-        empty = np.zeros((0, 3), np.float32)
-        return DepthCloud(empty, empty, None, box, crop)
+        return DepthCloud(np.zeros((0, 3), np.float32), None, box, crop)
     z = sub[rows, cols].astype(np.float64)
     u, v = cols + c0, rows + r0
     pts = np.stack([(u - cam.cx) / cam.fx * z, (v - cam.cy) / cam.fy * z, z], 1).astype(np.float32)
-    n = _cloud_normals(pts, cfg)
+    normals, step, coarse_nns = _cloud_normals(pts, cfg)
     nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(pts))
     nns.knn_index()
-    return DepthCloud(pts, n, nns, box, crop)
+    return DepthCloud(pts, nns, box, crop, normals, step, coarse_nns)
 
 
-def _cloud_normals(pts: np.ndarray, cfg: RefineConfig) -> np.ndarray:
-    """Open3D normals of the cloud, oriented towards the camera.
+def _cloud_normals(pts: np.ndarray, cfg: RefineConfig) -> tuple[np.ndarray, int, object | None]:
+    """Open3D normals of the cloud: (normals of ``pts[::step]``, step, NN index over that
+    subset or None when the step is 1), for :class:`DepthCloud`.
 
     Open3D's estimate costs ~3.7 us a point here; a cloud larger than ``normal_max_points``
     gets its normals on every k-th point and each point takes its nearest such point's normal.
@@ -133,14 +157,11 @@ def _cloud_normals(pts: np.ndarray, cfg: RefineConfig) -> np.ndarray:
     else:  # k nearest neighbours only: no radius search, several times faster
         pcd.estimate_normals(max_nn=cfg.normal_max_nn)
     n = pcd.point.normals.numpy().astype(np.float32)
-    if k > 1:
-        nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(coarse))
-        nns.knn_index()
-        idx, _ = nns.knn_search(o3d.core.Tensor(pts), 1)
-        n = n[idx.numpy()[:, 0]]
-    flip = np.einsum("ij,ij->i", n, pts) > 0
-    n[flip] *= -1
-    return n
+    if k == 1:
+        return n, 1, None
+    nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(coarse))
+    nns.knn_index()
+    return n, k, nns
 
 
 @dataclass(frozen=True)
@@ -181,10 +202,11 @@ def icp_pairs(
     rows = cand[facing]
     S, n_model = S[facing], n_model[facing]
     j, dist = cloud.nearest(S)
+    normals = cloud.normals_of(j)
     cos_max = np.cos(np.radians(cfg.max_normal_angle_deg))
-    ok = (dist < cfg.max_pair_dist_m) & (np.einsum("ij,ij->i", n_model, cloud.normals[j]) > cos_max)
+    ok = (dist < cfg.max_pair_dist_m) & (np.einsum("ij,ij->i", n_model, normals) > cos_max)
     return IcpPairs(
-        rows[ok], cloud.points[j[ok]].astype(np.float64), cloud.normals[j[ok]].astype(np.float64)
+        rows[ok], cloud.points[j[ok]].astype(np.float64), normals[ok].astype(np.float64)
     )
 
 
@@ -487,7 +509,7 @@ def _box_qp(H, g, lo, hi, iters):  # pragma: no cover - compiled
 
 def _gn_solve(J: np.ndarray, r: np.ndarray, damping: float) -> np.ndarray:
     H = J.T @ J
-    H[np.diag_indices_from(H)] += damping * max(float(np.trace(H)) / len(H), 1e-12)
+    H.flat[:: len(H) + 1] += damping * max(float(np.trace(H)) / len(H), 1e-12)
     return -np.linalg.solve(H, J.T @ r)
 
 
@@ -595,7 +617,7 @@ def refine(
             J = np.concatenate([t.J_e for t in terms] + [J_reg])
             r = np.concatenate([t.r for t in terms] + [r_reg])
             H = J.T @ J
-            H[np.diag_indices_from(H)] += cfg.damping * max(float(np.trace(H)) / len(H), 1e-12)
+            H.flat[:: len(H) + 1] += cfg.damping * max(float(np.trace(H)) / len(H), 1e-12)
             g = J.T @ r
             if cfg.e_l1 > 0:
                 g = g + 0.5 * cfg.e_l1  # d/dx of e_l1 * sum(e + x), halved as H and g are
