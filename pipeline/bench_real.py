@@ -22,8 +22,9 @@ working directory; never copied into the project):
   landmarks, frames not lost), ``lost_pct``, ``nme_pct``, ``wrong_tracked``, ``rot_err_deg``
   and ``trans_err_mm`` (medians after the best constant rotation and head-frame offset per
   recording, as the faces have their own frames).
-- ``close``: ICT-FaceKit test subjects rendered at 0.6 / 0.9 / 1.2 m (close range: phones,
-  RealSense D4xx, desk Kinects), :func:`bench_close`.
+- ``close``: ICT-FaceKit test subjects rendered at 0.5 / 0.6 / 0.9 / 1.2 m (close range:
+  phones, RealSense D4xx, desk Kinects) and at 3.0 m (the far end of the range the tracker
+  covers, beyond the tracking suite's 2.5 m), :func:`bench_close`.
 - ``sven-truedepth``: the real iPhone TrueDepth recording, run through ``facerecon run``'s own
   path (track, filter, fuse). Reported: ``tracked_pct``; ``posed_depth_mm``, the median over
   tracked frames of the median distance along the camera ray between the fused face, posed by
@@ -316,15 +317,17 @@ def bench_sven(cfg: Config, model, out: Path, progress: bool = True) -> dict:
 # --------------------------------------------------------------------------------------------
 # close range
 
-CLOSE_DISTANCES_M = (0.6, 0.9, 1.2)
-"""Head distances of the close-range renders: phones, RealSense D4xx and desk Kinects."""
+CLOSE_DISTANCES_M = (0.5, 0.6, 0.9, 1.2, 3.0)
+"""Head distances of the range renders: phones, RealSense D4xx and desk Kinects (0.5-1.2 m;
+the Kinect protocol's depth starts at 0.4 m), and the far end of the tracker's range."""
 CLOSE_METHODS = ("ours", "regressor", "hybrid")
 
 
 def bench_close(cfg: Config, model, reg, out: Path, progress: bool = True) -> dict:
     """ICT-FaceKit test subjects (the synthetic benchmark's seeds 100-101, 60 frames each)
-    rendered at 0.6 / 0.9 / 1.2 m under its protocol, tracked from a fresh state: RMSE (frames
-    not lost), lost %, median rotation and translation error, per distance and method."""
+    rendered at :data:`CLOSE_DISTANCES_M` under its protocol, tracked from a fresh state: RMSE
+    (frames not lost), lost %, median rotation and translation error, per distance and
+    method."""
     from pipeline.bench import _track_method, add_frame_errors, frame_error_row
     from pipeline.io import load_ground_truth, open_recording
     from pipeline.synthesize import write_synthetic_recording
@@ -408,8 +411,8 @@ def md_real(r: dict) -> str:
     close = r["real"].get("close")
     if close:
         lines += [
-            "### close range (ICT-FaceKit test subjects at 0.6-1.2 m): RMSE px / lost % / "
-            "rotation deg / translation mm",
+            "### close and far range (ICT-FaceKit test subjects at 0.5-1.2 m and 3 m): RMSE px / "
+            "lost % / rotation deg / translation mm",
             "",
             "| method | " + " | ".join(f"{d} m" for d in close) + " |",
             "| --- |" + " --- |" * len(close),
