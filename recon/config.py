@@ -275,9 +275,16 @@ class RefineConfig:
     normal_max_nn: int = 24
     """Neighbours for Open3D normal estimation (k-NN 24 measured 0.81 px at 2.5 m on two subjects,
     k-NN 16 0.86, the radius search with 40 at most 1.38)."""
-    normal_max_points: int = 2500
+    normal_max_points: int = 1200
     """Clouds larger than this get their normals estimated on every k-th point (about this
-    many), each point taking its nearest such point's normal (0: on every point)."""
+    many), each point taking its nearest such point's normal (0: on every point). The
+    estimate is most of the cloud's cost: 1200 against 2500 took the cloud's preparation from
+    11.2 / 7.8 / 7.7 to 7.1 / 6.0 / 4.4 ms a frame at 1.5 / 2.0 / 2.5 m (clouds of ~5600 /
+    3100 / 1900 points), and on the validation split (5 x 100 frames per distance) RMSE 1.331 /
+    1.442 / 1.316 / 1.266 -> 1.343 / 1.454 / 1.326 / 1.262 px, median rotation 1.66 / 1.56 /
+    1.54 / 1.53 -> 1.66 / 1.60 / 1.56 / 1.48 deg, translation 2.10 / 2.10 / 2.39 / 3.68 ->
+    2.05 / 2.05 / 2.41 / 3.75 mm at 1.5 / 1.75 / 2.0 / 2.5 m, none lost more (800: 1.350 /
+    1.466 / 1.330 / 1.258 px, 1.70 / 1.58 / 1.54 / 1.47 deg)."""
     damping: float = 1e-6
     """Levenberg-Marquardt damping added to the normal equations (relative to their scale)."""
 
@@ -387,7 +394,8 @@ class TrackerConfig:
     (hysteresis). On the sfm renders at 2.5 m (a dark-skinned subject turned ~35 deg, presence
     flickering round 0.5) 0.5 let one restarted frame be tracked at 10.2 % NME; 0.7 loses it
     and one more (lost 5.0 -> 6.1 % there), and changes nothing on faces-68 or sven-truedepth
-    (0.8: 7.2 % lost)."""
+    (0.8: 7.2 % lost). That presence was the region's fault: with ``mesh_roi_retry_scales``
+    none of those frames is lost."""
     evidence_depth_tol_m: float = 0.025
     """A visible model vertex agrees with the depth when the measured depth on its ray lies
     within this of it, metres."""
