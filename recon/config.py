@@ -284,7 +284,10 @@ class RefineConfig:
     1.442 / 1.316 / 1.266 -> 1.343 / 1.454 / 1.326 / 1.262 px, median rotation 1.66 / 1.56 /
     1.54 / 1.53 -> 1.66 / 1.60 / 1.56 / 1.48 deg, translation 2.10 / 2.10 / 2.39 / 3.68 ->
     2.05 / 2.05 / 2.41 / 3.75 mm at 1.5 / 1.75 / 2.0 / 2.5 m, none lost more (800: 1.350 /
-    1.466 / 1.330 / 1.258 px, 1.70 / 1.58 / 1.54 / 1.47 deg)."""
+    1.466 / 1.330 / 1.258 px, 1.70 / 1.58 / 1.54 / 1.47 deg); at 0.5 m (2 x 60 frames, seeds
+    200-201) 3.116 -> 3.159 px, 0.98 -> 0.87 deg, 1.83 -> 1.79 mm, the refinement 24.9 -> 15.7 ms
+    a frame. The test split's figures moved the other way at 0.5 m (2.89 -> 3.48 px, ``bench
+    real``) and by 0.05-0.07 deg at 2.0-2.5 m (``bench tracking``): chosen on validation, kept."""
     damping: float = 1e-6
     """Levenberg-Marquardt damping added to the normal equations (relative to their scale)."""
 
