@@ -199,3 +199,33 @@ def test_depth_weight_falls_with_the_depth_noise_variance():
     assert depth_noise_weight(2.5, 1.25) == pytest.approx(16.0)  # uncapped (the identity)
     assert depth_noise_weight(0.0, 3.0) == 1.0
     assert depth_noise_weight(1.5, 0.0, cap=1.0) == 1.0  # no distance known: unscaled
+
+
+def test_cloud_normals_face_the_camera_and_come_from_the_nearest_estimated_point():
+    """A tilted plane: every point's normal is the plane's, turned towards the camera, also
+    where the estimate ran on a subset; and each point's normal is its nearest subset point's."""
+    from recon.refine import DepthCloud, _cloud_normals
+
+    cam = PinholeCamera.from_fov(160, 120, 140.0)
+    v, u = np.mgrid[0:120, 0:160].astype(np.float64)
+    x, y = (u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy
+    n_true = np.array([0.3, -0.2, -1.0]) / np.linalg.norm([0.3, -0.2, -1.0])
+    z = n_true[2] / (n_true[0] * x + n_true[1] * y + n_true[2])  # the plane n . X = n_z
+    assert (z > 0.5).all() and (z < 2.0).all()
+    pts = np.stack([x * z, y * z, z], -1).reshape(-1, 3).astype(np.float32)
+    j = np.random.default_rng(0).choice(len(pts), 500, replace=False)
+    # Every 3rd point of the 160-wide rows is not a set of columns: the plane is seen whole.
+    for max_points, step in ((0, 1), (6400, 3), (2000, 10)):
+        normals, k, nns = _cloud_normals(pts, RefineConfig(normal_max_points=max_points))
+        assert k == step
+        cloud = DepthCloud(pts, object(), (0, 120, 0, 160), None, normals, k, nns)
+        n = cloud.normals_of(j)
+        assert (np.einsum("ij,ij->i", n, pts[j]) < 0).all()  # towards the camera
+        assert np.allclose(cloud.normals[j], n)
+        if step < 10:
+            assert np.allclose(n, n_true, atol=1e-3)
+        if step > 1:  # the nearest subset point's normal, turned to the camera
+            sub = pts[::step]
+            near = np.argmin(((pts[j, None] - sub[None]) ** 2).sum(-1), axis=1)
+            own = normals[near] * np.where((normals[near] * pts[j]).sum(1) > 0, -1, 1)[:, None]
+            assert np.allclose(n, own, atol=1e-6)
