@@ -488,7 +488,8 @@ class TrackerConfig:
     points), keeping the highest presence (empty: never). The network's points shrink as its
     confidence falls, and a region drawn round them cuts the face further: a track's region
     set from a fit a few pixels low or a turned head's jaw line settles on a cut face read as
-    absent (presence 0.01-0.4 where the true face's region reads 0.9-1.0). Validation renders,
+    absent (presence 0.01-0.6 where the region of the true landmarks reads 0.86-1.0 on all but
+    one of the frames checked, 0.48 there). Validation renders,
     frames lost (no retry -> one pass on the mesh's own points while the presence rises, up to
     3 -> these scales): 16 Surrey Face Model subjects x 60 frames at 2.0 / 2.5 m (seeds
     320-327) 18 -> 0 -> 0; ICT-FaceKit validation recordings (2.0 / 2.5 m seeds 200-204 and

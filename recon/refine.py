@@ -507,10 +507,15 @@ def _box_qp(H, g, lo, hi, iters):  # pragma: no cover - compiled
     return np.minimum(np.maximum(x, lo), hi)
 
 
-def _gn_solve(J: np.ndarray, r: np.ndarray, damping: float) -> np.ndarray:
+def _damped_normal_matrix(J: np.ndarray, damping: float) -> np.ndarray:
+    """``J^T J`` with Levenberg-Marquardt damping on its diagonal (relative to its mean)."""
     H = J.T @ J
     H.flat[:: len(H) + 1] += damping * max(float(np.trace(H)) / len(H), 1e-12)
-    return -np.linalg.solve(H, J.T @ r)
+    return H
+
+
+def _gn_solve(J: np.ndarray, r: np.ndarray, damping: float) -> np.ndarray:
+    return -np.linalg.solve(_damped_normal_matrix(J, damping), J.T @ r)
 
 
 def depth_noise_weight(ref_m: float, z_m: float, cap: float = np.inf) -> float:
@@ -616,8 +621,7 @@ def refine(
             r_reg, J_reg = _expr_reg(p, star, prev, cfg, sym, alpha_e)
             J = np.concatenate([t.J_e for t in terms] + [J_reg])
             r = np.concatenate([t.r for t in terms] + [r_reg])
-            H = J.T @ J
-            H.flat[:: len(H) + 1] += cfg.damping * max(float(np.trace(H)) / len(H), 1e-12)
+            H = _damped_normal_matrix(J, cfg.damping)
             g = J.T @ r
             if cfg.e_l1 > 0:
                 g = g + 0.5 * cfg.e_l1  # d/dx of e_l1 * sum(e + x), halved as H and g are
