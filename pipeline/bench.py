@@ -345,6 +345,16 @@ def method_config(method: str, cfg: Config) -> Config:
     return cfg
 
 
+def _smoothed(out: list, stamps: list, restarted: list, sigma_s: float) -> list:
+    """``out``'s (landmarks, R, T, e) with e smoothed as ``facerecon run`` writes it
+    (:func:`recon.smoothing.smooth_track`)."""
+    from recon.smoothing import TRACKED, smooth_track
+
+    statuses = [TRACKED if o is not None else "" for o in out]
+    E = smooth_track(stamps, statuses, restarted, [o and o[3] for o in out], sigma_s)
+    return [o if o is None else (o[0], o[1], o[2], e) for o, e in zip(out, E, strict=True)]
+
+
 def _track_method(method: str, rec, gt, model, reg, cfg: Config) -> tuple[list, dict]:
     """Run one method over a recording: per-frame (landmarks, R, T, e) or None; timings."""
     from recon.fitting import SubjectRig
@@ -357,12 +367,15 @@ def _track_method(method: str, rec, gt, model, reg, cfg: Config) -> tuple[list, 
         c = method_config(method, cfg)
         source, evidence = landmark_tools(c.tracker, reg)
         state = TrackState(SubjectRig(model))
+        stamps, restarted = [], []
         for i in range(len(rec)):
             fr = rec[i]
             t0 = time.perf_counter()
             state, res = track_frame(
                 state, fr.color, fr.depth_m, fr.camera, reg, c, i, source, evidence
             )
+            stamps.append(fr.timestamp_s)
+            restarted.append(res.restarted)
             dt = (time.perf_counter() - t0) * 1000
             for k in ("regress", "refine", "identity"):
                 times[k].append(res.timing_ms.get(k, 0.0))
@@ -374,7 +387,7 @@ def _track_method(method: str, rec, gt, model, reg, cfg: Config) -> tuple[list, 
                 out.append((res.landmarks_2d, p.R, p.T, p.e))
             else:
                 out.append(None)
-        return out, times
+        return _smoothed(out, stamps, restarted, c.tracker.expression_smoothing_s), times
     if method == "regressor":
         from recon.tracker import _gray, regress
 

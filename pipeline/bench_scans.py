@@ -248,6 +248,7 @@ def _track_recordings(
     """Per method, per recording, per frame: the track from a fresh state, depth given (runs
     with equal tracker configurations are shared)."""
     from recon.fitting import SubjectRig
+    from recon.smoothing import smooth_track
     from recon.tracker import TrackState, track_frame
 
     recs = [open_recording(p) for p in paths]
@@ -255,10 +256,12 @@ def _track_recordings(
     def run_one(c, source, evidence, bar) -> list[list[TrackedFrame]]:
         per_rec = []
         for rec in recs:
-            state, frames = TrackState(SubjectRig(model)), []
+            state, frames, stamps, restarted = TrackState(SubjectRig(model)), [], [], []
             for fr in rec:
                 args = (fr.color, fr.depth_m, fr.camera, reg, c, fr.index, source)
                 state, res = track_frame(state, *args, evidence)
+                stamps.append(fr.timestamp_s)
+                restarted.append(res.restarted)
                 p = res.params
                 frames.append(
                     TrackedFrame(
@@ -271,7 +274,14 @@ def _track_recordings(
                     )
                 )
                 bar.update()
-            per_rec.append(frames)
+            E = smooth_track(
+                stamps,
+                [f.status for f in frames],
+                restarted,
+                [f.e for f in frames],
+                c.tracker.expression_smoothing_s,
+            )  # as ``facerecon run`` writes them
+            per_rec.append([dataclasses.replace(f, e=e) for f, e in zip(frames, E, strict=True)])
         return per_rec
 
     return run_methods(cfg, reg, run_one, sum(len(r) for r in recs), progress)

@@ -10,7 +10,9 @@ so a finished track is never half-written. The resolved config goes to ``OUT/con
 
     {"model": name, "expressions": [names], "identity": [w_id],
      "frames": [{"index", "status": "tracked" | "lost" | "no_face", "R": 3x3, "T": [x, y, z]
-                 (metres, colour camera, S = R V + T), "e": [...], "landmarks_2d": 68x2,
+                 (metres, colour camera, S = R V + T), "e": [...] (smoothed over time,
+                 ``tracker.expression_smoothing_s``), "e_raw": [...] (the frame's own fit,
+                 which ``landmarks_2d`` were drawn with), "landmarks_2d": 68x2,
                  "timing_ms": {...}, "time_s", "has_depth", "message", ...}],
      "run": {"fingerprint", "recording", "frames", "tracked", "lost", "no_face", ...}}
 """
@@ -38,6 +40,7 @@ from recon import face_model as fm
 from recon.config import Config
 from recon.fitting import FaceParams, SubjectRig
 from recon.identity import IdentityEnergy
+from recon.smoothing import smooth_track
 from recon.tracker import NO_FACE, TRACKED, TrackState, track_frame
 
 log = logging.getLogger(__name__)
@@ -415,8 +418,17 @@ def run_recording(
 
     counts = {s: sum(1 for r in recs if r["status"] == s) for s in (TRACKED, "lost", NO_FACE)}
     frames_out = []
-    for r in recs:
+    smoothed = smooth_track(
+        [r["time_s"] for r in recs],
+        [r["status"] for r in recs],
+        [r["restarted"] for r in recs],
+        [np.asarray(r["e"]) if "e" in r else None for r in recs],
+        cfg.tracker.expression_smoothing_s,
+    )
+    for r, e in zip(recs, smoothed, strict=True):
         keep = {k: v for k, v in r.items() if k != "state"}
+        if e is not None:
+            keep["e_raw"], keep["e"] = r["e"], [float(x) for x in e]
         frames_out.append(keep)
     track = {
         "model": model.name,

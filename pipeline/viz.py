@@ -295,6 +295,30 @@ class RerunObserver:
                 )
         self.seconds += time.perf_counter() - t0
 
+    def expression_smoothed(self, frames: list[dict], names: tuple[str, ...]) -> None:
+        """The finished track's smoothed weights of the performance channels (``track.json``'s
+        ``e``; the per-frame ``plots/expression/<name>`` are each frame's own fit):
+        ``plots/expression/<name>/smoothed``, one column per channel over the tracked frames."""
+        from recon.face_model import PERFORMANCE_WEIGHTS
+
+        tracked = [f for f in frames if f.get("status") == "tracked" and "e" in f]
+        if not tracked:
+            return
+        t0 = time.perf_counter()
+        idx = [rr.TimeColumn("frame", sequence=np.array([f["index"] for f in tracked]))]
+        times = np.array([f.get("time_s", np.nan) for f in tracked], np.float64)
+        if np.all(np.isfinite(times)):
+            idx.append(rr.TimeColumn("time", duration=times))
+        E = np.array([f["e"] for f in tracked], np.float64)
+        for k, name in enumerate(names):
+            if name in PERFORMANCE_WEIGHTS:
+                self.rec.send_columns(
+                    f"plots/expression/{name}/smoothed",
+                    indexes=idx,
+                    columns=rr.Scalars.columns(scalars=E[:, k]),
+                )
+        self.seconds += time.perf_counter() - t0
+
     def _time(self, i: int, t_s: float) -> None:
         self.rec.set_time("frame", sequence=int(i))
         if np.isfinite(t_s):

@@ -451,6 +451,17 @@ class TrackerConfig:
     """With the mediapipe source, read each eye's closure from the image (:mod:`recon.eyes`,
     where the refined face's eyes lie when open): its reading replaces the refined
     ``eyeBlink_L/R``. The landmarks do not see blinks at these distances."""
+    expression_smoothing_s: float = 0.033
+    """Once every frame is tracked, each expression weight's curve is averaged over time with
+    a Gaussian of this standard deviation (seconds), centred on each frame, within each run of
+    consecutive tracked frames (:mod:`recon.smoothing`; 0: the per-frame weights).
+    ``track.json``'s ``e`` is the smoothed reading, ``e_raw`` the frame's own fit (which its
+    ``landmarks_2d`` were drawn with). Chosen on the validation split's performance recordings
+    (3 x 150 frames a distance at 30 frames/s), median channel correlation at 1.5 / 2.0 / 2.5 m:
+    0: 0.49 / 0.45 / 0.28; 0.023 s: 0.54 / 0.54 / 0.35; **0.033 s (one frame): 0.56 / 0.56 /
+    0.37**; 0.05 s: 0.54 / 0.55 / 0.38; 0.067 s: 0.51 / 0.52 / 0.38 (``jawOpen`` 0.89 / 0.91 /
+    0.86 -> 0.87 / 0.90 / 0.88, ``eyeBlink_L`` 0.64 / 0.63 / 0.53 -> 0.64 / 0.65 / 0.58 at
+    0.033 s; wider, the jaw and the blinks are averaged away)."""
     blink_window: int = 45
     """Frames of the track whose median eye contrast is the open eye's."""
     blink_min_frames: int = 8

@@ -115,6 +115,8 @@ def test_every_curve_at_every_frame_and_images_at_the_configured_rate(run_out):
     timings = [k for k in curves if k.startswith("/plots/timing_ms/")]
     assert timings and all(got[k] == list(range(N_FRAMES)) for k in timings)
     assert got["/plots/expression/jawOpen/true"] == list(range(N_FRAMES))
+    assert got["/plots/expression/jawOpen/smoothed"] == tracked  # track.json's e, once each
+    assert "/plots/expression/cheekPuff_L/smoothed" not in got  # not a performance channel
     assert got["/world/head"] == tracked  # the pose too
     # Images and their landmarks every 3rd frame, prior and filtered where also tracked.
     every = list(range(0, N_FRAMES, IMAGE_EVERY))

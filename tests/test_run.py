@@ -10,6 +10,7 @@ from pipeline.config import load_config
 from pipeline.io import RecordingWriter, load_ground_truth
 from pipeline.synthesize import write_synthetic_recording
 from recon.camera import PinholeCamera
+from recon.smoothing import smooth_track
 
 
 @pytest.fixture(autouse=True)
@@ -57,6 +58,19 @@ def test_run_writes_a_complete_track(recording, tmp_path, tiny_regressor_file):
             assert np.asarray(f["landmarks_2d"]).shape == (68, 2)
             assert all(0 <= x <= 1 for x in f["e"])
     assert sum(f["status"] == "tracked" for f in track["frames"]) >= 4
+    # e: the frames' own fits (e_raw) smoothed over time within the runs of tracked frames.
+    fr = track["frames"]
+    want = smooth_track(
+        [f["time_s"] for f in fr], [f["status"] for f in fr], [f["restarted"] for f in fr],
+        [np.asarray(f["e_raw"]) if "e_raw" in f else None for f in fr],
+        _cfg().tracker.expression_smoothing_s,
+    )  # fmt: skip
+    for f, w in zip(fr, want, strict=True):
+        assert ("e" in f) == (w is not None) == ("e_raw" in f)
+        if w is not None:
+            np.testing.assert_allclose(f["e"], w, atol=1e-12)
+    moved = [f for f in fr if "e" in f and not np.allclose(f["e"], f["e_raw"], atol=1e-6)]
+    assert moved  # the smoothing did something on this track
     assert not (tmp_path / "o" / "track.partial.jsonl").exists()
     assert (tmp_path / "o" / "config.yaml").is_file()
     # A finished run is not redone.

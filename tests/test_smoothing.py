@@ -1,0 +1,57 @@
+import numpy as np
+import pytest
+
+from recon.smoothing import smooth_expressions, smooth_track, tracked_runs
+
+
+def test_runs_end_at_a_lost_frame_and_at_a_restart():
+    statuses = ["tracked", "tracked", "lost", "tracked", "tracked", "tracked", "no_face"]
+    restarted = [True, False, False, True, False, True, False]
+    runs = tracked_runs(statuses, restarted)
+    assert [r.tolist() for r in runs] == [[0, 1], [3, 4], [5]]
+
+
+def test_a_one_frame_pulse_spreads_as_the_gaussian_without_delay():
+    t = np.arange(21) / 30.0
+    E = np.zeros((21, 2))
+    E[10, 0] = 1.0
+    E[:, 1] = 0.4
+    out = smooth_expressions(t, E, [np.arange(21)], 1 / 30.0)
+    w = np.exp(-0.5 * np.arange(-4, 5) ** 2)  # sigma = one frame, cut at 4 sigma
+    np.testing.assert_allclose(out[6:15, 0], w / w.sum(), atol=1e-9)
+    assert int(np.argmax(out[:, 0])) == 10  # centred: the peak stays on its frame
+    assert np.all(out[:6, 0] == 0) and np.all(out[15:, 0] == 0)
+    np.testing.assert_allclose(out[:, 1], 0.4)  # a constant is kept, ends included
+    assert out.min() >= 0 and out.max() <= 1
+
+
+def test_frames_outside_the_runs_and_other_runs_are_not_mixed():
+    t = np.arange(6) / 30.0
+    E = np.array([[0.0], [0.0], [0.9], [1.0], [1.0], [1.0]])
+    out = smooth_expressions(t, E, [np.arange(2), np.arange(3, 6)], 1 / 30.0)
+    np.testing.assert_allclose(out[:2], 0.0)  # run 1 never sees the 1s of run 2
+    np.testing.assert_allclose(out[3:], 1.0)
+    assert out[2, 0] == 0.9  # in no run: as it was
+    np.testing.assert_array_equal(smooth_expressions(t, E, [np.arange(6)], 0.0), E)
+
+
+def test_the_gaussian_is_in_seconds_not_frames():
+    E = np.zeros((11, 1))
+    E[5] = 1.0
+    at30 = smooth_expressions(np.arange(11) / 30.0, E, [np.arange(11)], 1 / 30.0)
+    at15 = smooth_expressions(np.arange(11) / 15.0, E, [np.arange(11)], 2 / 30.0)
+    np.testing.assert_allclose(at30, at15)  # the same sigma in frames either way
+
+
+def test_untracked_frames_get_none_and_bad_times_are_refused():
+    out = smooth_track(
+        [0.0, 0.1, 0.2], ["tracked", "lost", "tracked"], [True, False, True],
+        [np.array([0.5]), None, np.array([0.2])], 0.05,
+    )  # fmt: skip
+    assert out[1] is None
+    np.testing.assert_allclose(out[0], [0.5])
+    np.testing.assert_allclose(out[2], [0.2])
+    with pytest.raises(ValueError, match="increase"):
+        smooth_expressions(np.array([0.0, 0.0]), np.zeros((2, 1)), [np.arange(2)], 0.1)
+    with pytest.raises(ValueError, match="frame times"):
+        smooth_expressions(np.zeros(3), np.zeros((2, 1)), [], 0.1)
