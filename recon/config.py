@@ -300,12 +300,22 @@ class IdentityConfig:
     """False: keep the mean identity."""
     w3d: float = 0.5
     """omega_3D of the depth term (the paper's 0.5), at ``noise_ref_m``."""
-    prior: float = 0.5
+    prior: float = 2.0
     """Ridge on w_id towards 0 (the identity modes are N(0, 1)), added once to the energy
-    summed over frames; the paper is silent. 0.5 against 1.0 (with ``window_radius_px`` 0), 20
-    benchmark recordings: face shape error lower on 17, per-recording median rotation error
-    lower on 14 (e.g. 2.5 m: 2.48 / 2.35 / 2.97 / 2.51 / 1.87 -> 2.36 / 2.34 / 2.41 / 2.46 / 1.77
-    deg)."""
+    summed over frames; the paper is silent. Chosen on the validation split with the mediapipe
+    source (an earlier choice of 0.5 was measured with the regressor's landmarks). 0.5 / 1 /
+    **2** / 4 / 8: RMSE (px) at 1.5 / 2.0 / 2.5 m (5 subjects x 100 frames) 1.343 / 1.326 /
+    1.262, 1.318 / 1.292 / 1.225, **1.285 / 1.261 / 1.196**, 1.258 / 1.236 / 1.168, 1.245 /
+    1.217 / 1.154; median rotation (deg) 1.66 / 1.56 / 1.48, 1.47 / 1.37 / 1.42, **1.31 / 1.22 /
+    1.43**, 1.18 / 1.21 / 1.51, 1.10 / 1.25 / 1.55 (frames lost at 2.5 m 1, 1, 1, 2, 3);
+    translation (mm) 2.05 / 2.41 / 3.75 with 0.5, **1.69 / 2.49 / 3.55** with 2. With 2 against
+    0.5: the adapted face's shape error (RMS over the fitting vertices, mean offset removed) 3.60
+    -> 3.22 mm (mean of 10 recordings at 1.5 and 2.5 m, lower on 8; the mean face 6.98); the
+    performance recordings' median channel correlation (expressions smoothed) at 1.5 / 1.75 /
+    2.0 / 2.5 m 0.557 / 0.578 / 0.560 / 0.369 -> 0.579 / 0.577 / 0.589 / 0.401; 0.5 and 3.0 m
+    renders (2 x 60 frames each) 3.159 -> 3.144 and 1.029 -> 1.007 px; the Surrey Face Model
+    validation renders (8 subjects x 60 frames at 2.0 / 2.5 m) RMSE 1.722 / 1.442 -> 1.756 /
+    1.470 px, median rotation 2.96 / 2.61 -> 2.31 / 2.35 deg."""
     max_frames: int = 100
     """Identity updates stop after this many frames (the energy is summed over them, so more
     views give a better-determined face). Validation split, median rotation error (deg) at 1.5
