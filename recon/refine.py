@@ -507,6 +507,21 @@ def _box_qp(H, g, lo, hi, iters):  # pragma: no cover - compiled
     return np.minimum(np.maximum(x, lo), hi)
 
 
+CHIN_68 = np.arange(6, 11)
+"""The chin's five contour landmarks (iBUG 7-11, 0-based 6-10)."""
+
+
+@functools.lru_cache(maxsize=4)
+def _chin_rows(weight: float) -> np.ndarray:
+    """(136,) the square-root weight of each E2D residual row (x, y per landmark) in the
+    expression step: ``sqrt(weight)`` on the chin's landmarks, 1 elsewhere (read-only)."""
+    w = np.ones(68)
+    w[CHIN_68] = weight
+    rows = np.repeat(np.sqrt(w), 2)
+    rows.flags.writeable = False
+    return rows
+
+
 def _damped_normal_matrix(J: np.ndarray, damping: float) -> np.ndarray:
     """``J^T J`` with Levenberg-Marquardt damping on its diagonal (relative to its mean)."""
     H = J.T @ J
@@ -574,6 +589,7 @@ def refine(
     names = tuple(rig.model.expression_names)
     sym = symmetry_matrix(names) if cfg.e_symmetry > 0 else None
     alpha_e = alpha_e_weights(names, cfg)
+    chin_rows = _chin_rows(cfg.e_chin_weight) if cfg.e_chin_weight != 1.0 else None
     if cfg.e2d_ref_m > 0 and 0 < float(p.T[2]) < cfg.e2d_ref_m:
         w2d = w2d * (float(p.T[2]) / cfg.e2d_ref_m) ** 2  # E2D in pixels at e2d_ref_m
     k3d_nearest = depth_noise_weight(cfg.noise_ref_m, float(p.T[2]), cap=1.0)
@@ -618,6 +634,9 @@ def refine(
             terms = _data_terms(lm, fit, p, l_px, pairs, cam, w2d, k3d * cfg.w3d_expr, "e")
             if not terms:
                 break
+            if chin_rows is not None and l_px is not None and w2d > 0:  # terms[0] is E2D
+                t2d = terms[0]
+                terms[0] = Terms(t2d.r * chin_rows, t2d.J_pose, t2d.J_e * chin_rows[:, None])
             r_reg, J_reg = _expr_reg(p, star, prev, cfg, sym, alpha_e)
             J = np.concatenate([t.J_e for t in terms] + [J_reg])
             r = np.concatenate([t.r for t in terms] + [r_reg])

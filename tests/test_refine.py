@@ -229,3 +229,29 @@ def test_cloud_normals_face_the_camera_and_come_from_the_nearest_estimated_point
             near = np.argmin(((pts[j, None] - sub[None]) ** 2).sum(-1), axis=1)
             own = normals[near] * np.where((normals[near] * pts[j]).sum(1) > 0, -1, 1)[:, None]
             assert np.allclose(n, own, atol=1e-6)
+
+
+def test_the_chin_landmarks_do_not_open_the_jaw_in_the_expression_step(proc_model, clean_frame):
+    """Landmarks of a shut mouth with the chin's five points read 3 px low (as the face mesh's
+    are): with ``e_chin_weight`` 1 the expression step opens the jaw to meet them, with the
+    default 0 it does not, while a jaw that really opens is still read from the lips (less of
+    it here: this model's lips move by a half and a sixth of its chin's 8.5 px)."""
+    scene, f = clean_frame
+    rig = SubjectRig(proc_model, scene.subject.w_id)
+    names = list(proc_model.expression_names)
+    jaw = names.index("jawOpen")
+    shut = FaceParams(f.R, f.T, np.zeros(proc_model.n_exp, np.float32))
+    lm = rig.landmarks_2d(shut, scene.camera, with_d=False).copy()
+    lm[6:11, 1] += 3.0
+    assert RefineConfig().e_chin_weight == 0.0
+
+    def jaw_read(landmarks, weight):
+        cfg = RefineConfig(e_chin_weight=weight)
+        return float(refine(rig, scene.camera, None, shut, landmarks, cfg).params.e[jaw])
+
+    assert jaw_read(lm, 1.0) > 0.1
+    assert jaw_read(lm, 0.0) < 0.02
+    e_open = np.zeros(proc_model.n_exp, np.float32)
+    e_open[jaw] = 0.6
+    opened = rig.landmarks_2d(FaceParams(f.R, f.T, e_open), scene.camera, with_d=False)
+    assert jaw_read(opened, 0.0) > 0.25 and jaw_read(opened, 1.0) > 0.45
