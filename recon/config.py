@@ -192,21 +192,21 @@ class RefineConfig:
     their L1 norm): a weight that the data do not ask for stays at 0, and one they do is
     lowered by a constant instead of in proportion to its size as ``alpha_e`` does."""
     e_chin_weight: float = 0.0
-    """Weight of the chin's five landmarks (iBUG 7-11) in the expression step's E2D (1: as
-    every other landmark, the paper; the pose step keeps them at 1). On a shut mouth the face
-    mesh's chin points lie ~1 px (at 2 m) below the model's, and the expression step read that
-    as an open jaw; the jaw's opening is also seen by the lips and the depth. Validation split's
-    performance recordings (expressions smoothed) at 1.5 / 2.0 / 2.5 m, ``jawOpen`` false
-    activity / correlation and the median channel correlation: 1: 0.14 / 0.12 / 0.13, 0.85 /
-    0.90 / 0.86, 0.579 / 0.589 / 0.401; 0.5: 0.09 / 0.08 / 0.09; 0.25: 0.07 / 0.06 / 0.07, 0.90 /
-    0.92 / 0.87, 0.575 / 0.582 / 0.394; **0: 0.05 / 0.05 / 0.05, 0.90 / 0.92 / 0.86, 0.577 /
-    0.585 / 0.387** (``mouthClose`` 0.59 / 0.65 / 0.44 -> 0.82 / 0.88 / 0.41); the Surrey Face
-    Model validation renders (8 subjects x 60 frames), ``surprise`` -> ``jawOpen`` 0.71 / 0.70
-    -> 0.80 / 0.75 at 2.0 / 2.5 m, ``happiness`` -> smiles 0.75 / 0.66 -> 0.73 / 0.67. With
-    0 the jaw's bias / MAE at 1.5 m +0.110 / 0.118 -> +0.027 / 0.054 (a jaw open by more than
-    0.3, 0.38 on average, reads 0.41 with 1 and 0.33 with 0), and the pose too is better:
-    validation tracking recordings' RMSE 1.285 / 1.261 / 1.196 -> 1.238 / 1.244 / 1.188 px,
-    median rotation 1.31 / 1.22 / 1.43 -> 1.23 / 1.17 / 1.39 deg at 1.5 / 2.0 / 2.5 m (SFM:
+    """Weight of the chin's five landmarks (iBUG 7-11) in the expression step's E2D (1: as every
+    other landmark, the paper; the pose step keeps them at 1). On a shut mouth the face mesh's
+    chin points lie ~1 px (at 2 m) below the renders' true chin, and the expression step read
+    that as an open jaw; the jaw's opening is also seen by the lips and the depth. Validation
+    split's performance recordings (expressions smoothed) at 1.5 / 2.0 / 2.5 m, ``jawOpen``
+    false activity / correlation and the median channel correlation: 1: 0.14 / 0.12 / 0.13, 0.85
+    / 0.90 / 0.86, 0.579 / 0.589 / 0.401; 0.5: 0.09 / 0.08 / 0.09; 0.25: 0.07 / 0.06 / 0.07,
+    0.90 / 0.92 / 0.87, 0.575 / 0.582 / 0.394; **0: 0.05 / 0.05 / 0.05, 0.90 / 0.92 / 0.86,
+    0.577 / 0.585 / 0.387** (``mouthClose`` 0.59 / 0.65 / 0.44 -> 0.82 / 0.88 / 0.41); the
+    Surrey Face Model validation renders (8 subjects x 60 frames), ``surprise`` -> ``jawOpen``
+    0.71 / 0.70 -> 0.80 / 0.75 at 2.0 / 2.5 m, ``happiness`` -> smiles 0.75 / 0.66 -> 0.73 /
+    0.67. With 0 the jaw's bias / MAE at 1.5 m +0.110 / 0.118 -> +0.027 / 0.054 (a jaw open by
+    more than 0.3, 0.38 on average, reads 0.41 with 1 and 0.33 with 0), and the pose too is
+    better: validation tracking recordings' RMSE 1.285 / 1.261 / 1.196 -> 1.238 / 1.244 / 1.188
+    px, median rotation 1.31 / 1.22 / 1.43 -> 1.23 / 1.17 / 1.39 deg at 1.5 / 2.0 / 2.5 m (SFM:
     1.756 / 1.470 -> 1.769 / 1.479 px, 2.31 / 2.35 -> 2.20 / 2.20 deg)."""
     beta_e: float = 0.0
     """Laplacian smoothness weight on e (the paper: 0)."""
