@@ -596,9 +596,13 @@ class TumRecording(Recording):
 class BagRecording(Recording):
     """A RealSense ``.bag`` read with Open3D's ``t.io.RSBagReader``, depth aligned to colour.
 
-    Opening reads the bag through once for its frame count and its own timestamps (the
-    frames are decoded and dropped); frames are then read in order from an open reader, and
-    a jump seeks to the frame's timestamp.
+    Opening reads the bag through once for its frame count and its timestamps (the frames are
+    decoded and dropped); frames are then read in order from an open reader, and a jump seeks
+    to the frame's timestamp. Open3D's timestamp of a frame is the playback position at which
+    its reader thread took it (``RSBagReader::GetTimestamp``), not the frame's own time, and
+    librealsense plays a bag back in real time: the first frame's position is 0 on an idle
+    machine and was 0.17 s on a loaded one. So the frames' times (``timestamps``) are given from
+    the first frame's; the seeks use the positions themselves.
     """
 
     kind = "realsense-bag"
@@ -640,7 +644,8 @@ class BagRecording(Recording):
         if not stamps:
             raise RecordingError(f"{path}: the bag holds no colour and depth frame")
         self._stamps_us = stamps
-        self.timestamps = check_timestamps(np.asarray(stamps, np.float64) / 1e6, self.path)
+        us = np.asarray(stamps, np.float64)
+        self.timestamps = check_timestamps((us - us[0]) / 1e6, self.path)
         self._next = 0
 
     _holders: dict = {}  # bag path -> the recording whose reader has it open (one at a time)

@@ -325,7 +325,9 @@ def test_a_real_realsense_bag_is_read_end_to_end(tmp_path, capsys):
     rec = open_recording(bag)
     assert len(rec) == 1 and rec.camera.width == 640 and rec.camera.height == 480
     assert rec.camera.fx == pytest.approx(613.2, abs=0.1)
-    assert rec.timestamps.tolist() == [0.0]  # the bag's own time (us), not i / 30
+    # Times from the first frame: Open3D's timestamp is the playback position when its reader
+    # thread took the frame, which runs ahead on a loaded machine (0.17 s measured).
+    assert rec.timestamps.tolist() == [0.0]
     f = rec[0]
     assert f.color.shape == (480, 640, 3) and f.color.dtype == np.uint8
     z = f.depth_m[f.depth_m > 0]
