@@ -348,7 +348,8 @@ def method_config(method: str, cfg: Config) -> Config:
 def _smoothed(out: list, stamps: list, restarted: list, sigma_s: float) -> list:
     """``out``'s (landmarks, R, T, e) with e smoothed as ``facerecon run`` writes it
     (:func:`recon.smoothing.smooth_track`)."""
-    from recon.smoothing import TRACKED, smooth_track
+    from recon.smoothing import smooth_track
+    from recon.tracker import TRACKED
 
     statuses = [TRACKED if o is not None else "" for o in out]
     E = smooth_track(stamps, statuses, restarted, [o and o[3] for o in out], sigma_s)

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import errno
-import json
 import logging
 import os
 import signal
@@ -395,8 +394,6 @@ def _run(args: argparse.Namespace, cfg) -> int:
     )
     if observer is not None:
         _log_truth(observer, args.recording)
-        track = json.loads((Path(args.out) / "track.json").read_text())
-        observer.expression_smoothed(track["frames"], tuple(track["expressions"]))
     fps = s.processed / s.seconds if s.seconds > 0 else float("nan")
     log.info(
         "track: %s/track.json: %d frames, %d tracked, %d lost, %d without a face "

@@ -351,6 +351,7 @@ def run_recording(
                 log.info("%s is already complete for these settings", final)
                 if observer is not None:
                     _relog(observer, rec, model, done["frames"], done["identity"])
+                    observer.expression_smoothed(done["frames"], model.expression_names)
                 r = done["run"]
                 return RunSummary(out, n, r["tracked"], r["lost"], r["no_face"], 0, 0.0)
         except json.JSONDecodeError:
@@ -447,6 +448,8 @@ def run_recording(
     }
     atomic.write_json(final, track)
     partial.unlink(missing_ok=True)
+    if observer is not None:
+        observer.expression_smoothed(frames_out, model.expression_names)
     missing = [r["index"] for r in recs if not r["has_depth"]]
     if missing:
         log.warning(

@@ -279,43 +279,40 @@ class RerunObserver:
     ) -> None:
         """A synthetic recording's true weights of the performance channels, beside the
         tracked ones: ``plots/expression/<name>/true`` (one column per channel)."""
-        from recon.face_model import PERFORMANCE_WEIGHTS
-
-        t0 = time.perf_counter()
-        frames = np.arange(len(e_true))
-        idx = [rr.TimeColumn("frame", sequence=frames)]
-        if np.all(np.isfinite(times_s)):
-            idx.append(rr.TimeColumn("time", duration=np.asarray(times_s, np.float64)))
-        for k, name in enumerate(names):
-            if name in PERFORMANCE_WEIGHTS:
-                self.rec.send_columns(
-                    f"plots/expression/{name}/true",
-                    indexes=idx,
-                    columns=rr.Scalars.columns(scalars=np.asarray(e_true[:, k], np.float64)),
-                )
-        self.seconds += time.perf_counter() - t0
+        self._performance_columns("true", np.arange(len(e_true)), times_s, e_true, names)
 
     def expression_smoothed(self, frames: list[dict], names: tuple[str, ...]) -> None:
         """The finished track's smoothed weights of the performance channels (``track.json``'s
         ``e``; the per-frame ``plots/expression/<name>`` are each frame's own fit):
         ``plots/expression/<name>/smoothed``, one column per channel over the tracked frames."""
+        tracked = [f for f in frames if f.get("status") == "tracked" and "e" in f]
+        if tracked:
+            self._performance_columns(
+                "smoothed",
+                np.array([f["index"] for f in tracked]),
+                np.array([f.get("time_s", np.nan) for f in tracked], np.float64),
+                np.array([f["e"] for f in tracked], np.float64),
+                names,
+            )
+
+    def _performance_columns(
+        self, kind: str, frames: np.ndarray, times_s: np.ndarray, E: np.ndarray, names
+    ) -> None:
+        """``plots/expression/<name>/<kind>`` for the performance channels among ``names``,
+        one column each: ``E`` (n, N_e) at frame numbers ``frames`` (and ``times_s`` where
+        all are finite)."""
         from recon.face_model import PERFORMANCE_WEIGHTS
 
-        tracked = [f for f in frames if f.get("status") == "tracked" and "e" in f]
-        if not tracked:
-            return
         t0 = time.perf_counter()
-        idx = [rr.TimeColumn("frame", sequence=np.array([f["index"] for f in tracked]))]
-        times = np.array([f.get("time_s", np.nan) for f in tracked], np.float64)
-        if np.all(np.isfinite(times)):
-            idx.append(rr.TimeColumn("time", duration=times))
-        E = np.array([f["e"] for f in tracked], np.float64)
+        idx = [rr.TimeColumn("frame", sequence=np.asarray(frames))]
+        if np.all(np.isfinite(times_s)):
+            idx.append(rr.TimeColumn("time", duration=np.asarray(times_s, np.float64)))
         for k, name in enumerate(names):
             if name in PERFORMANCE_WEIGHTS:
                 self.rec.send_columns(
-                    f"plots/expression/{name}/smoothed",
+                    f"plots/expression/{name}/{kind}",
                     indexes=idx,
-                    columns=rr.Scalars.columns(scalars=E[:, k]),
+                    columns=rr.Scalars.columns(scalars=np.asarray(E[:, k], np.float64)),
                 )
         self.seconds += time.perf_counter() - t0
 

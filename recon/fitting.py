@@ -210,7 +210,7 @@ def landmark_terms(
     p: FaceParams,
     l_px: np.ndarray,
     cam: PinholeCamera,
-    weight: float = 1.0,
+    weight: float | np.ndarray = 1.0,
     need: str = "pe",
 ) -> Terms:
     """Eq. 9: ``sqrt(weight / N_l) (Pi_p(R V_i + T) - l_i)``.
@@ -221,13 +221,15 @@ def landmark_terms(
         p: current parameters.
         l_px: (L, 2) target landmarks.
         cam: camera.
-        weight: term weight.
+        weight: term weight, or (L,) one per landmark.
         need: which Jacobians to build: "p" pose, "e" expression (others come back empty).
     """
     R = np.asarray(p.R, np.float64)
     S = V @ R.T + np.asarray(p.T, np.float64)
     iz = 1.0 / S[:, 2]
-    s = np.sqrt(weight / len(V))
+    s = np.sqrt(np.asarray(weight, np.float64) / len(V))
+    if s.ndim:  # one weight per landmark: one per residual row (x, y)
+        s = np.repeat(s, 2)[:, None]
     r = np.empty((len(V), 2))
     r[:, 0] = cam.fx * S[:, 0] * iz + cam.cx - l_px[:, 0]
     r[:, 1] = cam.fy * S[:, 1] * iz + cam.cy - l_px[:, 1]
@@ -252,7 +254,7 @@ def landmark_terms(
     if "e" in need:
         J_e = np.stack([np.einsum("lc,elc->le", Ra, dB), np.einsum("lc,elc->le", Rb, dB)], axis=1)
         J_e = J_e.reshape(-1, dB.shape[0]) * s
-    return Terms(r.reshape(-1) * s, J_pose, J_e)
+    return Terms(r.reshape(-1) * (s[:, 0] if s.ndim else s), J_pose, J_e)
 
 
 def plane_terms(

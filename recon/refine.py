@@ -396,14 +396,15 @@ def _data_terms(
     l_px: np.ndarray | None,
     pairs: IcpPairs,
     cam: PinholeCamera,
-    w2d: float,
+    w2d: float | np.ndarray,
     w3d: float,
     need: str,
 ) -> list[Terms]:
     """E2D and E3D terms; ``lm`` / ``fit`` are the landmark rows and the paired fitting rows
-    of the rig's blendshapes, gathered once per alternation (:meth:`Blendshapes.subset`)."""
+    of the rig's blendshapes, gathered once per alternation (:meth:`Blendshapes.subset`);
+    ``w2d`` is E2D's weight, or (68,) one per landmark."""
     out = []
-    if l_px is not None and w2d > 0:
+    if l_px is not None and np.any(np.asarray(w2d) > 0):
         Vl = lm.blend(p.e).astype(np.float64)
         out.append(landmark_terms(Vl, lm.dB, p, l_px, cam, w2d, need))
     if w3d > 0 and len(pairs.rows):
@@ -512,14 +513,13 @@ CHIN_68 = np.arange(6, 11)
 
 
 @functools.lru_cache(maxsize=4)
-def _chin_rows(weight: float) -> np.ndarray:
-    """(136,) the square-root weight of each E2D residual row (x, y per landmark) in the
-    expression step: ``sqrt(weight)`` on the chin's landmarks, 1 elsewhere (read-only)."""
+def _chin_weights(weight: float) -> np.ndarray:
+    """(68,) each landmark's weight in the expression step's E2D: ``weight`` on the chin's,
+    1 elsewhere (read-only)."""
     w = np.ones(68)
     w[CHIN_68] = weight
-    rows = np.repeat(np.sqrt(w), 2)
-    rows.flags.writeable = False
-    return rows
+    w.flags.writeable = False
+    return w
 
 
 def _damped_normal_matrix(J: np.ndarray, damping: float) -> np.ndarray:
@@ -589,7 +589,7 @@ def refine(
     names = tuple(rig.model.expression_names)
     sym = symmetry_matrix(names) if cfg.e_symmetry > 0 else None
     alpha_e = alpha_e_weights(names, cfg)
-    chin_rows = _chin_rows(cfg.e_chin_weight) if cfg.e_chin_weight != 1.0 else None
+    e_lm_w = _chin_weights(cfg.e_chin_weight) if cfg.e_chin_weight != 1.0 else None
     if cfg.e2d_ref_m > 0 and 0 < float(p.T[2]) < cfg.e2d_ref_m:
         w2d = w2d * (float(p.T[2]) / cfg.e2d_ref_m) ** 2  # E2D in pixels at e2d_ref_m
     k3d_nearest = depth_noise_weight(cfg.noise_ref_m, float(p.T[2]), cap=1.0)
@@ -631,12 +631,10 @@ def refine(
 
         t0 = time.perf_counter()
         for _ in range(cfg.expr_iters):
-            terms = _data_terms(lm, fit, p, l_px, pairs, cam, w2d, k3d * cfg.w3d_expr, "e")
+            w2d_e = w2d if e_lm_w is None else w2d * e_lm_w
+            terms = _data_terms(lm, fit, p, l_px, pairs, cam, w2d_e, k3d * cfg.w3d_expr, "e")
             if not terms:
                 break
-            if chin_rows is not None and l_px is not None and w2d > 0:  # terms[0] is E2D
-                t2d = terms[0]
-                terms[0] = Terms(t2d.r * chin_rows, t2d.J_pose, t2d.J_e * chin_rows[:, None])
             r_reg, J_reg = _expr_reg(p, star, prev, cfg, sym, alpha_e)
             J = np.concatenate([t.J_e for t in terms] + [J_reg])
             r = np.concatenate([t.r for t in terms] + [r_reg])

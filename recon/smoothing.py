@@ -15,7 +15,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-TRACKED = "tracked"  # recon.tracker.TRACKED (not imported: this module has no tracker import)
+from recon.tracker import TRACKED
 
 
 def tracked_runs(statuses: Sequence[str], restarted: Sequence[bool]) -> list[np.ndarray]:
