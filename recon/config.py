@@ -154,19 +154,28 @@ class RefineConfig:
 
     w3d_pose: float = 2.0
     """omega_3D in the (R, T) step."""
-    w3d_expr: float = 0.5
-    """omega_3D in the e step (the paper's 0.5). Stronger, the depth reads what the face mesh's
-    landmarks on renders hardly do (the jaw, a smile's cheeks, the brows' bulk), but on faces
-    that are not the model's it also takes the shape the identity has not matched into the
-    expression. Measured with 2: the validation split's performance recordings (3 x 150 frames
-    a distance), median channel correlation at 1.5 / 1.75 / 2.0 / 2.5 m 0.49 / 0.50 / 0.44 /
-    0.32 -> 0.64 / 0.56 / 0.50 / 0.31 (1: 0.59 / 0.58 / 0.51 / 0.29; 4: 0.68 / 0.56 / 0.51 /
-    0.28), the validation tracking recordings' RMSE 1.33 / 1.44 / 1.35 / 1.23 -> 1.29 / 1.39 /
-    1.32 / 1.23 px; but on ``bench real`` the SFM renders' surprise -> jawOpen 0.65 / 0.60 /
-    0.32 -> 0.68 / 0.57 / 0.11 at 1.5 / 2.0 / 2.5 m, james's rotation 0.71 / 0.87 / 0.92 ->
-    0.73 / 0.94 / 1.03 deg, sven-truedepth's fused face 1.45 -> 1.53 mm from ``Expected.ply``
-    (close-range ICT renders improved: 2.04 / 1.29 / 0.99 -> 1.82 / 1.16 / 0.89 px). Kept at 0.5
-    until a depth weight for the expression helps faces that are not the model's too."""
+    w3d_expr: float = 1.0
+    """omega_3D in the e step (the paper: 0.5). The depth reads what the face mesh's landmarks on
+    renders hardly do (the jaw, a smile's cheeks, the brows' bulk), but on faces that are not
+    the model's it can also take the shape the identity has not matched into the expression.
+    Chosen on the validation split's performance recordings (9 x 150 frames a distance, seeds
+    250-258, expressions smoothed), with the identity prior at 2 and the chin out of the e step:
+    median channel correlation at 1.5 / 2.0 / 2.5 m **0.5: 0.499 / 0.393 / 0.285; 1: 0.536 /
+    0.432 / 0.321** (``jawOpen`` 0.85 / 0.82 / 0.76 -> 0.89 / 0.83 / 0.77, smiles 0.72 / 0.72 /
+    0.62 -> 0.77 / 0.77 / 0.66, ``mouthClose`` 0.69 -> 0.79 at 1.5 m; largest false activity
+    0.072 / 0.060 / 0.064 -> 0.065 / 0.069 / 0.087). On the first 3 of them (seeds 250-252):
+    0.5: 0.577 / 0.585 / 0.387; 1: 0.622 / 0.618 / 0.405; 1.5: 0.646 / 0.625 / 0.411; 2: 0.665 /
+    0.632 / 0.394 (false activity 0.074 / 0.081 / 0.093); with 1, ``e_l1`` 0.2 / 0.45: 0.640 /
+    0.624 / 0.398 and 0.601 / 0.531 / 0.413 (0.3 kept). The Surrey Face Model validation renders
+    (8 subjects x 60 frames) at 2.0 / 2.5 m, 0.5 -> 1: ``happiness`` -> smiles 0.73 / 0.67 ->
+    0.74 / 0.68, ``surprise`` -> ``jawOpen`` 0.80 / 0.75 -> 0.80 / 0.71, ``surprise`` -> brows up
+    0.29 / 0.14 -> 0.42 / 0.45. Pose, validation tracking recordings (5 x 100 frames) at 1.5 /
+    2.0 / 2.5 m: RMSE 1.238 / 1.244 / 1.188 -> 1.224 / 1.233 / 1.184 px, median rotation 1.23 /
+    1.17 / 1.39 -> 1.22 / 1.14 / 1.42 deg, translation 1.6 / 2.5 / 3.5 -> 1.6 / 2.4 / 3.7 mm;
+    at 0.5 / 3.0 m (2 x 60 frames) 2.879 / 0.988 -> 2.671 / 0.985 px, 1.01 / 1.83 -> 0.78 /
+    1.81 deg; SFM RMSE 1.769 / 1.479 -> 1.769 / 1.486 px, rotation 2.20 / 2.20 -> 2.23 / 2.28
+    deg. Before the identity prior and the chin weight changed, 2 read the SFM renders' jaw far
+    worse at 2.5 m (0.32 -> 0.11)."""
     alpha_R: float = 100.0
     """Data-fidelity weight on R (rotation vector, rad^-2)."""
     beta_R: float = 100.0

@@ -6,8 +6,8 @@
     Ereg = alpha || theta - theta* ||^2 + beta || theta - 2 theta_(t-1) + theta_(t-2) ||^2   (11)
 
 (R, T) and e are optimised alternately, as the paper does: an (R, T) step with w3D = 2 and an
-e step with w3D = 0.5 and e bounded to [0, 1] (:attr:`recon.config.RefineConfig.w3d_expr`
-says what a stronger one does). Each alternation takes fresh ICP pairs. The
+e step with w3D = 1 (the paper: 0.5; :attr:`recon.config.RefineConfig.w3d_expr` says why) and
+e bounded to [0, 1]. Each alternation takes fresh ICP pairs. The
 paper's alpha / beta are 100 / 10000 on R, 0.1 / 10 on T and 0 on e; the defaults in
 :class:`recon.config.RefineConfig` keep the pose step's w3D (up to 1.5 m; beyond, both w3D fall
 with the depth noise variance, ``noise_ref_m``) and alpha_R, and differ where the synthetic

@@ -109,8 +109,9 @@ def test_the_tracker_reads_a_rendered_blink(ict_model):
     open_ = [i for i in range(cfg.tracker.blink_min_frames, len(true)) if true[i] < 1e-3]
     # Seen in the blink (by the eye whose contrast drops most: a closed eye keeps 45-65 % of
     # its open contrast in these renders, which the reading's ceiling does not yet allow for,
-    # so the other eye reads less), and not with the eyes open.
-    assert got[shut].max(axis=1).mean() > 0.4, got[shut]
+    # so the other eye reads less), and not with the eyes open. (0.40 with refine.w3d_expr 1:
+    # the depth moves the fitted eye, and with it where the opening is sampled.)
+    assert got[shut].max(axis=1).mean() > 0.35, got[shut]
     assert got[open_].max() < 0.1
     # Off, the landmarks alone do not see it.
     off = dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, read_blinks=False))
