@@ -173,7 +173,9 @@ class RefineConfig:
     2.0 / 2.5 m: RMSE 1.238 / 1.244 / 1.188 -> 1.224 / 1.233 / 1.184 px, median rotation 1.23 /
     1.17 / 1.39 -> 1.22 / 1.14 / 1.42 deg, translation 1.6 / 2.5 / 3.5 -> 1.6 / 2.4 / 3.7 mm;
     at 0.5 / 3.0 m (2 x 60 frames) 2.879 / 0.988 -> 2.671 / 0.985 px, 1.01 / 1.83 -> 0.78 /
-    1.81 deg; SFM RMSE 1.769 / 1.479 -> 1.769 / 1.486 px, rotation 2.20 / 2.20 -> 2.23 / 2.28
+    1.81 deg, and on 8 subjects at 0.5 / 0.6 m 3.607 / 2.760 -> 3.620 / 2.661 px, 1.51 / 1.31 ->
+    1.28 / 1.22 deg (lost 67 / 66 of 480 at 0.5 m either way: the Kinect protocol's blind range
+    under 0.4 m); SFM RMSE 1.769 / 1.479 -> 1.769 / 1.486 px, rotation 2.20 / 2.20 -> 2.23 / 2.28
     deg. Before the identity prior and the chin weight changed, 2 read the SFM renders' jaw far
     worse at 2.5 m (0.32 -> 0.11)."""
     alpha_R: float = 100.0
