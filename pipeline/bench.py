@@ -283,7 +283,7 @@ def _performance_recordings(cfg: Config, out: Path, quick: bool, split: str = "t
     cached under ``out/data``: 9 subjects x 150 frames (5 s) per distance (``quick``: 1 x 60).
     Nine, not three: on the validation split the median channel correlation of 3 recordings a
     distance read 0.62 / 0.62 / 0.41 at 1.5 / 2.0 / 2.5 m and of 9 (the same 3 among them) 0.54
-    / 0.43 / 0.32, one recording's blink correlation anywhere from -0.1 to 1.0."""
+    / 0.43 / 0.32, and per recording the blink correlation ranged from -0.1 to 1.0."""
     n_subj, n_frames = (1, 60) if quick else (9, 150)
     return _split_recordings(
         cfg,

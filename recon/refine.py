@@ -592,6 +592,7 @@ def refine(
     e_lm_w = _chin_weights(cfg.e_chin_weight) if cfg.e_chin_weight != 1.0 else None
     if cfg.e2d_ref_m > 0 and 0 < float(p.T[2]) < cfg.e2d_ref_m:
         w2d = w2d * (float(p.T[2]) / cfg.e2d_ref_m) ** 2  # E2D in pixels at e2d_ref_m
+    w2d_e = w2d if e_lm_w is None else w2d * e_lm_w  # the expression step's E2D weight(s)
     k3d_nearest = depth_noise_weight(cfg.noise_ref_m, float(p.T[2]), cap=1.0)
     k3d_proj = k3d_nearest
     if cfg.projective_noise_ref_m > 0:
@@ -631,7 +632,6 @@ def refine(
 
         t0 = time.perf_counter()
         for _ in range(cfg.expr_iters):
-            w2d_e = w2d if e_lm_w is None else w2d * e_lm_w
             terms = _data_terms(lm, fit, p, l_px, pairs, cam, w2d_e, k3d * cfg.w3d_expr, "e")
             if not terms:
                 break
