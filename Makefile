@@ -24,7 +24,7 @@ demo: setup
 	@$(BIN)/facerecon fetch-model -q; rc=$$?; \
 	if [ $$rc -eq 0 ]; then cfg=demo; elif [ $$rc -eq 3 ]; then cfg=demo-procedural; else exit $$rc; fi; \
 	set -x; \
-	$(BIN)/facerecon synth --config $$cfg --out $(OUT)/recording --preview $(OUT)/contact_sheet.png && \
+	$(BIN)/facerecon synth --config $$cfg --out $(OUT)/recording --overwrite --preview $(OUT)/contact_sheet.png && \
 	$(BIN)/facerecon run $(OUT)/recording --config $$cfg --out $(OUT)/run
 	@echo "demo: recording $(OUT)/recording (contact sheet $(OUT)/contact_sheet.png); in $(OUT)/run:"
 	@echo "  track.json, depth_filtered/, mesh/face.{ply,obj,glb}, rig.glb, animation.csv,"

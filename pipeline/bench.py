@@ -260,7 +260,7 @@ def _split_recordings(
             )
             p = out / "data" / f"d{d:g}_{kind}{seed}"
             write_synthetic_recording(
-                p, true_model, dataclasses.replace(cfg, synth=scfg), progress=False
+                p, true_model, dataclasses.replace(cfg, synth=scfg), overwrite=True, progress=False
             )
             paths.append(p)
     return paths

@@ -340,7 +340,11 @@ def bench_close(cfg: Config, model, reg, out: Path, progress: bool = True) -> di
             scfg = dataclasses.replace(cfg.synth, frames=60, distance_m=d, seed=seed)
             path = out / "data" / f"close-d{d:g}_s{seed}"
             write_synthetic_recording(
-                path, true_model, dataclasses.replace(cfg, synth=scfg), progress=False
+                path,
+                true_model,
+                dataclasses.replace(cfg, synth=scfg),
+                overwrite=True,
+                progress=False,
             )
             rec, gt = open_recording(path), load_ground_truth(path)
             for method in CLOSE_METHODS:

@@ -160,7 +160,7 @@ def _frame_record(
         "identity_done": state.identity_done,
     }
     if res.status == TRACKED and state.eye_history:  # the blink reading's history, exact
-        rec["state"]["eye_contrast"] = [
+        rec["state"]["eye_readings"] = [
             None if not np.isfinite(c) else float(c) for c in state.eye_history[-1]
         ]
     en = state.identity_energy
@@ -187,9 +187,9 @@ def subject_rig(model: fm.FaceModel, w_id) -> SubjectRig:
 
 def _restore_state(model: fm.FaceModel, recs: list[dict], eye_window: int = 45) -> TrackState:
     last = recs[-1]
-    eyes = []  # the track's last frames' eye contrasts (tracker.blink_window of them)
+    eyes = []  # the track's last frames' eye readings (tracker.blink_window of them)
     for r in reversed(recs):
-        c = r.get("state", {}).get("eye_contrast")
+        c = r.get("state", {}).get("eye_readings")  # older tracks' "eye_contrast": not these
         if r["status"] != TRACKED or c is None or len(eyes) >= eye_window:
             break
         eyes.append(tuple(float("nan") if x is None else float(x) for x in c))

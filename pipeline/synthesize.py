@@ -33,6 +33,7 @@ from recon import face_model as fm
 from recon.camera import PinholeCamera
 from recon.config import Config
 from recon.synth import (
+    RENDER_VERSION,
     SynthFrame,
     check_synth_config,
     make_scene,
@@ -65,6 +66,7 @@ class SynthReport:
 def _meta(model: fm.FaceModel, cfg: Config, scene_identity) -> dict:
     return {
         "generator": "facerecon synth",
+        "renderer": RENDER_VERSION,
         "frames": cfg.synth.frames,
         "seed": cfg.synth.seed,
         "distance_m": cfg.synth.distance_m,

@@ -24,6 +24,7 @@ from recon import face_model as fm
 from recon.camera import PinholeCamera
 from recon.config import Config
 from recon.regressor import FORMAT_VERSION, ShapeRegressor, train_regressor
+from recon.synth import RENDER_VERSION
 from recon.training_data import render_training_set
 
 log = logging.getLogger(__name__)
@@ -38,6 +39,7 @@ def regressor_key(model: fm.FaceModel, cfg: Config) -> str:
     s = cfg.synth
     parts = {
         "format": FORMAT_VERSION,
+        "renderer": RENDER_VERSION,
         "model": [
             model.name,
             model.n_vertices,

@@ -504,10 +504,15 @@ class TrackerConfig:
     """Frames of the track whose median eye contrast is the open eye's."""
     blink_min_frames: int = 8
     """No blink reading before the track has this many frames."""
-    blink_floor: float = 0.25
-    """Contrast drops (share of the open eye's) up to this read as 0."""
+    blink_floor: float = 0.4
+    """Drops of an eye reading (share of the open eye's) up to this read as 0: the open eye's
+    wobble. Chosen on the validation performances (9 a distance at 1.5 / 2.0 / 2.5 m; the
+    readings of their tracks replayed, eyes smoothed as the bench does): the two eyes' mean
+    correlation with the true blinks, each cue alone / both averaged, 0.3: 0.750 / -, 0.35:
+    0.762 / 0.801, **0.4: 0.767 / 0.805**, 0.45: 0.769 / 0.804, 0.5: 0.759 / - (0.25, before
+    the renders had irises: 0.730 / -)."""
     blink_ceiling: float = 0.2
-    """Contrast drops within this of 1 read as 1 (a closed eye keeps some contrast)."""
+    """Drops within this of 1 read as 1 (a closed eye keeps some contrast)."""
     mesh_fit_iters_tracking: int = 0
     """With a track, the mediapipe source's P* is the last frame's refined (R, T) with a neutral
     expression, moved by this many Gauss-Newton steps of eq. 7 towards the mesh's landmarks (its

@@ -9,12 +9,20 @@ covers it. So:
 - :func:`eye_contrast`: for one eye, where its opening lies when open (the model's eye landmarks
   with the blink weights at 0), the mean absolute difference of the grey level inside the
   opening from the skin just above and below the eye, over the skin's level: ~0 closed;
-- :func:`blink_weight`: per eye, the contrast against the track's own open-eye level (the
-  median over its last frames: blinks are a small share of the time), mapped to a blink weight
-  in [0, 1]; no reading (None) until the track has enough frames.
+- :func:`eye_texture`: the spread (standard deviation) of the grey level inside that opening
+  over the skin's level: the iris and pupil against the sclera when open, one skin when
+  closed, ~0 closed too;
+- :func:`blink_weights`: per eye, each of the two cues against the track's own open-eye level
+  of it (the median over its last frames: blinks are a small share of the time), mapped to a
+  blink weight in [0, 1] (:func:`blink_weight`), and the two weights averaged; no reading (None)
+  until the track has enough frames. Two cues, not one: replayed over the readings of the
+  validation performances' tracks (9 a distance at 1.5 / 2.0 / 2.5 m, seeds 250-258, eyes
+  smoothed as the bench does), the contrast alone correlates 0.73-0.82 with the true blink, the
+  texture alone 0.71-0.85, their mean 0.76-0.87 (``tracker.blink_floor`` 0.4 for each).
 
-The tracker keeps the contrasts of the track's last ``tracker.blink_window`` frames in its state
-and sets the refined ``eyeBlink_L/R`` to the readings (``tracker.read_blinks``).
+The tracker keeps the readings (:func:`eye_readings`) of the track's last
+``tracker.blink_window`` frames in its state and sets the refined ``eyeBlink_L/R`` to the
+weights (``tracker.read_blinks``).
 """
 
 from __future__ import annotations
@@ -39,6 +47,39 @@ def _sample(gray: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return v
 
 
+def _opening(gray: np.ndarray, eye: np.ndarray):
+    """Grey levels sampled inside the eye's opening (21 points over its middle, away from the
+    corners and the lid lines) and the skin's level (the median of rows above the upper lid and
+    below the lower one); None when the eye is too small (under 3 px wide) or outside the
+    image. ``eye``: (6, 2) iBUG order (corner, two upper-lid points, corner, two lower-lid
+    points), pixels."""
+    eye = np.asarray(eye, np.float64)
+    a, b = eye[0], eye[3]
+    width = float(np.linalg.norm(b - a))
+    if not np.isfinite(width) or width < 3.0:
+        return None
+    u = (b - a) / width
+    n = np.array([-u[1], u[0]])  # towards the lower lid (y down in the image)
+    centre = 0.5 * (a + b)
+    upper = 0.5 * (eye[1] + eye[2])
+    lower = 0.5 * (eye[4] + eye[5])
+    h_up = max(float(np.dot(centre - upper, n)), 0.08 * width)
+    h_lo = max(float(np.dot(lower - centre, n)), 0.08 * width)
+    s = np.linspace(-0.3, 0.3, 7) * width
+    t = np.linspace(-0.5, 0.5, 3)
+    inside = [centre + si * u + (ti * (h_lo if ti > 0 else h_up)) * n for si in s for ti in t]
+    sk = np.linspace(-0.35, 0.35, 7) * width
+    skin = [centre + si * u - (h_up + 0.3 * width) * n for si in sk]
+    skin += [centre + si * u + (h_lo + 0.3 * width) * n for si in sk]
+    vi, vs = _sample(gray, np.array(inside)), _sample(gray, np.array(skin))
+    if np.isnan(vi).any() or np.isnan(vs).all():
+        return None
+    level = float(np.nanmedian(vs))
+    if level <= 1.0:
+        return None
+    return vi, level
+
+
 def eye_contrast(gray: np.ndarray, eye: np.ndarray) -> float:
     """How much the eye's opening differs from the skin around it (see module docstring).
 
@@ -51,33 +92,15 @@ def eye_contrast(gray: np.ndarray, eye: np.ndarray) -> float:
         mean |I_inside - skin| / skin, or nan when the eye is too small (under 3 px wide) or
         outside the image.
     """
-    eye = np.asarray(eye, np.float64)
-    a, b = eye[0], eye[3]
-    width = float(np.linalg.norm(b - a))
-    if not np.isfinite(width) or width < 3.0:
-        return float("nan")
-    u = (b - a) / width
-    n = np.array([-u[1], u[0]])  # towards the lower lid (y down in the image)
-    centre = 0.5 * (a + b)
-    upper = 0.5 * (eye[1] + eye[2])
-    lower = 0.5 * (eye[4] + eye[5])
-    h_up = max(float(np.dot(centre - upper, n)), 0.08 * width)
-    h_lo = max(float(np.dot(lower - centre, n)), 0.08 * width)
-    # Inside: a grid over the middle of the opening (away from the corners and the lid lines).
-    s = np.linspace(-0.3, 0.3, 7) * width
-    t = np.linspace(-0.5, 0.5, 3)
-    inside = [centre + si * u + (ti * (h_lo if ti > 0 else h_up)) * n for si in s for ti in t]
-    # Skin: a row above the upper lid (below the brow) and a row below the lower lid.
-    sk = np.linspace(-0.35, 0.35, 7) * width
-    skin = [centre + si * u - (h_up + 0.3 * width) * n for si in sk]
-    skin += [centre + si * u + (h_lo + 0.3 * width) * n for si in sk]
-    vi, vs = _sample(gray, np.array(inside)), _sample(gray, np.array(skin))
-    if np.isnan(vi).any() or np.isnan(vs).all():
-        return float("nan")
-    level = float(np.nanmedian(vs))
-    if level <= 1.0:
-        return float("nan")
-    return float(np.mean(np.abs(vi - level)) / level)
+    o = _opening(gray, eye)
+    return float("nan") if o is None else float(np.mean(np.abs(o[0] - o[1])) / o[1])
+
+
+def eye_texture(gray: np.ndarray, eye: np.ndarray) -> float:
+    """How uneven the eye's opening is: std(I_inside) / skin (arguments as
+    :func:`eye_contrast`); nan where it is."""
+    o = _opening(gray, eye)
+    return float("nan") if o is None else float(np.std(o[0]) / o[1])
 
 
 def blink_weight(c: float, history, min_frames: int, floor: float, ceiling: float):
@@ -97,6 +120,25 @@ def blink_weight(c: float, history, min_frames: int, floor: float, ceiling: floa
     return float(np.clip((x - floor) / (1.0 - floor - ceiling), 0.0, 1.0))
 
 
-def eye_contrasts(gray: np.ndarray, l68: np.ndarray) -> tuple[float, float]:
-    """(right eye, left eye) :func:`eye_contrast` from a frame's 68 landmarks."""
-    return eye_contrast(gray, l68[RIGHT_EYE]), eye_contrast(gray, l68[LEFT_EYE])
+def eye_readings(gray: np.ndarray, l68: np.ndarray) -> tuple[float, float, float, float]:
+    """A frame's eye readings from its 68 landmarks (the eyes where they lie when open): the
+    right eye's and the left eye's :func:`eye_contrast`, then their :func:`eye_texture`."""
+    o = [_opening(gray, l68[idx]) for idx in (RIGHT_EYE, LEFT_EYE)]
+    nan = float("nan")
+    contrast = [nan if x is None else float(np.mean(np.abs(x[0] - x[1])) / x[1]) for x in o]
+    texture = [nan if x is None else float(np.std(x[0]) / x[1]) for x in o]
+    return contrast[0], contrast[1], texture[0], texture[1]
+
+
+def blink_weights(now, history, min_frames: int, floor: float, ceiling: float):
+    """(right, left) blink weights of a frame from its :func:`eye_readings` ``now`` and the
+    track's earlier ones (``history``, oldest first): per eye the mean of its contrast's and
+    its texture's :func:`blink_weight`; None for an eye either cue cannot read yet."""
+    out = []
+    for eye in (0, 1):
+        w = [
+            blink_weight(now[k], [h[k] for h in history], min_frames, floor, ceiling)
+            for k in (eye, eye + 2)
+        ]
+        out.append(None if any(x is None for x in w) else 0.5 * (w[0] + w[1]))
+    return out[0], out[1]

@@ -67,8 +67,15 @@ ICT_RANGES = {
 }
 
 # Per-vertex material labels used for albedo (recon.synth) and render masks.
-SKIN, LIPS, BROWS, SCLERA, IRIS, TEETH, MOUTH = range(7)
-LABEL_NAMES = ("skin", "lips", "brows", "sclera", "iris", "teeth", "mouth")
+SKIN, LIPS, BROWS, SCLERA, IRIS, TEETH, MOUTH, PUPIL = range(8)
+LABEL_NAMES = ("skin", "lips", "brows", "sclera", "iris", "teeth", "mouth", "pupil")
+
+IRIS_HALF_ANGLE_DEG = 27.0
+"""The visible iris of an ICT-FaceKit eyeball: its outer surface within this angle of the gaze
+axis, where the cornea's bulge ends (the eyeball's radius falls from 16.7 mm at the apex to the
+sphere's 15.2 mm at 27-30 deg)."""
+PUPIL_HALF_ANGLE_DEG = 10.0
+"""The pupil: the outer surface within this angle of the gaze axis (about 3 mm radius)."""
 
 JAW = np.arange(17)
 """Indices of the sliding jaw-line landmarks in the 68-point scheme."""
@@ -656,6 +663,30 @@ def _ict_sets(n_v: int, fit_json: np.ndarray) -> VertexSets:
     )
 
 
+def _label_irises(V: np.ndarray, labels: np.ndarray) -> None:
+    """Paint each ICT-FaceKit eyeball's iris and pupil onto its outer surface (in place).
+
+    ICT-FaceKit's iris vertices (``iris_r`` / ``iris_l``) form a sphere inside the eyeball, which
+    the outer surface hides: labelled as they are, a rendered eye is all sclera. Per eyeball:
+    the outer vertices' best sphere gives the centre, the cornea's apex (the outer vertex
+    farthest from it) the gaze axis, and the outer vertices within :data:`IRIS_HALF_ANGLE_DEG`
+    / :data:`PUPIL_HALF_ANGLE_DEG` of that axis become IRIS / PUPIL."""
+    # Each eyeball is its outer surface followed by its iris sphere: right, then left.
+    starts = {"iris_r": ICT_RANGES["eyeballs"][0], "iris_l": ICT_RANGES["iris_r"][1]}
+    for iris, start in starts.items():
+        outer = np.arange(start, ICT_RANGES[iris][0])
+        labels[np.arange(*ICT_RANGES[iris])] = IRIS  # hidden, as before
+        P = V[outer].astype(np.float64)
+        A = np.c_[2.0 * P, np.ones(len(P))]
+        x = np.linalg.lstsq(A, (P**2).sum(1), rcond=None)[0]
+        d = P - x[:3]
+        r = np.linalg.norm(d, axis=1)
+        axis = d[np.argmax(r)] / r.max()
+        angle = np.degrees(np.arccos(np.clip(d @ axis / np.maximum(r, 1e-12), -1.0, 1.0)))
+        labels[outer[angle < IRIS_HALF_ANGLE_DEG]] = IRIS
+        labels[outer[angle < PUPIL_HALF_ANGLE_DEG]] = PUPIL
+
+
 def _triangles_within(triangles: np.ndarray, keep: np.ndarray, n_v: int) -> np.ndarray:
     mask = np.zeros(n_v, bool)
     mask[keep] = True
@@ -713,8 +744,7 @@ def load_ict_facekit(
     landmarks = arrays["landmark_idx"]
     base = np.full(n_v, SKIN, np.uint8)
     base[sets.eyes] = SCLERA
-    for k in ("iris_r", "iris_l"):
-        base[np.arange(*ICT_RANGES[k])] = IRIS
+    _label_irises(neutral, base)
     base[np.arange(*ICT_RANGES["mouth_socket"])] = MOUTH
     base[np.arange(*ICT_RANGES["gums_tongue"])] = MOUTH
     base[np.arange(*ICT_RANGES["teeth"])] = TEETH

@@ -5,7 +5,8 @@ benchmark"):
 
 - subject: identity weights drawn for every identity mode of the model given (all 100 for
   ICT-FaceKit), N(0, identity_sigma); per-subject albedo for skin, lips, brows, sclera, iris,
-  teeth and mouth, with low-frequency skin variation;
+  teeth, mouth and pupil (the iris and pupil painted on the eyeball's front), with
+  low-frequency skin variation;
 - motion: smooth yaw / pitch / roll up to the configured bounds, lateral and depth motion, and
   smooth expression trajectories over a few ARKit shapes, with blinks;
 - camera: pinhole, 640x480 at f = 525 px by default, depth registered to colour;
@@ -36,6 +37,11 @@ from recon.camera import PinholeCamera
 from recon.config import DepthNoiseConfig, SynthConfig
 from recon.geometry import head_rotation, vertex_normals
 from recon.render import RenderResult, render_mesh
+
+RENDER_VERSION = 2
+"""What the renderer draws, for the caches of renders (recordings' ``gt/meta.json``, the
+regressor's training key): 1 drew ICT-FaceKit's eyes all sclera (its iris lies hidden inside the
+eyeball), 2 paints the iris and pupil on the eyeball's front."""
 
 # Shapes a recording animates, in order of preference; the ones a model has are used.
 EXPRESSION_POOL = (
@@ -246,8 +252,8 @@ def smooth_signal(rng: np.random.Generator, t: np.ndarray, period_s: float) -> n
 
 
 def draw_palette(rng: np.random.Generator) -> np.ndarray:
-    """A person's material colours: (7, 3) RGB in [0, 1], rows in ``face_model`` label order
-    (skin, lips, brows, sclera, iris, teeth, mouth)."""
+    """A person's material colours: (8, 3) RGB in [0, 1], rows in ``face_model`` label order
+    (skin, lips, brows, sclera, iris, teeth, mouth, pupil)."""
     skin_tones = np.array(
         [
             [0.93, 0.76, 0.64],
@@ -273,6 +279,7 @@ def draw_palette(rng: np.random.Generator) -> np.ndarray:
             iris,  # IRIS
             [0.86, 0.84, 0.76],  # TEETH
             [0.35, 0.12, 0.12],  # MOUTH
+            [0.03, 0.03, 0.03],  # PUPIL
         ]
     )
 

@@ -84,8 +84,8 @@ class TrackState:
         run_length: frames tracked since the track last (re)started, this one included.
         last_l: (68, 2) the last tracked frame's landmarks l (the landmark source's, pixels),
             where a source tracks its own region of interest from; None: no track.
-        eye_history: the track's last frames' (right, left) eye contrasts
-            (:func:`recon.eyes.eye_contrasts`), oldest first.
+        eye_history: the track's last frames' eye readings (right and left contrast, right
+            and left texture: :func:`recon.eyes.eye_readings`), oldest first.
     """
 
     rig: SubjectRig
@@ -96,7 +96,7 @@ class TrackState:
     identity_energy: IdentityEnergy | None = None
     run_length: int = 0
     last_l: np.ndarray | None = None
-    eye_history: tuple[tuple[float, float], ...] = ()
+    eye_history: tuple[tuple[float, ...], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -249,18 +249,19 @@ def _refine_from(p_star, rig, depth_m, cam, cfg, prev, use_3d, rng, timing) -> F
 def _with_blinks(p, gray, rig, cam, state, tc):
     """The refined ``p`` with its ``eyeBlink_R/L`` set to the eyes' readings from the image
     (:mod:`recon.eyes`: where the fitted eyes lie when open, against the track's
-    ``eye_history``), and this frame's contrasts."""
-    from recon.eyes import blink_weight, eye_contrasts
+    ``eye_history``), and this frame's eye readings."""
+    from recon.eyes import blink_weights, eye_readings
 
     names = list(rig.model.expression_names)
     idx = [names.index(n) if n in names else -1 for n in ("eyeBlink_R", "eyeBlink_L")]
     e = np.array(p.e, np.float64)
     e_open = e.copy()
     e_open[[i for i in idx if i >= 0]] = 0.0
-    now = eye_contrasts(gray, rig.landmarks_2d(FaceParams(p.R, p.T, e_open), cam, with_d=False))
-    for k, (i, c) in enumerate(zip(idx, now, strict=True)):
-        hist = [h[k] for h in state.eye_history]
-        w = blink_weight(c, hist, tc.blink_min_frames, tc.blink_floor, tc.blink_ceiling)
+    now = eye_readings(gray, rig.landmarks_2d(FaceParams(p.R, p.T, e_open), cam, with_d=False))
+    ws = blink_weights(
+        now, state.eye_history, tc.blink_min_frames, tc.blink_floor, tc.blink_ceiling
+    )
+    for i, w in zip(idx, ws, strict=True):
         if w is not None and i >= 0:
             e[i] = w
     return FaceParams(p.R, p.T, e.astype(np.asarray(p.e).dtype), p.D), now

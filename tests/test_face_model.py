@@ -282,3 +282,31 @@ def test_with_identity_equals_a_fresh_rig(ict_model):
         np.testing.assert_allclose(rig.fit_normals, ref.fit_normals, atol=1e-5)
         np.testing.assert_allclose(rig.B.B0, ref.B.B0, atol=1e-7)
         np.testing.assert_array_equal(rig.w_id, w_k)
+
+
+def test_ict_eyes_render_with_iris_and_pupil_in_the_opening(ict_model):
+    """ICT-FaceKit's own iris lies inside the eyeball; the labels paint one on its front, so a
+    frontal render of the open eye shows, between the eye's corners, a dark pupil inside an
+    iris inside the sclera (label images from the renderer's nearest vertex)."""
+    from recon.camera import PinholeCamera
+    from recon.render import render_mesh
+
+    m = ict_model
+    V = m.basis.neutral
+    R = np.diag([1.0, -1.0, -1.0])  # the face (+z) towards the camera, y up -> image down
+    for corners in ((36, 39), (42, 45)):
+        centre = V[m.landmark_idx[list(corners)]].mean(0)
+        T = np.array([0.0, 0.0, 0.4]) - R @ centre
+        cam = PinholeCamera(3000.0, 3000.0, 320.0, 240.0, 640, 480)
+        S = fm.transform(V, R, T)
+        clean = render_mesh(S, m.render_triangles, cam)
+        lab = np.full(cam.shape, 255, np.int32)
+        lab[clean.mask] = m.labels[clean.nearest_vertex()[clean.mask]]
+        a, b = cam.project(S[m.landmark_idx[list(corners)]].astype(np.float64))
+        counts = {k: int((lab == k).sum()) for k in (fm.SCLERA, fm.IRIS, fm.PUPIL)}
+        assert min(counts.values()) > 500, counts  # all three are seen
+        ys, xs = np.nonzero(lab == fm.PUPIL)
+        assert min(a[0], b[0]) < xs.mean() < max(a[0], b[0])  # the pupil between the corners
+        assert abs(ys.mean() - 0.5 * (a[1] + b[1])) < 0.25 * abs(b[0] - a[0])
+        ys, xs = np.nonzero(lab == fm.IRIS)
+        assert xs.min() > min(a[0], b[0]) and xs.max() < max(a[0], b[0])  # sclera either side

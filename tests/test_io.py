@@ -177,6 +177,17 @@ def test_synthetic_recording_resumes_and_matches(tmp_path, monkeypatch):
         write_synthetic_recording(out, m, cfg_b, progress=False)
     assert write_synthetic_recording(out, m, cfg_b, overwrite=True, progress=False).rendered == 4
 
+    # A recording an older renderer drew is not this one: its frames are not reused.
+    from recon.synth import RENDER_VERSION
+
+    meta = json.loads((out / "gt" / "meta.json").read_text())
+    assert meta["renderer"] == RENDER_VERSION
+    del meta["renderer"]  # as written before the renderer had a version
+    (out / "gt" / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(io.RecordingError, match="--overwrite"):
+        write_synthetic_recording(out, m, cfg_b, progress=False)
+    assert write_synthetic_recording(out, m, cfg_b, overwrite=True, progress=False).rendered == 4
+
 
 def test_frame_cache_decodes_each_frame_once_and_sees_rewrites(tmp_path, small_cam):
     frames = _write(tmp_path / "rec", small_cam, n=4)

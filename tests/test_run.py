@@ -322,14 +322,15 @@ def test_resume_restores_the_blink_readings_history(proc_model):
         r["state"]["identity_done"] = False
         if status == "tracked":
             r.update(R=np.eye(3).tolist(), T=[0, 0, 1.5], e=[0.0] * proc_model.n_exp, D=None)
-            r["state"]["eye_contrast"] = eye
+            r["state"]["eye_readings"] = eye
         return r
 
-    recs = [rec("tracked", [9.0, 9.0]), rec("lost", None)]
-    recs += [rec("tracked", [0.1 * k, None]) for k in range(5)]
+    recs = [rec("tracked", [9.0, 9.0, 9.0, 9.0]), rec("lost", None)]
+    recs += [rec("tracked", [0.1 * k, None, 0.2 * k, None]) for k in range(5)]
     state = run_mod._restore_state(proc_model, recs, eye_window=3)
     assert len(state.eye_history) == 3  # the window, oldest first, not past the lost frame
     assert [c[0] for c in state.eye_history] == pytest.approx([0.2, 0.3, 0.4])
+    assert [c[2] for c in state.eye_history] == pytest.approx([0.4, 0.6, 0.8])
     assert all(np.isnan(c[1]) for c in state.eye_history)  # JSON's null is a missing reading
     long = run_mod._restore_state(proc_model, recs, eye_window=45)
     assert len(long.eye_history) == 5
