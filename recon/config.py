@@ -206,15 +206,14 @@ class RefineConfig:
     smoothed), median channel correlation / largest false activity / moved-weight MAE at 1.5 /
     2.0 / 2.5 m: 0.3: 0.686 / 0.618 / 0.503, 0.071 / 0.079 / 0.092, 0.086 / 0.094 / 0.101;
     **0.2: 0.688 / 0.677 / 0.612, 0.084 / 0.094 / 0.113, 0.088 / 0.093 / 0.101** (brow raises
-    0.50 / 0.74 -> 0.61 / 0.79 at 2 m, the false activity `mouthRight`'s); 0.1 at 2.0 / 2.5
+    0.50 / 0.74 -> 0.61 / 0.79 at 2 m, the false activity ``mouthRight``'s); 0.1 at 2.0 / 2.5
     m: 0.685 / 0.663, 0.113 / 0.139, 0.095 / 0.103. Pose (validation tracking recordings, 5 a
     distance) 0.3 -> 0.2: RMSE 0.978 / 0.904 / 0.821 / 0.774 -> 0.990 / 0.913 / 0.831 / 0.788 px
     at 1.5 / 1.75 / 2.0 / 2.5 m, median rotation 1.26 / 1.30 / 1.23 / 1.37 -> 1.25 / 1.30 / 1.21
     / 1.31 deg; SFM validation renders at 2.0 / 2.5 m: smiles 0.74 / 0.68 -> 0.74 / 0.65,
     ``jawOpen`` 0.80 / 0.71 -> 0.79 / 0.70, brows up 0.42 / 0.44 -> 0.43 / 0.45. With
-    renderer 1's white eyes (3
-    recordings a distance) 0.2 had read 0.640 / 0.624 / 0.398 against 0.3's 0.622 / 0.618 /
-    0.405."""
+    renderer 1's white eyes (3 recordings a distance) 0.2 had read 0.640 / 0.624 / 0.398
+    against 0.3's 0.622 / 0.618 / 0.405."""
     e_chin_weight: float = 0.0
     """Weight of the chin's five landmarks (iBUG 7-11) in the expression step's E2D (1: as every
     other landmark, the paper; the pose step keeps them at 1). On a shut mouth the face mesh's

@@ -92,15 +92,21 @@ def eye_contrast(gray: np.ndarray, eye: np.ndarray) -> float:
         mean |I_inside - skin| / skin, or nan when the eye is too small (under 3 px wide) or
         outside the image.
     """
-    o = _opening(gray, eye)
-    return float("nan") if o is None else float(np.mean(np.abs(o[0] - o[1])) / o[1])
+    return _cues(_opening(gray, eye))[0]
 
 
 def eye_texture(gray: np.ndarray, eye: np.ndarray) -> float:
     """How uneven the eye's opening is: std(I_inside) / skin (arguments as
     :func:`eye_contrast`); nan where it is."""
-    o = _opening(gray, eye)
-    return float("nan") if o is None else float(np.std(o[0]) / o[1])
+    return _cues(_opening(gray, eye))[1]
+
+
+def _cues(opening) -> tuple[float, float]:
+    """(contrast, texture) of an :func:`_opening`'s samples; nan for None."""
+    if opening is None:
+        return float("nan"), float("nan")
+    inside, level = opening
+    return float(np.mean(np.abs(inside - level)) / level), float(np.std(inside) / level)
 
 
 def blink_weight(c: float, history, min_frames: int, floor: float, ceiling: float):
@@ -123,11 +129,8 @@ def blink_weight(c: float, history, min_frames: int, floor: float, ceiling: floa
 def eye_readings(gray: np.ndarray, l68: np.ndarray) -> tuple[float, float, float, float]:
     """A frame's eye readings from its 68 landmarks (the eyes where they lie when open): the
     right eye's and the left eye's :func:`eye_contrast`, then their :func:`eye_texture`."""
-    o = [_opening(gray, l68[idx]) for idx in (RIGHT_EYE, LEFT_EYE)]
-    nan = float("nan")
-    contrast = [nan if x is None else float(np.mean(np.abs(x[0] - x[1])) / x[1]) for x in o]
-    texture = [nan if x is None else float(np.std(x[0]) / x[1]) for x in o]
-    return contrast[0], contrast[1], texture[0], texture[1]
+    (cr, tr), (cl, tl) = (_cues(_opening(gray, l68[idx])) for idx in (RIGHT_EYE, LEFT_EYE))
+    return cr, cl, tr, tl
 
 
 def blink_weights(now, history, min_frames: int, floor: float, ceiling: float):
