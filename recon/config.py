@@ -166,18 +166,19 @@ class RefineConfig:
     0.072 / 0.060 / 0.064 -> 0.065 / 0.069 / 0.087). On the first 3 of them (seeds 250-252):
     0.5: 0.577 / 0.585 / 0.387; 1: 0.622 / 0.618 / 0.405; 1.5: 0.646 / 0.625 / 0.411; 2: 0.665 /
     0.632 / 0.394 (false activity 0.074 / 0.081 / 0.093); with 1, ``e_l1`` 0.2 / 0.45: 0.640 /
-    0.624 / 0.398 and 0.601 / 0.531 / 0.413 (0.3 kept). The Surrey Face Model validation renders
-    (8 subjects x 60 frames) at 2.0 / 2.5 m, 0.5 -> 1: ``happiness`` -> smiles 0.73 / 0.67 ->
-    0.74 / 0.68, ``surprise`` -> ``jawOpen`` 0.80 / 0.75 -> 0.80 / 0.71, ``surprise`` -> brows up
-    0.29 / 0.14 -> 0.42 / 0.45. Pose, validation tracking recordings (5 x 100 frames) at 1.5 /
-    2.0 / 2.5 m: RMSE 1.238 / 1.244 / 1.188 -> 1.224 / 1.233 / 1.184 px, median rotation 1.23 /
-    1.17 / 1.39 -> 1.22 / 1.14 / 1.42 deg, translation 1.6 / 2.5 / 3.5 -> 1.6 / 2.4 / 3.7 mm;
-    at 0.5 / 3.0 m (2 x 60 frames) 2.879 / 0.988 -> 2.671 / 0.985 px, 1.01 / 1.83 -> 0.78 /
-    1.81 deg, and on 8 subjects at 0.5 / 0.6 m 3.607 / 2.760 -> 3.620 / 2.661 px, 1.51 / 1.31 ->
-    1.28 / 1.22 deg (lost 67 / 66 of 480 at 0.5 m either way: the Kinect protocol's blind range
-    under 0.4 m); SFM RMSE 1.769 / 1.479 -> 1.769 / 1.486 px, rotation 2.20 / 2.20 -> 2.23 / 2.28
-    deg. Before the identity prior and the chin weight changed, 2 read the SFM renders' jaw far
-    worse at 2.5 m (0.32 -> 0.11)."""
+    0.624 / 0.398 and 0.601 / 0.531 / 0.413 (0.3 kept then; with renderer 2's irises 0.2 was
+    chosen, see ``e_l1``; every figure here is renderer 1's). The Surrey Face Model validation
+    renders (8 subjects x 60 frames) at 2.0 / 2.5 m, 0.5 -> 1: ``happiness`` -> smiles 0.73 /
+    0.67 -> 0.74 / 0.68, ``surprise`` -> ``jawOpen`` 0.80 / 0.75 -> 0.80 / 0.71, ``surprise`` ->
+    brows up 0.29 / 0.14 -> 0.42 / 0.45. Pose, validation tracking recordings (5 x 100 frames)
+    at 1.5 / 2.0 / 2.5 m: RMSE 1.238 / 1.244 / 1.188 -> 1.224 / 1.233 / 1.184 px, median
+    rotation 1.23 / 1.17 / 1.39 -> 1.22 / 1.14 / 1.42 deg, translation 1.6 / 2.5 / 3.5 -> 1.6 /
+    2.4 / 3.7 mm; at 0.5 / 3.0 m (2 x 60 frames) 2.879 / 0.988 -> 2.671 / 0.985 px, 1.01 / 1.83
+    -> 0.78 / 1.81 deg, and on 8 subjects at 0.5 / 0.6 m 3.607 / 2.760 -> 3.620 / 2.661 px, 1.51
+    / 1.31 -> 1.28 / 1.22 deg (lost 67 / 66 of 480 at 0.5 m either way: the Kinect protocol's
+    blind range under 0.4 m); SFM RMSE 1.769 / 1.479 -> 1.769 / 1.486 px, rotation 2.20 / 2.20
+    -> 2.23 / 2.28 deg. Before the identity prior and the chin weight changed, 2 read the SFM
+    renders' jaw far worse at 2.5 m (0.32 -> 0.11)."""
     alpha_R: float = 100.0
     """Data-fidelity weight on R (rotation vector, rad^-2)."""
     beta_R: float = 100.0
@@ -513,7 +514,7 @@ class TrackerConfig:
     0.86 -> 0.87 / 0.90 / 0.88, ``eyeBlink_L`` 0.64 / 0.63 / 0.53 -> 0.64 / 0.65 / 0.58 at
     0.033 s; wider, the jaw and the blinks are averaged away)."""
     blink_window: int = 45
-    """Frames of the track whose median eye contrast is the open eye's."""
+    """Frames of the track whose median eye readings are the open eye's."""
     blink_min_frames: int = 8
     """No blink reading before the track has this many frames."""
     blink_floor: float = 0.4
@@ -521,8 +522,8 @@ class TrackerConfig:
     wobble. Chosen on the validation performances (9 a distance at 1.5 / 2.0 / 2.5 m; the
     readings of their tracks replayed, eyes smoothed as the bench does): the two eyes' mean
     correlation with the true blinks, each cue alone / both averaged, 0.3: 0.750 / -, 0.35:
-    0.762 / 0.801, **0.4: 0.767 / 0.805**, 0.45: 0.769 / 0.804, 0.5: 0.759 / - (0.25, before
-    the renders had irises: 0.730 / -)."""
+    0.762 / 0.801, **0.4: 0.767 / 0.805**, 0.45: 0.769 / 0.804, 0.5: 0.759 / -; 0.25 (the
+    earlier default, for the contrast alone): 0.730 / -."""
     blink_ceiling: float = 0.2
     """Drops within this of 1 read as 1 (a closed eye keeps some contrast)."""
     mesh_fit_iters_tracking: int = 0
