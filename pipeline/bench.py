@@ -348,14 +348,15 @@ def method_config(method: str, cfg: Config) -> Config:
     return cfg
 
 
-def _smoothed(out: list, stamps: list, restarted: list, sigma_s: float) -> list:
-    """``out``'s (landmarks, R, T, e) with e smoothed as ``facerecon run`` writes it
-    (:func:`recon.smoothing.smooth_track`)."""
-    from recon.smoothing import smooth_track
+def _smoothed(out: list, stamps: list, restarted: list, names, tc) -> list:
+    """``out``'s (landmarks, R, T, e) with e (weights ``names``) smoothed as ``facerecon run``
+    writes it with :class:`TrackerConfig` ``tc`` (:func:`recon.smoothing.smooth_track`)."""
+    from recon.smoothing import expression_sigmas, smooth_track
     from recon.tracker import TRACKED
 
     statuses = [TRACKED if o is not None else "" for o in out]
-    E = smooth_track(stamps, statuses, restarted, [o and o[3] for o in out], sigma_s)
+    sigmas = expression_sigmas(names, tc)
+    E = smooth_track(stamps, statuses, restarted, [o and o[3] for o in out], sigmas)
     return [o if o is None else (o[0], o[1], o[2], e) for o, e in zip(out, E, strict=True)]
 
 
@@ -391,7 +392,7 @@ def _track_method(method: str, rec, gt, model, reg, cfg: Config) -> tuple[list, 
                 out.append((res.landmarks_2d, p.R, p.T, p.e))
             else:
                 out.append(None)
-        return _smoothed(out, stamps, restarted, c.tracker.expression_smoothing_s), times
+        return _smoothed(out, stamps, restarted, model.expression_names, c.tracker), times
     if method == "regressor":
         from recon.tracker import _gray, regress
 

@@ -248,7 +248,7 @@ def _track_recordings(
     """Per method, per recording, per frame: the track from a fresh state, depth given (runs
     with equal tracker configurations are shared)."""
     from recon.fitting import SubjectRig
-    from recon.smoothing import smooth_track
+    from recon.smoothing import expression_sigmas, smooth_track
     from recon.tracker import TrackState, track_frame
 
     recs = [open_recording(p) for p in paths]
@@ -279,7 +279,7 @@ def _track_recordings(
                 [f.status for f in frames],
                 restarted,
                 [f.e for f in frames],
-                c.tracker.expression_smoothing_s,
+                expression_sigmas(model.expression_names, c.tracker),
             )  # as ``facerecon run`` writes them
             per_rec.append([dataclasses.replace(f, e=e) for f, e in zip(frames, E, strict=True)])
         return per_rec

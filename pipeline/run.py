@@ -11,8 +11,8 @@ so a finished track is never half-written. The resolved config goes to ``OUT/con
     {"model": name, "expressions": [names], "identity": [w_id],
      "frames": [{"index", "status": "tracked" | "lost" | "no_face", "R": 3x3, "T": [x, y, z]
                  (metres, colour camera, S = R V + T), "e": [...] (smoothed over time,
-                 ``tracker.expression_smoothing_s``), "e_raw": [...] (the frame's own fit,
-                 which ``landmarks_2d`` were drawn with), "landmarks_2d": 68x2,
+                 ``tracker.expression_smoothing_s`` / ``_held_s``), "e_raw": [...] (the
+                 frame's own fit, which ``landmarks_2d`` were drawn with), "landmarks_2d": 68x2,
                  "timing_ms": {...}, "time_s", "has_depth", "message", ...}],
      "run": {"fingerprint", "recording", "frames", "tracked", "lost", "no_face", ...}}
 """
@@ -40,7 +40,7 @@ from recon import face_model as fm
 from recon.config import Config
 from recon.fitting import FaceParams, SubjectRig
 from recon.identity import IdentityEnergy
-from recon.smoothing import smooth_track
+from recon.smoothing import expression_sigmas, smooth_track
 from recon.tracker import NO_FACE, TRACKED, TrackState, track_frame
 
 log = logging.getLogger(__name__)
@@ -424,7 +424,7 @@ def run_recording(
         [r["status"] for r in recs],
         [r["restarted"] for r in recs],
         [np.asarray(r["e"]) if "e" in r else None for r in recs],
-        cfg.tracker.expression_smoothing_s,
+        expression_sigmas(model.expression_names, cfg.tracker),
     )
     for r, e in zip(recs, smoothed, strict=True):
         keep = {k: v for k, v in r.items() if k != "state"}

@@ -215,6 +215,20 @@ class RefineConfig:
     ``jawOpen`` 0.80 / 0.71 -> 0.79 / 0.70, brows up 0.42 / 0.44 -> 0.43 / 0.45. With
     renderer 1's white eyes (3 recordings a distance) 0.2 had read 0.640 / 0.624 / 0.398
     against 0.3's 0.622 / 0.618 / 0.405."""
+    e_l1_brow_ref_m: float = 1.5
+    """For heads farther than this (metres), ``e_l1`` on the brow weights
+    (``recon.face_model.BROW_WEIGHTS``) is scaled by ``(e_l1_brow_ref_m / z)^2``, as a brow's
+    pull on E2D (pixels squared) falls with the distance z; the other weights keep ``e_l1`` (0:
+    the brows keep it too). Chosen on the validation performances (9 a distance, expressions
+    smoothed), median channel correlation / moved-weight MAE at 1.5 / 2.0 / 2.5 m: constant
+    (0): 0.695 / 0.696 / 0.651, 0.1044 / 0.1142 / 0.1225; the brows' L1 halved at every
+    distance: 0.688 / 0.710 / 0.711, 0.1061 / 0.1129 / 0.1213 (brow false activity 0.07-0.09
+    at 1.5 m), at 0.3x (2.0 / 2.5 m): 0.705 / 0.711, at 0.1x: 0.694 / 0.703; **1.5** (the
+    brows' L1 x 0.56 at 2 m, x 0.36 at 2.5 m): **0.699 / 0.713 / 0.719, 0.1043 / 0.1127 /
+    0.1211**, the brows' false activity <= 0.03. At 2.5 m the brow raises went 0.61 / 0.72 ->
+    0.72 / 0.77 (inner / outer) and ``browDown`` 0.13 -> 0.29. A
+    smaller L1 for every weight at distance (``e_l1`` 0.1 at 2.0 / 2.5 m, above) raised the
+    false activity of the mouth's weights to 0.11-0.14."""
     e_chin_weight: float = 0.0
     """Weight of the chin's five landmarks (iBUG 7-11) in the expression step's E2D (1: as every
     other landmark, the paper; the pose step keeps them at 1). On a shut mouth the face mesh's
@@ -513,6 +527,17 @@ class TrackerConfig:
     0.37**; 0.05 s: 0.54 / 0.55 / 0.38; 0.067 s: 0.51 / 0.52 / 0.38 (``jawOpen`` 0.89 / 0.91 /
     0.86 -> 0.87 / 0.90 / 0.88, ``eyeBlink_L`` 0.64 / 0.63 / 0.53 -> 0.64 / 0.65 / 0.58 at
     0.033 s; wider, the jaw and the blinks are averaged away)."""
+    expression_smoothing_held_s: float = 0.133
+    """... and the width for the weights a face holds (smiles, brow raises and frowns, the
+    mouth drawn aside: :data:`recon.face_model.HELD_WEIGHTS`), which move over tenths of a
+    second to seconds where a syllable or a blink takes 0.1-0.3 s. Chosen on the validation
+    performances with renderer 2 (9 x 150 frames a distance; the other weights at 0.033 s),
+    median channel correlation at 1.5 / 2.0 / 2.5 m: 0.033 s: 0.690 / 0.678 / 0.614; 0.1 s:
+    0.695 / 0.694 / 0.646; **0.133 s (4 frames): 0.695 / 0.696 / 0.651**; 0.167 s: 0.695 /
+    0.696 / 0.653 (moved-weight MAE 0.1032 / 0.1136 / 0.1221 -> 0.1044 / 0.1142 / 0.1225 at
+    0.133 s: a held smile's edges soften). The smiles went 0.69 -> 0.74 and the inner brows
+    0.55 -> 0.63 at 2.5 m. Wider for the fast weights as well cost the jaw and the blinks
+    (0.05 s for them: 0.683 / 0.689 / 0.650)."""
     blink_window: int = 45
     """Frames of the track whose median eye readings are the open eye's."""
     blink_min_frames: int = 8

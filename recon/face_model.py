@@ -88,6 +88,20 @@ PERFORMANCE_WEIGHTS = (
 """The expression weights that carry a performance (talking, smiles, blinks, brows): what the
 benchmark scores channel by channel, the synthetic performances move and
 ``refine.alpha_e_performance`` weighs."""
+HELD_WEIGHTS = (
+    "mouthSmile_L", "mouthSmile_R", "browInnerUp_L", "browInnerUp_R", "browOuterUp_L",
+    "browOuterUp_R", "browDown_L", "browDown_R", "mouthLeft", "mouthRight",
+)  # fmt: skip
+"""The performance weights a face holds rather than flicks: smiles, brow raises and frowns,
+the mouth drawn aside (held for tenths of a second to seconds, against a syllable's jaw or lip
+of 0.1-0.5 s and a blink of 0.1-0.3 s); their curves are smoothed over a longer time
+(``tracker.expression_smoothing_held_s``)."""
+BROW_WEIGHTS = (
+    "browInnerUp_L", "browInnerUp_R", "browOuterUp_L", "browOuterUp_R", "browDown_L", "browDown_R",
+)  # fmt: skip
+"""The brow weights: the faintest in the landmarks (1-2 px a unit at 2 m, which the face mesh
+reports at a third to a half), whose sparse prior falls with distance
+(``refine.e_l1_brow_ref_m``)."""
 CHIN = 8
 
 

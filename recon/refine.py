@@ -346,6 +346,23 @@ def alpha_e_weights(names: tuple[str, ...], cfg: RefineConfig) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=16)
+def _brow_mask(names: tuple[str, ...]) -> np.ndarray:
+    m = np.array([n in fm.BROW_WEIGHTS for n in names])
+    m.flags.writeable = False
+    return m
+
+
+def l1_scales(names: tuple[str, ...], cfg: RefineConfig, z_m: float) -> np.ndarray:
+    """(N_e,) the factor on ``e_l1`` of each expression weight for a head at ``z_m`` metres:
+    1, except the brows' ``(e_l1_brow_ref_m / z_m)^2`` beyond ``e_l1_brow_ref_m``."""
+    s = np.ones(len(names))
+    ref = cfg.e_l1_brow_ref_m
+    if ref > 0 and z_m > ref:
+        s[_brow_mask(names)] = (ref / z_m) ** 2
+    return s
+
+
+@functools.lru_cache(maxsize=16)
 def symmetry_matrix(names: tuple[str, ...]) -> np.ndarray:
     """(P, N_e) rows ``e_L - e_R`` for the ``*_L`` / ``*_R`` pairs among expression ``names``
     (read-only, cached)."""
@@ -589,6 +606,7 @@ def refine(
     names = tuple(rig.model.expression_names)
     sym = symmetry_matrix(names) if cfg.e_symmetry > 0 else None
     alpha_e = alpha_e_weights(names, cfg)
+    l1 = cfg.e_l1 * l1_scales(names, cfg, float(p.T[2])) if cfg.e_l1 > 0 else None
     e_lm_w = _chin_weights(cfg.e_chin_weight) if cfg.e_chin_weight != 1.0 else None
     if cfg.e2d_ref_m > 0 and 0 < float(p.T[2]) < cfg.e2d_ref_m:
         w2d = w2d * (float(p.T[2]) / cfg.e2d_ref_m) ** 2  # E2D in pixels at e2d_ref_m
@@ -640,8 +658,8 @@ def refine(
             r = np.concatenate([t.r for t in terms] + [r_reg])
             H = _damped_normal_matrix(J, cfg.damping)
             g = J.T @ r
-            if cfg.e_l1 > 0:
-                g = g + 0.5 * cfg.e_l1  # d/dx of e_l1 * sum(e + x), halved as H and g are
+            if l1 is not None:
+                g = g + 0.5 * l1  # d/dx of sum_j l1_j (e_j + x_j), halved as H and g are
             x = box_qp(H, g, -p.e, 1.0 - p.e)
             p = FaceParams(p.R, p.T, np.clip(p.e + x, 0.0, 1.0), p.D)
         timing["expr"] += time.perf_counter() - t0

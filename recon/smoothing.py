@@ -3,9 +3,10 @@
 The tracker reads each frame's expression on its own (eq. 8 from that frame's landmarks and
 depth), so the weights carry the landmarks' frame-to-frame jitter. The product is offline: once
 every frame is tracked, each weight curve is averaged with a Gaussian in time of standard
-deviation ``sigma_s`` seconds, centred on the frame (past and future frames alike, so a blink is
-not delayed), within each run of consecutive tracked frames (a lost frame or a restart ends a
-run: the weights on either side belong to different fits). The average of weights in [0, 1]
+deviation ``sigma_s`` seconds (one per weight: :func:`expression_sigmas`), centred on the frame
+(past and future frames alike, so a blink is not delayed), within each run of consecutive
+tracked frames (a lost frame or a restart ends a run: the weights on either side belong to
+different fits). The average of weights in [0, 1]
 stays in [0, 1]. The pose is left as tracked.
 """
 
@@ -15,6 +16,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from recon import face_model as fm
+from recon.config import TrackerConfig
 from recon.tracker import TRACKED
 
 
@@ -35,23 +38,55 @@ def tracked_runs(statuses: Sequence[str], restarted: Sequence[bool]) -> list[np.
     return runs
 
 
+def expression_sigmas(names: Sequence[str], tc: TrackerConfig) -> np.ndarray:
+    """(N_e,) the smoothing width (seconds) of each expression weight in ``names``:
+    ``tc.expression_smoothing_held_s`` for the weights a face holds
+    (:data:`recon.face_model.HELD_WEIGHTS`), ``tc.expression_smoothing_s`` for the others."""
+    return np.array(
+        [
+            tc.expression_smoothing_held_s if n in fm.HELD_WEIGHTS else tc.expression_smoothing_s
+            for n in names
+        ],
+        np.float64,
+    )
+
+
 def smooth_expressions(
-    times_s: np.ndarray, E: np.ndarray, runs: list[np.ndarray], sigma_s: float
+    times_s: np.ndarray, E: np.ndarray, runs: list[np.ndarray], sigma_s: float | np.ndarray
 ) -> np.ndarray:
     """``E`` (frames, N_e) with each run's rows replaced by their Gaussian average in time
-    (module docstring); rows outside the runs, and everything when ``sigma_s`` <= 0, are
-    returned as they are. The Gaussian is cut at 4 sigma and renormalised at a run's ends.
+    (module docstring); rows outside the runs, and the columns whose ``sigma_s`` is <= 0, are
+    returned as they are. ``sigma_s``: one width for every column, or (N_e,) one per column.
+    The Gaussian is cut at 4 sigma and renormalised at a run's ends.
 
     Raises:
-        ValueError: ``times_s`` and ``E`` differ in length, or a run's times do not increase.
+        ValueError: ``times_s`` and ``E`` differ in length, ``sigma_s`` has not one width per
+            column, or a run's times do not increase.
     """
     times_s = np.asarray(times_s, np.float64)
     E = np.asarray(E, np.float64)
     if len(times_s) != len(E):
         raise ValueError(f"{len(times_s)} frame times for {len(E)} expression rows")
+    sig = np.asarray(sigma_s, np.float64)
+    if sig.ndim == 0:
+        sig = np.full(E.shape[1] if E.ndim == 2 else 0, float(sig))
+    if E.ndim != 2 or sig.shape != (E.shape[1],):
+        raise ValueError(
+            f"{sig.size} smoothing widths for expression rows of shape {E.shape}: give one "
+            "width, or one per weight"
+        )
     out = E.copy()
-    if sigma_s <= 0:
-        return out
+    for s in np.unique(sig[sig > 0]):
+        cols = np.flatnonzero(sig == s)
+        out[:, cols] = _smooth_columns(times_s, E[:, cols], runs, float(s))
+    return out
+
+
+def _smooth_columns(
+    times_s: np.ndarray, E: np.ndarray, runs: list[np.ndarray], sigma_s: float
+) -> np.ndarray:
+    """:func:`smooth_expressions` with one width ``sigma_s`` > 0 for all of ``E``'s columns."""
+    out = E.copy()
     for idx in runs:
         t = times_s[idx]
         if np.any(np.diff(t) <= 0):
@@ -76,15 +111,18 @@ def smooth_track(
     statuses: Sequence[str],
     restarted: Sequence[bool],
     expressions: Sequence[np.ndarray | None],
-    sigma_s: float,
+    sigma_s: float | np.ndarray,
 ) -> list[np.ndarray | None]:
-    """Per frame the smoothed weights (None where the frame has none: not tracked)."""
+    """Per frame the smoothed weights (None where the frame has none: not tracked);
+    ``sigma_s`` as :func:`smooth_expressions`'s."""
     n = len(statuses)
     if not n:
         return []
-    n_e = next((len(e) for e in expressions if e is not None), 0)
-    E = np.zeros((n, n_e))
     ok = [e is not None and s == TRACKED for e, s in zip(expressions, statuses, strict=True)]
+    if not any(ok):
+        return [None] * n
+    n_e = next(len(e) for e, o in zip(expressions, ok, strict=True) if o)
+    E = np.zeros((n, n_e))
     for i, e in enumerate(expressions):
         if ok[i]:
             E[i] = e

@@ -9,7 +9,7 @@ from recon.camera import PinholeCamera
 from recon.config import RefineConfig, SynthConfig
 from recon.fitting import FaceParams, SubjectRig, landmark_terms, plane_terms
 from recon.geometry import head_rotation, rotation_angle_deg, so3_exp
-from recon.refine import box_qp, icp_pairs, prepare_cloud, projective_pairs, refine
+from recon.refine import box_qp, icp_pairs, l1_scales, prepare_cloud, projective_pairs, refine
 
 
 def _fd_check(fun, J, n, h=1e-7):
@@ -255,3 +255,40 @@ def test_the_chin_landmarks_do_not_open_the_jaw_in_the_expression_step(proc_mode
     e_open[jaw] = 0.6
     opened = rig.landmarks_2d(FaceParams(f.R, f.T, e_open), scene.camera, with_d=False)
     assert jaw_read(opened, 0.0) > 0.25 and jaw_read(opened, 1.0) > 0.45
+
+
+def test_the_brows_sparse_prior_falls_with_distance(proc_model, clean_frame):
+    """Beyond ``e_l1_brow_ref_m`` the brows' L1 is scaled by (ref / z)^2 (their pull on E2D in
+    pixels falls so); other weights keep it. A brow raise of 0.6 seen at 2.5 m is read nearer
+    its size with the scaling than with a constant L1, and the jaw is read alike either way
+    (this model's brows move its landmarks by under 0.5 px there, so the L1 is 0.01 here: at
+    the default 0.2 neither reads them)."""
+    names = tuple(proc_model.expression_names)
+    brows = [i for i, n in enumerate(names) if n.startswith("brow")]
+    cfg = RefineConfig()
+    assert cfg.e_l1_brow_ref_m == 1.5
+    s = l1_scales(names, cfg, 2.5)
+    np.testing.assert_allclose(s[brows], (1.5 / 2.5) ** 2)
+    np.testing.assert_allclose(np.delete(s, brows), 1.0)
+    np.testing.assert_allclose(l1_scales(names, cfg, 1.2), 1.0)  # nearer than the reference
+    off = dataclasses.replace(cfg, e_l1_brow_ref_m=0.0)
+    np.testing.assert_allclose(l1_scales(names, off, 2.5), 1.0)
+
+    scene, f = clean_frame
+    rig = SubjectRig(proc_model, scene.subject.w_id)
+    T = np.asarray(f.T) * (2.5 / float(f.T[2]))  # the same head at 2.5 m
+    e = np.zeros(len(names), np.float32)
+    e[brows[:2]] = 0.6  # browInnerUp_L / _R
+    jaw = names.index("jawOpen")
+    e[jaw] = 0.4
+    lm = rig.landmarks_2d(FaceParams(f.R, T, e), scene.camera, with_d=False)
+    start = FaceParams(f.R, T, np.zeros(len(names), np.float32))
+
+    def read(c):
+        return refine(rig, scene.camera, None, start, lm, c).params.e
+
+    scaled = read(dataclasses.replace(cfg, e_l1=0.01))
+    const = read(dataclasses.replace(off, e_l1=0.01))
+    assert scaled[brows[:2]].mean() > const[brows[:2]].mean() + 0.1
+    assert abs(scaled[brows[:2]].mean() - 0.6) < abs(const[brows[:2]].mean() - 0.6)
+    assert abs(scaled[jaw] - const[jaw]) < 0.02

@@ -10,7 +10,7 @@ from pipeline.config import load_config
 from pipeline.io import RecordingWriter, load_ground_truth
 from pipeline.synthesize import write_synthetic_recording
 from recon.camera import PinholeCamera
-from recon.smoothing import smooth_track
+from recon.smoothing import expression_sigmas, smooth_track
 
 
 @pytest.fixture(autouse=True)
@@ -63,7 +63,7 @@ def test_run_writes_a_complete_track(recording, tmp_path, tiny_regressor_file):
     want = smooth_track(
         [f["time_s"] for f in fr], [f["status"] for f in fr], [f["restarted"] for f in fr],
         [np.asarray(f["e_raw"]) if "e_raw" in f else None for f in fr],
-        _cfg().tracker.expression_smoothing_s,
+        expression_sigmas(track["expressions"], _cfg().tracker),
     )  # fmt: skip
     for f, w in zip(fr, want, strict=True):
         assert ("e" in f) == (w is not None) == ("e_raw" in f)

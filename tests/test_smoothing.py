@@ -1,7 +1,9 @@
 import numpy as np
 import pytest
 
-from recon.smoothing import smooth_expressions, smooth_track, tracked_runs
+from recon import face_model as fm
+from recon.config import TrackerConfig
+from recon.smoothing import expression_sigmas, smooth_expressions, smooth_track, tracked_runs
 
 
 def test_runs_end_at_a_lost_frame_and_at_a_restart():
@@ -55,3 +57,29 @@ def test_untracked_frames_get_none_and_bad_times_are_refused():
         smooth_expressions(np.array([0.0, 0.0]), np.zeros((2, 1)), [np.arange(2)], 0.1)
     with pytest.raises(ValueError, match="frame times"):
         smooth_expressions(np.zeros(3), np.zeros((2, 1)), [], 0.1)
+
+
+def test_each_weight_is_smoothed_with_its_own_width():
+    t = np.arange(21) / 30.0
+    E = np.zeros((21, 3))
+    E[10] = 1.0
+    out = smooth_expressions(t, E, [np.arange(21)], np.array([1 / 30.0, 0.0, 4 / 30.0]))
+    np.testing.assert_allclose(
+        out[:, [0]], smooth_expressions(t, E[:, [0]], [np.arange(21)], 1 / 30)
+    )
+    np.testing.assert_array_equal(out[:, 1], E[:, 1])  # width 0: as it was
+    wide = smooth_expressions(t, E[:, [2]], [np.arange(21)], 4 / 30.0)
+    np.testing.assert_allclose(out[:, [2]], wide)
+    assert out[10, 2] < out[10, 0] / 2  # the wider Gaussian spreads the pulse further
+    with pytest.raises(ValueError, match="one per weight"):
+        smooth_expressions(t, E, [np.arange(21)], np.array([0.1, 0.1]))
+    # No tracked frame: nothing to smooth, whatever the widths.
+    assert smooth_track([0.0, 0.1], ["lost", "no_face"], [False, False], [None, None],
+                        np.array([0.1, 0.2])) == [None, None]  # fmt: skip
+
+
+def test_held_weights_get_the_held_width():
+    tc = TrackerConfig(expression_smoothing_s=0.03, expression_smoothing_held_s=0.2)
+    names = ("jawOpen", "mouthSmile_L", "eyeBlink_R", "browDown_L", "cheekPuff_L", "mouthLeft")
+    np.testing.assert_allclose(expression_sigmas(names, tc), [0.03, 0.2, 0.03, 0.2, 0.03, 0.2])
+    assert set(fm.HELD_WEIGHTS) < set(fm.PERFORMANCE_WEIGHTS)
