@@ -6,8 +6,8 @@ every frame is tracked, each weight curve is averaged with a Gaussian in time of
 deviation ``sigma_s`` seconds (one per weight: :func:`expression_sigmas`), centred on the frame
 (past and future frames alike, so a blink is not delayed), within each run of consecutive
 tracked frames (a lost frame or a restart ends a run: the weights on either side belong to
-different fits). The average of weights in [0, 1]
-stays in [0, 1]. The pose is left as tracked.
+different fits). The average of weights in [0, 1] stays in [0, 1]. The pose is left as
+tracked.
 """
 
 from __future__ import annotations
