@@ -225,10 +225,10 @@ class RefineConfig:
     distance: 0.688 / 0.710 / 0.711, 0.1061 / 0.1129 / 0.1213 (brow false activity 0.07-0.09
     at 1.5 m), at 0.3x (2.0 / 2.5 m): 0.705 / 0.711, at 0.1x: 0.694 / 0.703; **1.5** (the
     brows' L1 x 0.56 at 2 m, x 0.36 at 2.5 m): **0.699 / 0.713 / 0.719, 0.1043 / 0.1127 /
-    0.1211**, the brows' false activity <= 0.03. At 2.5 m the brow raises went 0.61 / 0.72 ->
-    0.72 / 0.77 (inner / outer) and ``browDown`` 0.13 -> 0.29. A
-    smaller L1 for every weight at distance (``e_l1`` 0.1 at 2.0 / 2.5 m, above) raised the
-    false activity of the mouth's weights to 0.11-0.14."""
+    0.1211**, the brows' false activity <= 0.04. At 2.5 m the brow raises went 0.62 / 0.73 ->
+    0.72 / 0.77 (inner / outer) and ``browDown`` 0.13 -> 0.30. A smaller L1 for every weight
+    at distance (``e_l1`` 0.1 at 2.0 / 2.5 m, above) raised the largest false activity to
+    0.113 / 0.139."""
     e_chin_weight: float = 0.0
     """Weight of the chin's five landmarks (iBUG 7-11) in the expression step's E2D (1: as every
     other landmark, the paper; the pose step keeps them at 1). On a shut mouth the face mesh's
