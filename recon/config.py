@@ -537,7 +537,9 @@ class TrackerConfig:
     0.696 / 0.653 (moved-weight MAE 0.1032 / 0.1136 / 0.1221 -> 0.1044 / 0.1142 / 0.1225 at
     0.133 s: a held smile's edges soften). The smiles went 0.69 -> 0.74 and the inner brows
     0.55 -> 0.63 at 2.5 m. Wider for the fast weights as well cost the jaw and the blinks
-    (0.05 s for them: 0.683 / 0.689 / 0.650)."""
+    (0.05 s for them: 0.683 / 0.689 / 0.650). The cost: a raised-cosine raise of 1 s keeps 0.85
+    of its height, of 0.5 s 0.61, a quick brow flash of 0.3 s 0.42 (the benchmark's brow
+    events last 1-2 s, its smiles 1.6-3.6 s)."""
     blink_window: int = 45
     """Frames of the track whose median eye readings are the open eye's."""
     blink_min_frames: int = 8
