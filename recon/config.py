@@ -215,6 +215,11 @@ class RefineConfig:
     ``jawOpen`` 0.80 / 0.71 -> 0.79 / 0.70, brows up 0.42 / 0.44 -> 0.43 / 0.45. With
     renderer 1's white eyes (3 recordings a distance) 0.2 had read 0.640 / 0.624 / 0.398
     against 0.3's 0.622 / 0.618 / 0.405."""
+    e_l1_mouth_scale: float = 3.0
+    """Factor on ``e_l1`` for the mouth's shapes, ``mouthFunnel``, ``mouthPucker``,
+    ``mouthLeft`` and ``mouthRight`` (``recon.face_model.MOUTH_SHAPE_WEIGHTS``: small landmark
+    motion beside the face mesh's jitter of the mouth, read as false activity; 1: ``e_l1`` as
+    every other weight)."""
     e_l1_brow_ref_m: float = 1.5
     """For heads farther than this (metres), ``e_l1`` on the brow weights
     (``recon.face_model.BROW_WEIGHTS``) is scaled by ``(e_l1_brow_ref_m / z)^2``, as a brow's

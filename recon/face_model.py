@@ -102,6 +102,11 @@ BROW_WEIGHTS = (
 """The brow weights: the faintest in the landmarks (1-2 px a unit at 2 m, which the face mesh
 reports at a third to a half), whose sparse prior falls with distance
 (``refine.e_l1_brow_ref_m``)."""
+MOUTH_SHAPE_WEIGHTS = ("mouthFunnel", "mouthPucker", "mouthLeft", "mouthRight")
+"""The mouth's shapes short of opening it: lips rounded and pushed out, the mouth drawn to a
+side. Their landmark motion is small beside the face mesh's jitter of the mouth's points (a
+pucker's at 0.42 of the true motion, the others' 0.53-0.74), which they read as false activity;
+their sparse prior is stronger (``refine.e_l1_mouth_scale``)."""
 CHIN = 8
 
 

@@ -352,10 +352,19 @@ def _brow_mask(names: tuple[str, ...]) -> np.ndarray:
     return m
 
 
+@functools.lru_cache(maxsize=16)
+def _mouth_shape_mask(names: tuple[str, ...]) -> np.ndarray:
+    m = np.array([n in fm.MOUTH_SHAPE_WEIGHTS for n in names])
+    m.flags.writeable = False
+    return m
+
+
 def l1_scales(names: tuple[str, ...], cfg: RefineConfig, z_m: float) -> np.ndarray:
     """(N_e,) the factor on ``e_l1`` of each expression weight for a head at ``z_m`` metres:
-    1, except the brows' ``(e_l1_brow_ref_m / z_m)^2`` beyond ``e_l1_brow_ref_m``."""
+    1, except the brows' ``(e_l1_brow_ref_m / z_m)^2`` beyond ``e_l1_brow_ref_m`` and
+    ``e_l1_mouth_scale`` on the mouth's shapes (``recon.face_model.MOUTH_SHAPE_WEIGHTS``)."""
     s = np.ones(len(names))
+    s[_mouth_shape_mask(names)] = cfg.e_l1_mouth_scale
     ref = cfg.e_l1_brow_ref_m
     if ref > 0 and z_m > ref:
         s[_brow_mask(names)] = (ref / z_m) ** 2

@@ -265,8 +265,8 @@ def test_the_brows_sparse_prior_falls_with_distance(proc_model, clean_frame):
     the default 0.2 neither reads them)."""
     names = tuple(proc_model.expression_names)
     brows = [i for i, n in enumerate(names) if n.startswith("brow")]
-    cfg = RefineConfig()
-    assert cfg.e_l1_brow_ref_m == 1.5
+    cfg = RefineConfig(e_l1_mouth_scale=1.0)  # the mouth's own scale: the next test
+    assert cfg.e_l1_brow_ref_m == RefineConfig().e_l1_brow_ref_m == 1.5
     s = l1_scales(names, cfg, 2.5)
     np.testing.assert_allclose(s[brows], (1.5 / 2.5) ** 2)
     np.testing.assert_allclose(np.delete(s, brows), 1.0)
@@ -292,3 +292,42 @@ def test_the_brows_sparse_prior_falls_with_distance(proc_model, clean_frame):
     assert scaled[brows[:2]].mean() > const[brows[:2]].mean() + 0.1
     assert abs(scaled[brows[:2]].mean() - 0.6) < abs(const[brows[:2]].mean() - 0.6)
     assert abs(scaled[jaw] - const[jaw]) < 0.02
+
+
+def test_the_mouths_shapes_need_more_evidence(ict_model):
+    """``e_l1_mouth_scale`` multiplies ``e_l1`` on the mouth's shapes (funnel, pucker, drawn
+    aside) only. On ICT landmarks at 2 m with the mouth's points jittered (the face mesh's noise
+    there: the mouth as a whole 0.7 px, each point 0.3 px) the four read under half as much
+    with the scale as without, and a mouth drawn aside by 0.4 is still read, by more than half
+    of what the plain L1 reads (a rounded mouth is not, from landmarks alone: its evidence is
+    in the depth as well, which this test leaves out)."""
+    names = tuple(ict_model.expression_names)
+    mouth = [names.index(n) for n in ("mouthFunnel", "mouthPucker", "mouthLeft", "mouthRight")]
+    cfg = RefineConfig()
+    assert cfg.e_l1_mouth_scale > 1
+    s = l1_scales(names, cfg, 1.5)  # at the brows' reference distance: the brows keep 1
+    np.testing.assert_allclose(s[mouth], cfg.e_l1_mouth_scale)
+    np.testing.assert_allclose(np.delete(s, mouth), 1.0)
+    plain = dataclasses.replace(cfg, e_l1_mouth_scale=1.0)
+    np.testing.assert_allclose(l1_scales(names, plain, 1.5), 1.0)
+
+    cam = PinholeCamera(525.0, 525.0, 319.5, 239.5, 640, 480)
+    rig = SubjectRig(ict_model)
+    R, T = head_rotation(0.0, 0.0, 0.0), np.array([0.0, 0.0, 2.0])
+    start = FaceParams(R, T, np.zeros(len(names), np.float32))
+    rng = np.random.default_rng(5)
+
+    def read(c, e_true, jitter):
+        lm = rig.landmarks_2d(FaceParams(R, T, e_true), cam, with_d=False).copy()
+        lm[48:68] += jitter
+        return refine(rig, cam, None, start, lm, c).params.e[mouth]
+
+    still = np.zeros(len(names), np.float32)
+    noisy = [rng.normal(0.0, 0.7, 2) + rng.normal(0.0, 0.3, (20, 2)) for _ in range(8)]
+    with_scale = np.mean([read(cfg, still, j).sum() for j in noisy])
+    without = np.mean([read(plain, still, j).sum() for j in noisy])
+    assert with_scale < 0.5 * without
+    aside = still.copy()
+    aside[mouth[2]] = 0.4  # mouthLeft
+    scaled, unscaled = read(cfg, aside, 0.0)[2], read(plain, aside, 0.0)[2]
+    assert scaled > 0.5 * unscaled > 0.05
