@@ -345,16 +345,10 @@ def alpha_e_weights(names: tuple[str, ...], cfg: RefineConfig) -> np.ndarray:
     return a
 
 
-@functools.lru_cache(maxsize=16)
-def _brow_mask(names: tuple[str, ...]) -> np.ndarray:
-    m = np.array([n in fm.BROW_WEIGHTS for n in names])
-    m.flags.writeable = False
-    return m
-
-
-@functools.lru_cache(maxsize=16)
-def _mouth_shape_mask(names: tuple[str, ...]) -> np.ndarray:
-    m = np.array([n in fm.MOUTH_SHAPE_WEIGHTS for n in names])
+@functools.lru_cache(maxsize=32)
+def _name_mask(names: tuple[str, ...], group: tuple[str, ...]) -> np.ndarray:
+    """(N_e,) bool: which of ``names`` are in ``group`` (read-only, cached)."""
+    m = np.array([n in group for n in names])
     m.flags.writeable = False
     return m
 
@@ -364,10 +358,10 @@ def l1_scales(names: tuple[str, ...], cfg: RefineConfig, z_m: float) -> np.ndarr
     1, except the brows' ``(e_l1_brow_ref_m / z_m)^2`` beyond ``e_l1_brow_ref_m`` and
     ``e_l1_mouth_scale`` on the mouth's shapes (``recon.face_model.MOUTH_SHAPE_WEIGHTS``)."""
     s = np.ones(len(names))
-    s[_mouth_shape_mask(names)] = cfg.e_l1_mouth_scale
+    s[_name_mask(names, fm.MOUTH_SHAPE_WEIGHTS)] = cfg.e_l1_mouth_scale
     ref = cfg.e_l1_brow_ref_m
     if ref > 0 and z_m > ref:
-        s[_brow_mask(names)] = (ref / z_m) ** 2
+        s[_name_mask(names, fm.BROW_WEIGHTS)] = (ref / z_m) ** 2
     return s
 
 
