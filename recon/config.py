@@ -219,7 +219,9 @@ class RefineConfig:
     """Factor on ``e_l1`` for the mouth's shapes, ``mouthFunnel``, ``mouthPucker``,
     ``mouthLeft`` and ``mouthRight`` (``recon.face_model.MOUTH_SHAPE_WEIGHTS``: their landmark
     motion is small beside the face mesh's jitter of the mouth, which they read as false
-    activity; 1: ``e_l1`` as every other weight). Chosen on the validation performances (9 a
+    activity; 1: ``e_l1`` as every other weight). Only where the frame has depth: from the
+    landmarks alone a rounded mouth of 0.8 is not read under it (0.54 with 1), and on colour
+    photographs (faces-68) it raised the NME by 0.1-0.2 %. Chosen on the validation performances (9 a
     distance, expressions smoothed), median channel correlation / largest false activity /
     moved-weight MAE at 1.5 / 2.0 / 2.5 m: 1: 0.699 / 0.713 / 0.719, 0.084 / 0.095 / 0.113,
     0.1043 / 0.1127 / 0.1211; x3 on ``mouthLeft/Right`` alone: 0.701 / 0.710 / 0.719, 0.069 /
@@ -233,8 +235,7 @@ class RefineConfig:
     with it part of their faint true motion. What it costs: a held shape reads smaller (on
     still renders at 2 m, 3 subjects, a pucker of 0.6 reads 0.28-0.41 against 0.39-0.48, the
     mouth drawn aside by 0.6 0.15-0.31 against 0.25-0.41, a funnel of 0.6 0.23-0.35 against
-    0.33-0.47), and from landmarks alone (no depth) a funnel of 0.8 is not read at all (0.54
-    with 1). The 8 SFM validation subjects' expression reads, 1 -> 3: smile 0.80 / 0.76 / 0.69
+    0.33-0.47). The 8 SFM validation subjects' expression reads, 1 -> 3: smile 0.80 / 0.76 / 0.69
     -> 0.80 / 0.76 / 0.73, brows up 0.54 / 0.61 / 0.65 -> 0.56 / 0.64 / 0.67, ``jawOpen`` 0.77
     / 0.78 / 0.70 -> 0.76 / 0.79 / 0.72."""
     e_l1_brow_ref_m: float = 1.5

@@ -353,12 +353,17 @@ def _name_mask(names: tuple[str, ...], group: tuple[str, ...]) -> np.ndarray:
     return m
 
 
-def l1_scales(names: tuple[str, ...], cfg: RefineConfig, z_m: float) -> np.ndarray:
+def l1_scales(
+    names: tuple[str, ...], cfg: RefineConfig, z_m: float, with_depth: bool = True
+) -> np.ndarray:
     """(N_e,) the factor on ``e_l1`` of each expression weight for a head at ``z_m`` metres:
-    1, except the brows' ``(e_l1_brow_ref_m / z_m)^2`` beyond ``e_l1_brow_ref_m`` and
-    ``e_l1_mouth_scale`` on the mouth's shapes (``recon.face_model.MOUTH_SHAPE_WEIGHTS``)."""
+    1, except the brows' ``(e_l1_brow_ref_m / z_m)^2`` beyond ``e_l1_brow_ref_m``, and
+    ``e_l1_mouth_scale`` on the mouth's shapes (``recon.face_model.MOUTH_SHAPE_WEIGHTS``) where
+    there is depth (which sees a rounded mouth that the landmarks alone, under the stronger
+    prior, would not read)."""
     s = np.ones(len(names))
-    s[_name_mask(names, fm.MOUTH_SHAPE_WEIGHTS)] = cfg.e_l1_mouth_scale
+    if with_depth:
+        s[_name_mask(names, fm.MOUTH_SHAPE_WEIGHTS)] = cfg.e_l1_mouth_scale
     ref = cfg.e_l1_brow_ref_m
     if ref > 0 and z_m > ref:
         s[_name_mask(names, fm.BROW_WEIGHTS)] = (ref / z_m) ** 2
@@ -609,7 +614,7 @@ def refine(
     names = tuple(rig.model.expression_names)
     sym = symmetry_matrix(names) if cfg.e_symmetry > 0 else None
     alpha_e = alpha_e_weights(names, cfg)
-    l1 = cfg.e_l1 * l1_scales(names, cfg, float(p.T[2])) if cfg.e_l1 > 0 else None
+    l1 = cfg.e_l1 * l1_scales(names, cfg, float(p.T[2]), use_3d) if cfg.e_l1 > 0 else None
     e_lm_w = _chin_weights(cfg.e_chin_weight) if cfg.e_chin_weight != 1.0 else None
     if cfg.e2d_ref_m > 0 and 0 < float(p.T[2]) < cfg.e2d_ref_m:
         w2d = w2d * (float(p.T[2]) / cfg.e2d_ref_m) ** 2  # E2D in pixels at e2d_ref_m

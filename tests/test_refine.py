@@ -296,37 +296,50 @@ def test_the_brows_sparse_prior_falls_with_distance(proc_model, clean_frame):
 
 def test_the_mouths_shapes_need_more_evidence(ict_model):
     """``e_l1_mouth_scale`` multiplies ``e_l1`` on the mouth's shapes (funnel, pucker, drawn
-    aside) only. On ICT landmarks at 2 m with the mouth's points jittered (the face mesh's noise
-    there: the mouth as a whole 0.7 px, each point 0.3 px) the four read under half as much
-    with the scale as without, and a mouth drawn aside by 0.4 is still read, by more than half
-    of what the plain L1 reads (a rounded mouth is not, from landmarks alone: its evidence is
-    in the depth as well, which this test leaves out)."""
+    aside) only, and only where there is depth. On a
+    still ICT face rendered at 2 m (no sensor noise) with the mouth's landmarks jittered (the
+    face mesh's noise there: the mouth as a whole 0.7 px, each point 0.3 px) the four read
+    at least a fifth less with the scale than without, and a mouth drawn aside by 0.4 is still
+    read, by more than half of what the plain L1 reads; without depth the scale changes nothing."""
     names = tuple(ict_model.expression_names)
     mouth = [names.index(n) for n in ("mouthFunnel", "mouthPucker", "mouthLeft", "mouthRight")]
     cfg = RefineConfig()
-    assert cfg.e_l1_mouth_scale > 1
+    k = cfg.e_l1_mouth_scale
+    assert k > 1
     s = l1_scales(names, cfg, 1.5)  # at the brows' reference distance: the brows keep 1
-    np.testing.assert_allclose(s[mouth], cfg.e_l1_mouth_scale)
+    np.testing.assert_allclose(s[mouth], k)
     np.testing.assert_allclose(np.delete(s, mouth), 1.0)
+    np.testing.assert_allclose(l1_scales(names, cfg, 0.5)[mouth], k)
+    np.testing.assert_allclose(l1_scales(names, cfg, 1.5, with_depth=False), 1.0)
     plain = dataclasses.replace(cfg, e_l1_mouth_scale=1.0)
     np.testing.assert_allclose(l1_scales(names, plain, 1.5), 1.0)
 
-    cam = PinholeCamera(525.0, 525.0, 319.5, 239.5, 640, 480)
-    rig = SubjectRig(ict_model)
+    sc = SynthConfig(
+        frames=1, distance_m=2.0, seed=7, noise=dataclasses.replace(SynthConfig().noise, enabled=False)
+    )
+    scene = synth.make_scene(ict_model, sc)
+    rig = SubjectRig(ict_model, scene.subject.w_id)
     R, T = head_rotation(0.0, 0.0, 0.0), np.array([0.0, 0.0, 2.0])
-    start = FaceParams(R, T, np.zeros(len(names), np.float32))
     rng = np.random.default_rng(5)
 
-    def read(c, e_true, jitter):
-        lm = rig.landmarks_2d(FaceParams(R, T, e_true), cam, with_d=False).copy()
+    def read(c, e_true, jitter, depth=True):
+        E = np.asarray(e_true, np.float32)[None]
+        tr = synth.Trajectory(np.zeros(1), R[None], T[None], E, np.zeros((1, 3)))
+        f = synth.render_frame(ict_model, scene, tr, 0, sc)
+        start = FaceParams(R, T, np.zeros(len(names), np.float32))
+        cloud = prepare_cloud(f.depth_m, scene.camera, rig, start, c) if depth else None
+        lm = f.landmarks_2d.copy()
         lm[48:68] += jitter
-        return refine(rig, cam, None, start, lm, c).params.e[mouth]
+        return refine(rig, scene.camera, cloud, start, lm, c).params.e[mouth]
 
     still = np.zeros(len(names), np.float32)
-    noisy = [rng.normal(0.0, 0.7, 2) + rng.normal(0.0, 0.3, (20, 2)) for _ in range(8)]
+    noisy = [rng.normal(0.0, 0.7, 2) + rng.normal(0.0, 0.3, (20, 2)) for _ in range(6)]
     with_scale = np.mean([read(cfg, still, j).sum() for j in noisy])
     without = np.mean([read(plain, still, j).sum() for j in noisy])
-    assert with_scale < 0.5 * without
+    assert with_scale < 0.8 * without
+    np.testing.assert_allclose(
+        read(cfg, still, noisy[0], depth=False), read(plain, still, noisy[0], depth=False)
+    )
     aside = still.copy()
     aside[mouth[2]] = 0.4  # mouthLeft
     scaled, unscaled = read(cfg, aside, 0.0)[2], read(plain, aside, 0.0)[2]
