@@ -216,28 +216,28 @@ class RefineConfig:
     renderer 1's white eyes (3 recordings a distance) 0.2 had read 0.640 / 0.624 / 0.398
     against 0.3's 0.622 / 0.618 / 0.405."""
     e_l1_mouth_scale: float = 3.0
-    """Factor on ``e_l1`` for the mouth's shapes, ``mouthFunnel``, ``mouthPucker``,
-    ``mouthLeft`` and ``mouthRight`` (``recon.face_model.MOUTH_SHAPE_WEIGHTS``: their landmark
-    motion is small beside the face mesh's jitter of the mouth, which they read as false
-    activity; 1: ``e_l1`` as every other weight). Only where the frame has depth: from the
-    landmarks alone a rounded mouth of 0.8 is not read under it (0.54 with 1), and on colour
-    photographs (faces-68) it raised the NME by 0.1-0.2 %. Chosen on the validation performances (9 a
-    distance, expressions smoothed), median channel correlation / largest false activity /
-    moved-weight MAE at 1.5 / 2.0 / 2.5 m: 1: 0.699 / 0.713 / 0.719, 0.084 / 0.095 / 0.113,
-    0.1043 / 0.1127 / 0.1211; x3 on ``mouthLeft/Right`` alone: 0.701 / 0.710 / 0.719, 0.069 /
-    0.046 / 0.045, 0.1041 / 0.1122 / 0.1197 (x5: 2.0 / 2.5 m 0.707 / 0.715, 0.048 / 0.045),
-    then ``mouthFunnel``'s false activity (0.07 at 1.5 m) was the largest, and with the funnel's
+    """Factor on ``e_l1`` for the mouth's shapes, ``mouthFunnel``, ``mouthPucker``, ``mouthLeft``
+    and ``mouthRight`` (``recon.face_model.MOUTH_SHAPE_WEIGHTS``: their landmark motion is small
+    beside the face mesh's jitter of the mouth, which they read as false activity; 1: ``e_l1``
+    as every other weight). Only where the frame has depth: from the landmarks alone a rounded
+    mouth of 0.8 is not read under it (0.54 with 1), and on colour photographs (faces-68) it
+    raised the NME by 0.1-0.2 %. Chosen on the validation performances (9 a distance,
+    expressions smoothed), median channel correlation / largest false activity / moved-weight
+    MAE at 1.5 / 2.0 / 2.5 m: 1: 0.699 / 0.713 / 0.719, 0.084 / 0.095 / 0.113, 0.1043 / 0.1127 /
+    0.1211; x3 on ``mouthLeft/Right`` alone: 0.701 / 0.710 / 0.719, 0.069 / 0.046 / 0.045,
+    0.1041 / 0.1122 / 0.1197 (x5: 2.0 / 2.5 m 0.707 / 0.715, 0.048 / 0.045), then
+    ``mouthFunnel``'s false activity (0.07 at 1.5 m) was the largest, and with the funnel's
     raised alone the pucker's; **x3 on all four: 0.702 / 0.715 / 0.703, 0.048 / 0.046 / 0.045,
     0.1013 / 0.1089 / 0.1174** (the pucker at x2: 0.702 / 0.715 / 0.710, 0.047 / 0.046 / 0.044,
     0.1014 / 0.1097 / 0.1177). At 2 m ``mouthLeft`` 0.41 -> 0.45, ``mouthRight`` 0.05 -> 0.07,
     ``mouthFunnel`` 0.41 -> 0.45 (at 1.5 m 0.54 -> 0.58, its false activity 0.06 -> 0.03), and
-    ``mouthPucker`` 0.25 -> 0.18 (0.16 -> 0.09 at 2.5 m): noise they had read is gone, and
-    with it part of their faint true motion. What it costs: a held shape reads smaller (on
-    still renders at 2 m, 3 subjects, a pucker of 0.6 reads 0.28-0.41 against 0.39-0.48, the
-    mouth drawn aside by 0.6 0.15-0.31 against 0.25-0.41, a funnel of 0.6 0.23-0.35 against
-    0.33-0.47). The 8 SFM validation subjects' expression reads, 1 -> 3: smile 0.80 / 0.76 / 0.69
-    -> 0.80 / 0.76 / 0.73, brows up 0.54 / 0.61 / 0.65 -> 0.56 / 0.64 / 0.67, ``jawOpen`` 0.77
-    / 0.78 / 0.70 -> 0.76 / 0.79 / 0.72."""
+    ``mouthPucker`` 0.25 -> 0.18 (0.16 -> 0.09 at 2.5 m): noise they had read is gone, and with
+    it part of their faint true motion. What it costs: a held shape reads smaller (on still
+    renders at 2 m, 3 subjects, a pucker of 0.6 reads 0.28-0.41 against 0.39-0.48, the mouth
+    drawn aside by 0.6 0.15-0.31 against 0.25-0.41, a funnel of 0.6 0.23-0.35 against
+    0.33-0.47). The 8 SFM validation subjects' expression reads, 1 -> 3: smile 0.80 / 0.76 /
+    0.69 -> 0.80 / 0.76 / 0.73, brows up 0.54 / 0.61 / 0.65 -> 0.56 / 0.64 / 0.67, ``jawOpen``
+    0.77 / 0.78 / 0.70 -> 0.76 / 0.79 / 0.72."""
     e_l1_brow_ref_m: float = 1.5
     """For heads farther than this (metres), ``e_l1`` on the brow weights
     (``recon.face_model.BROW_WEIGHTS``) is scaled by ``(e_l1_brow_ref_m / z)^2``, as a brow's

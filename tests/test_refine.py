@@ -314,9 +314,8 @@ def test_the_mouths_shapes_need_more_evidence(ict_model):
     plain = dataclasses.replace(cfg, e_l1_mouth_scale=1.0)
     np.testing.assert_allclose(l1_scales(names, plain, 1.5), 1.0)
 
-    sc = SynthConfig(
-        frames=1, distance_m=2.0, seed=7, noise=dataclasses.replace(SynthConfig().noise, enabled=False)
-    )
+    quiet = dataclasses.replace(SynthConfig().noise, enabled=False)
+    sc = SynthConfig(frames=1, distance_m=2.0, seed=7, noise=quiet)
     scene = synth.make_scene(ict_model, sc)
     rig = SubjectRig(ict_model, scene.subject.w_id)
     R, T = head_rotation(0.0, 0.0, 0.0), np.array([0.0, 0.0, 2.0])
