@@ -104,9 +104,9 @@ reports at a third to a half), whose sparse prior falls with distance
 (``refine.e_l1_brow_ref_m``)."""
 MOUTH_SHAPE_WEIGHTS = ("mouthFunnel", "mouthPucker", "mouthLeft", "mouthRight")
 """The mouth's shapes short of opening it: lips rounded and pushed out, the mouth drawn to a
-side. Their landmark motion is small beside the face mesh's jitter of the mouth's points (a
-pucker's at 0.42 of the true motion, the others' 0.53-0.74), which they read as false activity;
-their sparse prior is stronger (``refine.e_l1_mouth_scale``)."""
+side. Their landmark motion is small (the face mesh reports a pucker's at 0.42 of the true
+motion, the others' at 0.53-0.74) beside the mesh's jitter of the mouth's points, which they
+read as false activity; their sparse prior is stronger (``refine.e_l1_mouth_scale``)."""
 CHIN = 8
 
 
