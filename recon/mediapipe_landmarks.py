@@ -249,9 +249,17 @@ class MediapipeSource:
             return Sourced(res.params, l68, m.presence)
         res, _ = fit_landmarks(rig, l68, cam, iters=self.fit_iters)
         p = res.params
-        if depth_m is not None:
-            p = snap_to_depth(rig, p, l68, depth_m, cam)
-        return Sourced(p, l68, m.presence)
+        if depth_m is None:
+            return Sourced(p, l68, m.presence)
+        p = snap_to_depth(rig, p, l68, depth_m, cam)
+        # With depth, P* keeps the fit's pose but a neutral expression, as with a track: the
+        # 68-point fit's expression (all 53 weights free) is no evidence there, and the
+        # refinement's prior pulls towards P*'s (on a restart at 0.5 m it had summed to 17.6).
+        # A colour photograph keeps the fit's: its refinement has nothing else to go on (a
+        # neutral P* took faces-68's NME from 4.83 to 5.99 % at 40 px).
+        q = FaceParams(p.R, p.T, np.zeros_like(np.asarray(p.e)))
+        q = FaceParams(q.R, q.T, q.e, l68 - rig.landmarks_2d(q, cam, with_d=False))
+        return Sourced(q, l68, m.presence)
 
 
 INNER_68 = np.r_[27:36, 36:48, 48:60]

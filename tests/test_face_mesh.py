@@ -278,6 +278,23 @@ def test_a_track_keeps_the_last_pose_as_p_star(render, ict_model):
     assert landmark_rmse(nxt.landmarks_68, render[1].landmarks_2d, render[1].landmark_visible) < 4
 
 
+def test_a_fresh_track_starts_from_a_neutral_expression(render, ict_model):
+    """Without a track and with depth, the mediapipe source's P* is the 68-point fit's pose
+    with a neutral expression (the fit's own, all weights free, had summed to 17.6 on a restart
+    at 0.5 m and the refinement's prior pulled towards it), its D carrying the mesh's landmarks;
+    the pose is the fit's, near the truth. Without depth (a photograph) it keeps the fit's."""
+    f = render[0]
+    cam = PinholeCamera.from_fov(640, 480, 525.0)
+    source, _ = landmark_tools(TrackerConfig())
+    rig = SubjectRig(ict_model)
+    first = source(f.color, f.depth_m, rig, cam, None)
+    assert not np.any(first.params.e)
+    assert landmark_rmse(rig.landmarks_2d(first.params, cam), first.landmarks_68) < 1e-6
+    assert abs(float(first.params.T[2]) - float(f.T[2])) < 0.05
+    photo = source(f.color, None, rig, cam, None)
+    assert np.any(photo.params.e)
+
+
 def test_nme_is_the_inner_error_over_the_eye_corner_distance():
     true = np.zeros((68, 2))
     true[36], true[45] = (0.0, 0.0), (50.0, 0.0)
