@@ -182,7 +182,8 @@ class MediapipeSource:
     points. Where the presence is still low, it runs again on that region grown
     (``TrackerConfig.mesh_roi_retry_scales``), keeping the highest presence. P*: without a
     track, the model fitted to the 68 points (eq. 7) and moved along the ray to the measured
-    depth (:func:`snap_to_depth`); with a track, the last frame's refined pose with a neutral
+    depth (:func:`snap_to_depth`), with a neutral expression where there is depth (a colour
+    photograph keeps the fit's); with a track, the last frame's refined pose with a neutral
     expression (``TrackerConfig.mesh_fit_iters_tracking``), its D carrying the mesh's
     landmarks. Returns a :class:`Sourced` (P* with D, the 68 mesh landmarks, and the face
     presence) or None when no face is found.
