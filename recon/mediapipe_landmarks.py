@@ -258,9 +258,8 @@ class MediapipeSource:
         # refinement's prior pulls towards P*'s (on a restart at 0.5 m it had summed to 17.6).
         # A colour photograph keeps the fit's: its refinement has nothing else to go on (a
         # neutral P* took faces-68's NME from 4.83 to 5.99 % at 40 px).
-        q = FaceParams(p.R, p.T, np.zeros_like(np.asarray(p.e)))
-        q = FaceParams(q.R, q.T, q.e, l68 - rig.landmarks_2d(q, cam, with_d=False))
-        return Sourced(q, l68, m.presence)
+        neutral = FaceParams(p.R, p.T, np.zeros_like(np.asarray(p.e)))
+        return Sourced(carrying(rig, neutral, l68, cam), l68, m.presence)
 
 
 INNER_68 = np.r_[27:36, 36:48, 48:60]
@@ -291,8 +290,14 @@ def snap_to_depth(rig, p, l68: np.ndarray, depth_m: np.ndarray, cam) -> object:
     ratio = float(np.median(z_meas[use]) / np.median(z_model[use]))
     if not 0.5 < ratio < 2.0:
         return p
-    q = FaceParams(p.R, np.asarray(p.T) * ratio, p.e)
-    return FaceParams(q.R, q.T, q.e, l68 - rig.landmarks_2d(q, cam, with_d=False))
+    return carrying(rig, FaceParams(p.R, np.asarray(p.T) * ratio, p.e), l68, cam)
+
+
+def carrying(rig, p, l68: np.ndarray, cam) -> object:
+    """``p`` with the D that makes ``Pi_p(S(p)) + D`` the landmarks ``l68``."""
+    from recon.fitting import FaceParams
+
+    return FaceParams(p.R, p.T, p.e, l68 - rig.landmarks_2d(p, cam, with_d=False))
 
 
 @dataclass(frozen=True)
