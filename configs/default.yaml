@@ -12,7 +12,7 @@ tracker:
   evidence: mesh       # a frame is tracked only where the face mesh sees a face (none: off)
   min_presence: 0.5    # ... with at least this face presence (0-1)
   max_evidence_nme_pct: 15.0  # ... and its own landmarks within this NME (%) of the fit
-  second_pass: false   # true: track twice, the second time with the first's final identity
+  second_pass: true    # track twice, the second time with the first pass's final identity (false: once)
 depth_filter:
   enabled: true        # face-prior depth recovery (eq. 14-16); false fuses the raw depth
   lambda_d: 1.0        # weight of the raw depth

@@ -360,8 +360,46 @@ def _smoothed(out: list, stamps: list, restarted: list, names, tc) -> list:
     return [o if o is None else (o[0], o[1], o[2], e) for o, e in zip(out, E, strict=True)]
 
 
+def _track_pass(rec, rig, c: Config, reg) -> tuple[list, list, list, dict, object]:
+    """One tracker pass over ``rec`` from ``rig`` with configuration ``c`` (fresh landmark
+    tools, as ``facerecon run`` makes per pass): per-frame (landmarks, R, T, e) or None, the
+    frame times, the restart flags, the timings and the final :class:`TrackState`."""
+    from recon.mediapipe_landmarks import landmark_tools
+    from recon.tracker import TRACKED, TrackState, track_frame
+
+    source, evidence = landmark_tools(c.tracker, reg)
+    state = TrackState(rig)
+    out, stamps, restarted = [], [], []
+    times = {"regress": [], "refine": [], "identity": [], "track": []}
+    for i in range(len(rec)):
+        fr = rec[i]
+        t0 = time.perf_counter()
+        state, res = track_frame(
+            state, fr.color, fr.depth_m, fr.camera, reg, c, i, source, evidence
+        )
+        stamps.append(fr.timestamp_s)
+        restarted.append(res.restarted)
+        dt = (time.perf_counter() - t0) * 1000
+        for k in ("regress", "refine", "identity"):
+            times[k].append(res.timing_ms.get(k, 0.0))
+        # Tracking with the identity fixed: every frame, less its identity step (which is
+        # 0 once the identity is done; counting only those frames left ~1 a recording).
+        times["track"].append(dt - res.timing_ms.get("identity", 0.0))
+        if res.status == TRACKED:
+            p = res.params
+            out.append((res.landmarks_2d, p.R, p.T, p.e))
+        else:
+            out.append(None)
+    return out, stamps, restarted, times, state
+
+
 def _track_method(method: str, rec, gt, model, reg, cfg: Config) -> tuple[list, dict]:
-    """Run one method over a recording: per-frame (landmarks, R, T, e) or None; timings."""
+    """Run one method over a recording: per-frame (landmarks, R, T, e) or None; timings.
+
+    The tracker's methods run as ``facerecon run`` does: with ``tracker.second_pass`` (and the
+    identity adapting), a first pass whose final identity, fixed, tracks the recording again
+    from its first frame; the second pass is returned, with the first pass's identity-step
+    timings (the second has none) and the second's others."""
     from recon.fitting import SubjectRig
     from recon.mediapipe_landmarks import landmark_tools
     from recon.refine import prepare_cloud, refine
@@ -369,29 +407,18 @@ def _track_method(method: str, rec, gt, model, reg, cfg: Config) -> tuple[list, 
 
     out, times = [], {"regress": [], "refine": [], "identity": [], "track": []}
     if method in ("ours", "rgb_only", *LANDMARK_METHODS):
+        from pipeline.run import subject_rig
+
         c = method_config(method, cfg)
-        source, evidence = landmark_tools(c.tracker, reg)
-        state = TrackState(SubjectRig(model))
-        stamps, restarted = [], []
-        for i in range(len(rec)):
-            fr = rec[i]
-            t0 = time.perf_counter()
-            state, res = track_frame(
-                state, fr.color, fr.depth_m, fr.camera, reg, c, i, source, evidence
-            )
-            stamps.append(fr.timestamp_s)
-            restarted.append(res.restarted)
-            dt = (time.perf_counter() - t0) * 1000
-            for k in ("regress", "refine", "identity"):
-                times[k].append(res.timing_ms.get(k, 0.0))
-            # Tracking with the identity fixed: every frame, less its identity step (which is
-            # 0 once the identity is done; counting only those frames left ~1 a recording).
-            times["track"].append(dt - res.timing_ms.get("identity", 0.0))
-            if res.status == TRACKED:
-                p = res.params
-                out.append((res.landmarks_2d, p.R, p.T, p.e))
-            else:
-                out.append(None)
+        rig = SubjectRig(model)
+        first = None
+        if c.tracker.second_pass and c.identity.enabled:
+            _, _, _, first, end = _track_pass(rec, rig, c, reg)
+            rig = subject_rig(model, end.rig.w_id)
+            c = dataclasses.replace(c, identity=dataclasses.replace(c.identity, enabled=False))
+        out, stamps, restarted, times, _ = _track_pass(rec, rig, c, reg)
+        if first is not None:
+            times["identity"] = first["identity"]
         return _smoothed(out, stamps, restarted, model.expression_names, c.tracker), times
     if method == "regressor":
         from recon.tracker import _gray, regress

@@ -524,17 +524,28 @@ class TrackerConfig:
     """Move the face mesh's 68 points by ``MP_68_OFFSET`` (recon/mediapipe_landmarks.py), where
     people annotate them on real photographs (measured on the training split of faces-68 by
     scripts/derive_mediapipe_offsets.py; False: the mesh points as mapped on renders)."""
-    second_pass: bool = False
+    second_pass: bool = True
     """``facerecon run`` tracks the recording twice: first with the identity adapting (into
     ``OUT/pass1/``, resumable on its own), then from the first frame again with the first
-    pass's final identity fixed; ``OUT/track.json`` is the second. The frames tracked while
-    the identity was still adapting are otherwise fused with a face shape they were not
-    tracked with. Measured on sven-truedepth: the fused face, posed by each frame's track,
-    2.86 -> 1.41 mm from that frame's depth, 2.51 -> 1.28 mm from ``Expected.ply`` (medians;
-    frames tracked unchanged, 82 of 90). On the synthetic validation split it does not help
-    (RMSE 1.23 / 1.36 / 1.27 / 1.19 -> 1.24 / 1.37 / 1.29 / 1.22 px, median rotation 1.81 /
-    1.75 / 1.54 / 1.64 -> 2.06 / 2.18 / 1.83 / 1.62 deg at 1.5 / 1.75 / 2.0 / 2.5 m), so it is
-    off by default; it doubles the tracking time."""
+    pass's final identity fixed; ``OUT/track.json`` is the second (False: one pass, twice as
+    fast). The frames tracked while the identity was still adapting (the first 100) carry its
+    error into their pose and expressions, and are otherwise fused with a face shape they were
+    not tracked with. The benchmark's tracker methods run the same way
+    (``pipeline.bench._track_method``). Validation, one pass -> two: the performance
+    recordings (9 x 150 frames a distance) median channel correlation 0.702 / 0.723 / 0.726 ->
+    0.714 / 0.760 / 0.751 at 1.5 / 2.0 / 2.5 m, largest false activity 0.048 / 0.047 / 0.045 ->
+    0.042 / 0.040 / 0.044, moved-weight MAE 0.1009 / 0.1078 / 0.1160 -> 0.1006 / 0.1078 /
+    0.1158, largest |bias| 0.205 / 0.234 / 0.247 -> 0.216 / 0.245 / 0.259 (the smiles read a
+    little less), median rotation (median of the recordings') 1.205 -> 1.155 deg at 1.5 m and
+    1.281 -> 1.160 at 2.5 m, landmark RMSE 0.841 -> 0.822 and 0.610 -> 0.585 px; the Surrey
+    Face Model subjects (seeds 320-327) RMSE 2.219 / 1.742 / 1.471 -> 2.206 / 1.716 / 1.436 px,
+    smile read 0.80 / 0.77 / 0.78 -> 0.80 / 0.81 / 0.81, ``surprise`` -> ``jawOpen`` 0.81 /
+    0.82 / 0.74 -> 0.87 / 0.88 / 0.80, brows up 0.64 / 0.71 / 0.74 -> 0.66 / 0.71 / 0.72; close
+    range (seeds 200-201) at 0.5 / 0.6 / 0.9 m 2.437 / 1.769 / 1.138 -> 2.210 / 1.707 / 1.113
+    px, none lost either way; with the true identity given instead (2.0 m) the median was 0.778.
+    Earlier (before the mediapipe source and the identity's prior of 2) it cost the synthetic
+    validation split 0.0-0.4 deg and was off; on sven-truedepth it then took the posed fused
+    face 2.86 -> 1.41 mm from each frame's depth."""
     read_blinks: bool = True
     """With the mediapipe source, read each eye's closure from the image (:mod:`recon.eyes`,
     where the refined face's eyes lie when open): its reading replaces the refined

@@ -43,6 +43,49 @@ def test_every_tracking_method_runs(proc_model, tiny_regressor, tmp_path):
         _track_method("nope", rec, gt, proc_model, reg, cfg)
 
 
+def test_the_bench_tracks_twice_as_facerecon_run_does(
+    tiny_regressor, tiny_regressor_file, tmp_path
+):
+    """With ``tracker.second_pass`` (the default) the bench's tracker methods are what
+    ``facerecon run`` writes: the second pass, from the first frame, with the first pass's
+    final identity fixed; a single pass differs (the identity still adapting)."""
+    import recon.face_model as fm
+    from pipeline.run import run_recording
+
+    over = [
+        "synth.frames=6",
+        "synth.distance_m=1.2",
+        "synth.seed=34",
+        "synth.max_yaw_deg=10",
+        "model.n_identity=5",
+        "tracker.landmarks=regressor",
+        "tracker.evidence=none",  # the procedural head is no face to the face mesh
+    ]
+    cfg = load_config(overrides=over)
+    assert cfg.tracker.second_pass and cfg.identity.enabled
+    write_synthetic_recording(tmp_path / "r", fm.procedural_face_model(), cfg, progress=False)
+    rec, gt = open_recording(tmp_path / "r"), load_ground_truth(tmp_path / "r")
+    model = fm.load_face_model(cfg.model, progress=False)
+    two, _ = _track_method("ours", rec, gt, model, tiny_regressor[3], cfg)
+    run_recording(tmp_path / "r", tmp_path / "o", cfg, str(tiny_regressor_file), progress=False)
+    frames = json.loads((tmp_path / "o" / "track.json").read_text())["frames"]
+    assert sum(f["status"] == "tracked" for f in frames) >= 4
+    for got, f in zip(two, frames, strict=True):
+        assert (got is None) == (f["status"] != "tracked")
+        if got is not None:
+            np.testing.assert_allclose(got[1], f["R"], atol=1e-9)
+            np.testing.assert_allclose(got[2], f["T"], atol=1e-9)
+            np.testing.assert_allclose(got[3], f["e"], atol=1e-6)
+    one_cfg = load_config(overrides=[*over, "tracker.second_pass=false"])
+    one, _ = _track_method("ours", rec, gt, model, tiny_regressor[3], one_cfg)
+    moved = [
+        np.abs(np.asarray(a[2]) - np.asarray(b[2])).max()
+        for a, b in zip(one, two, strict=True)
+        if a is not None and b is not None
+    ]
+    assert max(moved) > 1e-6
+
+
 def test_foundation_bench_writes_json_and_markdown(tmp_path):
     cfg = load_config()
     run_bench("foundation", tmp_path, cfg, quick=True, progress=False)

@@ -81,33 +81,39 @@ def test_run_writes_a_complete_track(recording, tmp_path, tiny_regressor_file):
 
 
 def test_interrupted_run_resumes(recording, tmp_path, tiny_regressor_file, monkeypatch):
+    """Cut in either pass (the default tracks twice), a run resumes where it stopped and
+    ends bit-identical to the uninterrupted run."""
     full = run_mod.run_recording(
         recording, tmp_path / "full", _cfg(), str(tiny_regressor_file), progress=False
     )
     ref = json.loads((tmp_path / "full" / "track.json").read_text())["frames"]
     real = run_mod.track_frame
+    for stop_pass, partial, resumed in ((1, "cut1/pass1", 8), (2, "cut2", 3)):
+        calls = {"at_5": 0}
 
-    def stop_at_5(state, color, depth, cam, reg, cfg, i, *a):
-        if i == 5:
-            raise KeyboardInterrupt
-        return real(state, color, depth, cam, reg, cfg, i, *a)
+        def stop_at_5(state, color, depth, cam, reg, cfg, i, *a, _stop=stop_pass, _c=calls):
+            if i == 5:
+                _c["at_5"] += 1
+                if _c["at_5"] == _stop:
+                    raise KeyboardInterrupt
+            return real(state, color, depth, cam, reg, cfg, i, *a)
 
-    monkeypatch.setattr(run_mod, "track_frame", stop_at_5)
-    with pytest.raises(KeyboardInterrupt):
-        run_mod.run_recording(
-            recording, tmp_path / "cut", _cfg(), str(tiny_regressor_file), progress=False
+        out = tmp_path / f"cut{stop_pass}"
+        monkeypatch.setattr(run_mod, "track_frame", stop_at_5)
+        with pytest.raises(KeyboardInterrupt):
+            run_mod.run_recording(recording, out, _cfg(), str(tiny_regressor_file), progress=False)
+        assert not (out / "track.json").exists()
+        assert (out / "pass1" / "track.json").exists() == (stop_pass == 2)
+        lines = (tmp_path / partial / "track.partial.jsonl").read_text().splitlines()
+        assert len(lines) == 1 + 5  # header + frames 0-4
+        monkeypatch.setattr(run_mod, "track_frame", real)
+        rest = run_mod.run_recording(
+            recording, out, _cfg(), str(tiny_regressor_file), progress=False
         )
-    assert not (tmp_path / "cut" / "track.json").exists()
-    lines = (tmp_path / "cut" / "track.partial.jsonl").read_text().splitlines()
-    assert len(lines) == 1 + 5  # header + frames 0-4
-    monkeypatch.setattr(run_mod, "track_frame", real)
-    rest = run_mod.run_recording(
-        recording, tmp_path / "cut", _cfg(), str(tiny_regressor_file), progress=False
-    )
-    assert rest.processed == 3 and full.processed == 8
-    got = json.loads((tmp_path / "cut" / "track.json").read_text())["frames"]
-    # Bit-identical to the uninterrupted run, all but the timings.
-    assert [{**f, "timing_ms": None} for f in got] == [{**f, "timing_ms": None} for f in ref]
+        assert rest.processed == resumed and full.processed == 8
+        got = json.loads((out / "track.json").read_text())["frames"]
+        # Bit-identical to the uninterrupted run, all but the timings.
+        assert [{**f, "timing_ms": None} for f in got] == [{**f, "timing_ms": None} for f in ref]
 
 
 def test_no_face_and_missing_depth(tmp_path, tiny_regressor_file):
@@ -307,7 +313,7 @@ def test_second_pass_tracks_again_with_the_first_pass_identity(
     assert json.loads((tmp_path / "p" / "track.json").read_text())["identity"] == first["identity"]
     assert all(f.get("identity_delta", 0.0) == 0.0 for f in second["frames"])
     assert any(f.get("identity_delta", 0.0) > 0.0 for f in first["frames"])
-    assert load_config(overrides=[]).tracker.second_pass is False
+    assert load_config(overrides=[]).tracker.second_pass is True
     # Done is done: a second call redoes neither pass.
     again = run_mod.run_recording(recording, out, cfg, str(tiny_regressor_file), progress=False)
     assert again.processed == 0 and again.tracked == s.tracked
