@@ -12,7 +12,8 @@ model, rendered under the synthetic benchmark's protocol (:mod:`recon.scan_rende
 Recordings are written (once, then reused) under ``OUT/data/real-james-d<distance>_s<seed>``
 and ``OUT/data/real-sfm-d<distance>_s<seed>`` in the project's folder format with ground truth
 (``facerecon run`` reads them). Each method tracks each recording frame by frame from a fresh
-state, depth given. Reported per distance (1.5, 2.0, 2.5 m) and method:
+state, depth given, as ``facerecon run`` does (by default twice: ``tracker.second_pass``).
+Reported per distance (1.5, 2.0, 2.5 m) and method:
 
 - ``rmse_px``: mean over frames that are not lost of the landmark RMSE over the visible defined
   landmarks; a frame is lost when it is not reported ``tracked`` or its RMSE exceeds
@@ -245,46 +246,60 @@ class TrackedFrame:
 def _track_recordings(
     paths: list[Path], cfg: Config, model: fm.FaceModel, reg, progress: bool
 ) -> dict[str, list[list[TrackedFrame]]]:
-    """Per method, per recording, per frame: the track from a fresh state, depth given (runs
-    with equal tracker configurations are shared)."""
+    """Per method, per recording, per frame: the track from a fresh state, depth given, made
+    as ``facerecon run`` makes it (with ``tracker.second_pass``, the second of two passes:
+    from the first frame again with the first pass's final identity fixed; runs with equal
+    tracker configurations are shared)."""
+    from pipeline.run import subject_rig
     from recon.fitting import SubjectRig
     from recon.smoothing import expression_sigmas, smooth_track
     from recon.tracker import TrackState, track_frame
 
     recs = [open_recording(p) for p in paths]
+    two = cfg.tracker.second_pass and cfg.identity.enabled
+
+    def one_pass(rec, rig, c, source, evidence, bar):
+        state, frames, stamps, restarted = TrackState(rig), [], [], []
+        for fr in rec:
+            args = (fr.color, fr.depth_m, fr.camera, reg, c, fr.index, source)
+            state, res = track_frame(state, *args, evidence)
+            stamps.append(fr.timestamp_s)
+            restarted.append(res.restarted)
+            p = res.params
+            frames.append(
+                TrackedFrame(
+                    res.status,
+                    res.landmarks_2d,
+                    res.tracked_2d,
+                    None if p is None else np.asarray(p.R),
+                    None if p is None else np.asarray(p.T),
+                    None if p is None else np.asarray(p.e, np.float64),
+                )
+            )
+            bar.update()
+        return frames, stamps, restarted, state
 
     def run_one(c, source, evidence, bar) -> list[list[TrackedFrame]]:
         per_rec = []
         for rec in recs:
-            state, frames, stamps, restarted = TrackState(SubjectRig(model)), [], [], []
-            for fr in rec:
-                args = (fr.color, fr.depth_m, fr.camera, reg, c, fr.index, source)
-                state, res = track_frame(state, *args, evidence)
-                stamps.append(fr.timestamp_s)
-                restarted.append(res.restarted)
-                p = res.params
-                frames.append(
-                    TrackedFrame(
-                        res.status,
-                        res.landmarks_2d,
-                        res.tracked_2d,
-                        None if p is None else np.asarray(p.R),
-                        None if p is None else np.asarray(p.T),
-                        None if p is None else np.asarray(p.e, np.float64),
-                    )
-                )
-                bar.update()
+            rig, ci = SubjectRig(model), c
+            if c.tracker.second_pass and c.identity.enabled:
+                end = one_pass(rec, rig, c, source, evidence, bar)[3]
+                rig = subject_rig(model, end.rig.w_id)
+                ci = dataclasses.replace(c, identity=dataclasses.replace(c.identity, enabled=False))
+            frames, stamps, restarted, _ = one_pass(rec, rig, ci, source, evidence, bar)
             E = smooth_track(
                 stamps,
                 [f.status for f in frames],
                 restarted,
                 [f.e for f in frames],
-                expression_sigmas(model.expression_names, c.tracker),
+                expression_sigmas(model.expression_names, ci.tracker),
             )  # as ``facerecon run`` writes them
             per_rec.append([dataclasses.replace(f, e=e) for f, e in zip(frames, E, strict=True)])
         return per_rec
 
-    return run_methods(cfg, reg, run_one, sum(len(r) for r in recs), progress)
+    frames = sum(len(r) for r in recs) * (2 if two else 1)
+    return run_methods(cfg, reg, run_one, frames, progress)
 
 
 SFM_EXPRESSION_READS = {

@@ -238,6 +238,17 @@ class RefineConfig:
     0.33-0.47). The 8 SFM validation subjects' expression reads, 1 -> 3: smile 0.80 / 0.76 /
     0.69 -> 0.80 / 0.76 / 0.73, brows up 0.54 / 0.61 / 0.65 -> 0.56 / 0.64 / 0.67, ``jawOpen``
     0.77 / 0.78 / 0.70 -> 0.76 / 0.79 / 0.72."""
+    e_l1_jaw_scale: float = 2.0
+    """Factor on ``e_l1`` for ``jawOpen`` where the frame has depth (1: ``e_l1``): the face mesh's
+    jitter of the chin and the lower lip reads as the jaw's false activity between syllables,
+    the largest of any weight once the mouth's shapes had their own scale. Chosen on the
+    validation performances (9 a distance, tracked twice), 1 -> 2, median channel correlation
+    0.714 / 0.760 / 0.751 -> 0.716 / 0.759 / 0.748 at 1.5 / 2.0 / 2.5 m, largest false activity
+    0.042 / 0.040 / 0.044 -> 0.042 / 0.041 / 0.037, moved-weight MAE 0.1006 / 0.1078 / 0.1158 ->
+    0.1004 / 0.1072 / 0.1152; ``jawOpen`` correlation / bias / false activity 0.92 / +0.01 /
+    0.03, 0.90 / +0.01 / 0.03, 0.86 / +0.01 / 0.04 -> 0.92 / +0.00 / 0.03, 0.91 / -0.00 / 0.02,
+    0.87 / -0.01 / 0.03 (tracked once: median 0.702 / 0.723 / 0.726 -> 0.704 / 0.728 / 0.723).
+    Depth-only as ``e_l1_mouth_scale``, so colour photographs read as before."""
     e_l1_brow_ref_m: float = 1.5
     """For heads farther than this (metres), ``e_l1`` on the brow weights
     (``recon.face_model.BROW_WEIGHTS``) is scaled by ``(e_l1_brow_ref_m / z)^2``, as a brow's

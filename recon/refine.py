@@ -358,12 +358,13 @@ def l1_scales(
 ) -> np.ndarray:
     """(N_e,) the factor on ``e_l1`` of each expression weight for a head at ``z_m`` metres:
     1, except the brows' ``(e_l1_brow_ref_m / z_m)^2`` beyond ``e_l1_brow_ref_m``, and
-    ``e_l1_mouth_scale`` on the mouth's shapes (``recon.face_model.MOUTH_SHAPE_WEIGHTS``) where
-    there is depth (which sees a rounded mouth that the landmarks alone, under the stronger
-    prior, would not read)."""
+    ``e_l1_mouth_scale`` on the mouth's shapes (``recon.face_model.MOUTH_SHAPE_WEIGHTS``) and
+    ``e_l1_jaw_scale`` on ``jawOpen`` where there is depth (which sees a rounded mouth and an
+    open jaw that the landmarks alone, under the stronger prior, would not read)."""
     s = np.ones(len(names))
     if with_depth:
         s[_name_mask(names, fm.MOUTH_SHAPE_WEIGHTS)] = cfg.e_l1_mouth_scale
+        s[_name_mask(names, ("jawOpen",))] = cfg.e_l1_jaw_scale
     ref = cfg.e_l1_brow_ref_m
     if ref > 0 and z_m > ref:
         s[_name_mask(names, fm.BROW_WEIGHTS)] = (ref / z_m) ** 2

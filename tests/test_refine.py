@@ -265,7 +265,7 @@ def test_the_brows_sparse_prior_falls_with_distance(proc_model, clean_frame):
     the default 0.2 neither reads them)."""
     names = tuple(proc_model.expression_names)
     brows = [i for i, n in enumerate(names) if n.startswith("brow")]
-    cfg = RefineConfig(e_l1_mouth_scale=1.0)  # the mouth's own scale: the next test
+    cfg = RefineConfig(e_l1_mouth_scale=1.0, e_l1_jaw_scale=1.0)  # their own: the next tests
     assert cfg.e_l1_brow_ref_m == RefineConfig().e_l1_brow_ref_m == 1.5
     s = l1_scales(names, cfg, 2.5)
     np.testing.assert_allclose(s[brows], (1.5 / 2.5) ** 2)
@@ -303,7 +303,7 @@ def test_the_mouths_shapes_need_more_evidence(ict_model):
     read, by more than half of what the plain L1 reads; without depth the scale changes nothing."""
     names = tuple(ict_model.expression_names)
     mouth = [names.index(n) for n in ("mouthFunnel", "mouthPucker", "mouthLeft", "mouthRight")]
-    cfg = RefineConfig()
+    cfg = RefineConfig(e_l1_jaw_scale=1.0)  # the jaw's own: the next test
     k = cfg.e_l1_mouth_scale
     assert k > 1
     s = l1_scales(names, cfg, 1.5)  # at the brows' reference distance: the brows keep 1
@@ -343,3 +343,51 @@ def test_the_mouths_shapes_need_more_evidence(ict_model):
     aside[mouth[2]] = 0.4  # mouthLeft
     scaled, unscaled = read(cfg, aside, 0.0)[2], read(plain, aside, 0.0)[2]
     assert scaled > 0.5 * unscaled > 0.05
+
+
+def test_the_jaw_needs_more_evidence_where_there_is_depth(ict_model):
+    """``e_l1_jaw_scale`` multiplies ``e_l1`` on ``jawOpen`` only, and only where there is
+    depth. On a still ICT face rendered at 2 m (no sensor noise) with the chin's and the lower
+    lip's landmarks jittered (the face mesh's noise there) the jaw reads less with the scale
+    than without, a jaw opened by 0.3 is still read (over 0.7 of the plain read), and without
+    depth the scale changes nothing."""
+    names = tuple(ict_model.expression_names)
+    jaw = names.index("jawOpen")
+    cfg = RefineConfig()
+    k = cfg.e_l1_jaw_scale
+    assert k > 1
+    s = l1_scales(names, cfg, 1.5)
+    assert s[jaw] == k
+    assert l1_scales(names, cfg, 1.5, with_depth=False)[jaw] == 1.0
+    plain = dataclasses.replace(cfg, e_l1_jaw_scale=1.0)
+    np.testing.assert_allclose(np.delete(s, jaw), np.delete(l1_scales(names, plain, 1.5), jaw))
+
+    quiet = dataclasses.replace(SynthConfig().noise, enabled=False)
+    sc = SynthConfig(frames=1, distance_m=2.0, seed=8, noise=quiet)
+    scene = synth.make_scene(ict_model, sc)
+    rig = SubjectRig(ict_model, scene.subject.w_id)
+    R, T = head_rotation(0.0, 0.0, 0.0), np.array([0.0, 0.0, 2.0])
+    rng = np.random.default_rng(6)
+    lower = [5, 6, 7, 8, 9, 10, 11, 55, 56, 57, 58, 59, 65, 66, 67]
+
+    def read(c, jaw_true, jitter, depth=True):
+        E = np.zeros((1, len(names)), np.float32)
+        E[0, jaw] = jaw_true
+        tr = synth.Trajectory(np.zeros(1), R[None], T[None], E, np.zeros((1, 3)))
+        f = synth.render_frame(ict_model, scene, tr, 0, sc)
+        start = FaceParams(R, T, np.zeros(len(names), np.float32))
+        cloud = prepare_cloud(f.depth_m, scene.camera, rig, start, c) if depth else None
+        lm = f.landmarks_2d.copy()
+        lm[lower] += jitter
+        return float(refine(rig, scene.camera, cloud, start, lm, c).params.e[jaw])
+
+    noisy = [
+        np.array([0.0, 1.0]) * rng.normal(0.4, 0.2) + rng.normal(0.0, 0.2, (15, 2))
+        for _ in range(6)
+    ]
+    with_scale = np.mean([read(cfg, 0.0, j) for j in noisy])
+    without = np.mean([read(plain, 0.0, j) for j in noisy])
+    assert with_scale < 0.85 * without  # 0.015 against 0.020
+    assert read(cfg, 0.0, noisy[0], depth=False) == read(plain, 0.0, noisy[0], depth=False)
+    scaled, unscaled = read(cfg, 0.3, 0.0), read(plain, 0.3, 0.0)
+    assert scaled > 0.7 * unscaled > 0.1
