@@ -217,8 +217,9 @@ def test_chunks_are_compacted(run_out):
 
 
 def test_a_resumed_run_logs_the_same_frames(recording, tmp_path, tiny_regressor_file, monkeypatch):
-    """Stopped at frame 7 and started again: the finished frames are re-logged from their
-    records at the same rates, so the file holds what a run from scratch writes."""
+    """Stopped at frame 7 of the second pass (the one ``track.json`` and the recording hold)
+    and started again: the finished frames are re-logged from their records at the same
+    rates, so the file holds what a run from scratch writes."""
     cfg = load_config(overrides=[*TRACKING, *RATES])
     model = fm.load_face_model(cfg.model, progress=False)
 
@@ -232,9 +233,14 @@ def test_a_resumed_run_logs_the_same_frames(recording, tmp_path, tiny_regressor_
     whole = logged(tmp_path / "whole")
     real = run_mod.track_frame
 
+    assert cfg.tracker.second_pass
+    seen = {"at_7": 0}
+
     def stop_at_7(state, color, depth, cam, reg, cfg, i, *a):
         if i == 7:
-            raise KeyboardInterrupt
+            seen["at_7"] += 1
+            if seen["at_7"] == 2:  # the first pass's frame 7 has been tracked
+                raise KeyboardInterrupt
         return real(state, color, depth, cam, reg, cfg, i, *a)
 
     monkeypatch.setattr(run_mod, "track_frame", stop_at_7)
