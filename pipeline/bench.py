@@ -407,15 +407,15 @@ def _track_method(method: str, rec, gt, model, reg, cfg: Config) -> tuple[list, 
 
     out, times = [], {"regress": [], "refine": [], "identity": [], "track": []}
     if method in ("ours", "rgb_only", *LANDMARK_METHODS):
-        from pipeline.run import subject_rig
+        from pipeline.run import subject_rig, tracks_twice, with_identity_fixed
 
         c = method_config(method, cfg)
         rig = SubjectRig(model)
         first = None
-        if c.tracker.second_pass and c.identity.enabled:
+        if tracks_twice(c):
             _, _, _, first, end = _track_pass(rec, rig, c, reg)
             rig = subject_rig(model, end.rig.w_id)
-            c = dataclasses.replace(c, identity=dataclasses.replace(c.identity, enabled=False))
+            c = with_identity_fixed(c)
         out, stamps, restarted, times, _ = _track_pass(rec, rig, c, reg)
         if first is not None:
             times["identity"] = first["identity"]

@@ -250,13 +250,12 @@ def _track_recordings(
     as ``facerecon run`` makes it (with ``tracker.second_pass``, the second of two passes:
     from the first frame again with the first pass's final identity fixed; runs with equal
     tracker configurations are shared)."""
-    from pipeline.run import subject_rig
+    from pipeline.run import subject_rig, tracks_twice, with_identity_fixed
     from recon.fitting import SubjectRig
     from recon.smoothing import expression_sigmas, smooth_track
     from recon.tracker import TrackState, track_frame
 
     recs = [open_recording(p) for p in paths]
-    two = cfg.tracker.second_pass and cfg.identity.enabled
 
     def one_pass(rec, rig, c, source, evidence, bar):
         state, frames, stamps, restarted = TrackState(rig), [], [], []
@@ -283,10 +282,10 @@ def _track_recordings(
         per_rec = []
         for rec in recs:
             rig, ci = SubjectRig(model), c
-            if c.tracker.second_pass and c.identity.enabled:
+            if tracks_twice(c):
                 end = one_pass(rec, rig, c, source, evidence, bar)[3]
                 rig = subject_rig(model, end.rig.w_id)
-                ci = dataclasses.replace(c, identity=dataclasses.replace(c.identity, enabled=False))
+                ci = with_identity_fixed(c)
             frames, stamps, restarted, _ = one_pass(rec, rig, ci, source, evidence, bar)
             E = smooth_track(
                 stamps,
@@ -298,7 +297,7 @@ def _track_recordings(
             per_rec.append([dataclasses.replace(f, e=e) for f, e in zip(frames, E, strict=True)])
         return per_rec
 
-    frames = sum(len(r) for r in recs) * (2 if two else 1)
+    frames = sum(len(r) for r in recs) * (2 if tracks_twice(cfg) else 1)
     return run_methods(cfg, reg, run_one, frames, progress)
 
 

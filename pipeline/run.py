@@ -177,6 +177,17 @@ def _tracked_2d(res) -> list | None:
     return None if res.tracked_2d is None else np.asarray(res.tracked_2d).tolist()
 
 
+def tracks_twice(cfg: Config) -> bool:
+    """Whether ``cfg`` tracks a recording twice (``tracker.second_pass`` with the identity
+    adapting): a first pass, then again from the first frame with its final identity fixed."""
+    return cfg.tracker.second_pass and cfg.identity.enabled
+
+
+def with_identity_fixed(cfg: Config) -> Config:
+    """``cfg`` for the second pass: the identity no longer adapts."""
+    return dataclasses.replace(cfg, identity=dataclasses.replace(cfg.identity, enabled=False))
+
+
 def subject_rig(model: fm.FaceModel, w_id) -> SubjectRig:
     """The tracker's rig for identity weights ``w_id`` (None: the mean face), built the way the
     identity step builds it (:meth:`SubjectRig.with_identity`), so that a resumed track's rig
@@ -328,7 +339,7 @@ def run_recording(
 
     source, evidence = landmark_tools(cfg.tracker, reg)
     user_cfg, identity = cfg, None
-    if cfg.tracker.second_pass and cfg.identity.enabled:
+    if tracks_twice(cfg):
         # First pass into OUT/pass1 (the identity adapts, resumable on its own), then this
         # track with its final identity, fixed, from the first frame.
         first = dataclasses.replace(
@@ -337,7 +348,7 @@ def run_recording(
         log.info("first pass (the identity adapts) into %s", out / "pass1")
         run_recording(recording, out / "pass1", first, regressor_path, progress, None, reg)
         identity = json.loads((out / "pass1" / "track.json").read_text())["identity"]
-        cfg = dataclasses.replace(cfg, identity=dataclasses.replace(cfg.identity, enabled=False))
+        cfg = with_identity_fixed(cfg)
         log.info("second pass with the first pass's identity, fixed")
     fp = _fingerprint(
         recording, n, cfg, regressor_key(model, cfg), identity, content_signature(rec)

@@ -294,6 +294,30 @@ def test_the_brows_sparse_prior_falls_with_distance(proc_model, clean_frame):
     assert abs(scaled[jaw] - const[jaw]) < 0.02
 
 
+def _still_face_reader(model, seed: int):
+    """A still frontal ICT face at 2 m (no sensor noise): ``read(cfg, e_true, rows, jitter,
+    depth)`` renders it with expression ``e_true``, adds ``jitter`` to the true landmarks'
+    ``rows`` and returns the refinement's expression from a neutral start (with the frame's
+    depth, or without)."""
+    quiet = dataclasses.replace(SynthConfig().noise, enabled=False)
+    sc = SynthConfig(frames=1, distance_m=2.0, seed=seed, noise=quiet)
+    scene = synth.make_scene(model, sc)
+    rig = SubjectRig(model, scene.subject.w_id)
+    R, T = head_rotation(0.0, 0.0, 0.0), np.array([0.0, 0.0, 2.0])
+
+    def read(c, e_true, rows, jitter, depth=True):
+        E = np.asarray(e_true, np.float32)[None]
+        tr = synth.Trajectory(np.zeros(1), R[None], T[None], E, np.zeros((1, 3)))
+        f = synth.render_frame(model, scene, tr, 0, sc)
+        start = FaceParams(R, T, np.zeros(len(e_true), np.float32))
+        cloud = prepare_cloud(f.depth_m, scene.camera, rig, start, c) if depth else None
+        lm = f.landmarks_2d.copy()
+        lm[rows] += jitter
+        return refine(rig, scene.camera, cloud, start, lm, c).params.e
+
+    return read
+
+
 def test_the_mouths_shapes_need_more_evidence(ict_model):
     """``e_l1_mouth_scale`` multiplies ``e_l1`` on the mouth's shapes (funnel, pucker, drawn
     aside) only, and only where there is depth. On a
@@ -314,22 +338,11 @@ def test_the_mouths_shapes_need_more_evidence(ict_model):
     plain = dataclasses.replace(cfg, e_l1_mouth_scale=1.0)
     np.testing.assert_allclose(l1_scales(names, plain, 1.5), 1.0)
 
-    quiet = dataclasses.replace(SynthConfig().noise, enabled=False)
-    sc = SynthConfig(frames=1, distance_m=2.0, seed=7, noise=quiet)
-    scene = synth.make_scene(ict_model, sc)
-    rig = SubjectRig(ict_model, scene.subject.w_id)
-    R, T = head_rotation(0.0, 0.0, 0.0), np.array([0.0, 0.0, 2.0])
+    still_read = _still_face_reader(ict_model, seed=7)
     rng = np.random.default_rng(5)
 
     def read(c, e_true, jitter, depth=True):
-        E = np.asarray(e_true, np.float32)[None]
-        tr = synth.Trajectory(np.zeros(1), R[None], T[None], E, np.zeros((1, 3)))
-        f = synth.render_frame(ict_model, scene, tr, 0, sc)
-        start = FaceParams(R, T, np.zeros(len(names), np.float32))
-        cloud = prepare_cloud(f.depth_m, scene.camera, rig, start, c) if depth else None
-        lm = f.landmarks_2d.copy()
-        lm[48:68] += jitter
-        return refine(rig, scene.camera, cloud, start, lm, c).params.e[mouth]
+        return still_read(c, e_true, slice(48, 68), jitter, depth)[mouth]
 
     still = np.zeros(len(names), np.float32)
     noisy = [rng.normal(0.0, 0.7, 2) + rng.normal(0.0, 0.3, (20, 2)) for _ in range(6)]
@@ -362,24 +375,14 @@ def test_the_jaw_needs_more_evidence_where_there_is_depth(ict_model):
     plain = dataclasses.replace(cfg, e_l1_jaw_scale=1.0)
     np.testing.assert_allclose(np.delete(s, jaw), np.delete(l1_scales(names, plain, 1.5), jaw))
 
-    quiet = dataclasses.replace(SynthConfig().noise, enabled=False)
-    sc = SynthConfig(frames=1, distance_m=2.0, seed=8, noise=quiet)
-    scene = synth.make_scene(ict_model, sc)
-    rig = SubjectRig(ict_model, scene.subject.w_id)
-    R, T = head_rotation(0.0, 0.0, 0.0), np.array([0.0, 0.0, 2.0])
+    still_read = _still_face_reader(ict_model, seed=8)
     rng = np.random.default_rng(6)
     lower = [5, 6, 7, 8, 9, 10, 11, 55, 56, 57, 58, 59, 65, 66, 67]
 
     def read(c, jaw_true, jitter, depth=True):
-        E = np.zeros((1, len(names)), np.float32)
-        E[0, jaw] = jaw_true
-        tr = synth.Trajectory(np.zeros(1), R[None], T[None], E, np.zeros((1, 3)))
-        f = synth.render_frame(ict_model, scene, tr, 0, sc)
-        start = FaceParams(R, T, np.zeros(len(names), np.float32))
-        cloud = prepare_cloud(f.depth_m, scene.camera, rig, start, c) if depth else None
-        lm = f.landmarks_2d.copy()
-        lm[lower] += jitter
-        return float(refine(rig, scene.camera, cloud, start, lm, c).params.e[jaw])
+        e = np.zeros(len(names), np.float32)
+        e[jaw] = jaw_true
+        return float(still_read(c, e, lower, jitter, depth)[jaw])
 
     noisy = [
         np.array([0.0, 1.0]) * rng.normal(0.4, 0.2) + rng.normal(0.0, 0.2, (15, 2))
