@@ -249,6 +249,18 @@ class RefineConfig:
     0.03, 0.90 / +0.01 / 0.03, 0.86 / +0.01 / 0.04 -> 0.92 / +0.00 / 0.03, 0.91 / -0.00 / 0.02,
     0.87 / -0.01 / 0.03 (tracked once: median 0.702 / 0.723 / 0.726 -> 0.704 / 0.728 / 0.723).
     Depth-only as ``e_l1_mouth_scale``, so colour photographs read as before."""
+    e_l1_brow_down_scale: float = 0.0
+    """Factor on the brows' ``e_l1`` for ``browDown_L/R`` (a frown) where the frame has depth
+    (1: as the other brows; 0: no sparse prior on it). The face mesh hardly follows a frown,
+    and under the brows' prior a frown of 0.3-0.8 read as nothing at 1.5 m; unlike the
+    mouth's shapes and the jaw, nothing reads it falsely. Chosen on the validation performances
+    (9 a distance, tracked twice), 1 / 0.3 / **0**: ``browDown_L`` correlation -0.03 / 0.21 /
+    **0.40** at 1.5 m, 0.27 / 0.45 / **0.49** at 2.0 m, 0.43 / 0.50 / **0.55** at 2.5 m, its
+    false activity 0.001 / 0.001 / 0.001-0.004; median channel correlation 0.716 / 0.759 /
+    0.748, 0.715 / 0.760 / 0.754, **0.715 / 0.760 / 0.756** at 1.5 / 2.0 / 2.5 m; moved-weight
+    MAE 0.1004 / 0.1072 / 0.1152, 0.1003 / 0.1069 / 0.1152, **0.1001 / 0.1067 / 0.1151**. It
+    still reads small (bias -0.11, against a mean true frown of 0.11). Colour photographs read
+    as before."""
     e_l1_brow_ref_m: float = 1.5
     """For heads farther than this (metres), ``e_l1`` on the brow weights
     (``recon.face_model.BROW_WEIGHTS``) is scaled by ``(e_l1_brow_ref_m / z)^2``, as a brow's

@@ -102,6 +102,9 @@ BROW_WEIGHTS = (
 """The brow weights: the faintest in the landmarks (1-2 px a unit at 2 m, which the face mesh
 reports at a third to a half), whose sparse prior falls with distance
 (``refine.e_l1_brow_ref_m``)."""
+FROWN_WEIGHTS = ("browDown_L", "browDown_R")
+"""The frown, among the brows: the face mesh hardly follows it, and nothing reads it falsely
+(``refine.e_l1_brow_down_scale``)."""
 MOUTH_SHAPE_WEIGHTS = ("mouthFunnel", "mouthPucker", "mouthLeft", "mouthRight")
 """The mouth's shapes short of opening it: lips rounded and pushed out, the mouth drawn to a
 side. Their landmark motion is small (the face mesh reports a pucker's at 0.42 of the true

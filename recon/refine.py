@@ -360,7 +360,9 @@ def l1_scales(
     1, except the brows' ``(e_l1_brow_ref_m / z_m)^2`` beyond ``e_l1_brow_ref_m``, and
     ``e_l1_mouth_scale`` on the mouth's shapes (``recon.face_model.MOUTH_SHAPE_WEIGHTS``) and
     ``e_l1_jaw_scale`` on ``jawOpen`` where there is depth (which sees a rounded mouth and an
-    open jaw that the landmarks alone, under the stronger prior, would not read)."""
+    open jaw that the landmarks alone, under the stronger prior, would not read), and the
+    brows' factor times ``e_l1_brow_down_scale`` on the frown (``recon.face_model.
+    FROWN_WEIGHTS``) where there is depth."""
     s = np.ones(len(names))
     if with_depth:
         s[_name_mask(names, fm.MOUTH_SHAPE_WEIGHTS)] = cfg.e_l1_mouth_scale
@@ -368,6 +370,8 @@ def l1_scales(
     ref = cfg.e_l1_brow_ref_m
     if ref > 0 and z_m > ref:
         s[_name_mask(names, fm.BROW_WEIGHTS)] = (ref / z_m) ** 2
+    if with_depth:
+        s[_name_mask(names, fm.FROWN_WEIGHTS)] *= cfg.e_l1_brow_down_scale
     return s
 
 

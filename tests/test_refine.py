@@ -265,7 +265,7 @@ def test_the_brows_sparse_prior_falls_with_distance(proc_model, clean_frame):
     the default 0.2 neither reads them)."""
     names = tuple(proc_model.expression_names)
     brows = [i for i, n in enumerate(names) if n.startswith("brow")]
-    cfg = RefineConfig(e_l1_mouth_scale=1.0, e_l1_jaw_scale=1.0)  # their own: the next tests
+    cfg = RefineConfig(e_l1_mouth_scale=1.0, e_l1_jaw_scale=1.0, e_l1_brow_down_scale=1.0)
     assert cfg.e_l1_brow_ref_m == RefineConfig().e_l1_brow_ref_m == 1.5
     s = l1_scales(names, cfg, 2.5)
     np.testing.assert_allclose(s[brows], (1.5 / 2.5) ** 2)
@@ -327,7 +327,7 @@ def test_the_mouths_shapes_need_more_evidence(ict_model):
     read, by more than half of what the plain L1 reads; without depth the scale changes nothing."""
     names = tuple(ict_model.expression_names)
     mouth = [names.index(n) for n in ("mouthFunnel", "mouthPucker", "mouthLeft", "mouthRight")]
-    cfg = RefineConfig(e_l1_jaw_scale=1.0)  # the jaw's own: the next test
+    cfg = RefineConfig(e_l1_jaw_scale=1.0, e_l1_brow_down_scale=1.0)  # theirs: the next tests
     k = cfg.e_l1_mouth_scale
     assert k > 1
     s = l1_scales(names, cfg, 1.5)  # at the brows' reference distance: the brows keep 1
@@ -394,3 +394,40 @@ def test_the_jaw_needs_more_evidence_where_there_is_depth(ict_model):
     assert read(cfg, 0.0, noisy[0], depth=False) == read(plain, 0.0, noisy[0], depth=False)
     scaled, unscaled = read(cfg, 0.3, 0.0), read(plain, 0.3, 0.0)
     assert scaled > 0.7 * unscaled > 0.1
+
+
+def test_a_frown_keeps_no_sparse_prior_where_there_is_depth(ict_model):
+    """``e_l1_brow_down_scale`` multiplies the brows' ``e_l1`` on ``browDown_L/R`` only, and
+    only where there is depth. On a still ICT face rendered at 2 m (no sensor noise) a frown of
+    0.6 reads at least 0.4 with the default (0; measured 0.64) and under the other brows' prior
+    less than 0.6 of that (0.29); the cost: the still face with its brows' landmarks jittered
+    by the face mesh's noise reads a frown (0.05 on average, none under the prior), which stays
+    under a sixth of the true frown's read. Without depth the scale changes nothing."""
+    names = tuple(ict_model.expression_names)
+    frown = [names.index(n) for n in ("browDown_L", "browDown_R")]
+    cfg = RefineConfig()
+    assert cfg.e_l1_brow_down_scale == 0.0
+    plain = dataclasses.replace(cfg, e_l1_brow_down_scale=1.0)
+    s, s_plain = l1_scales(names, cfg, 2.0), l1_scales(names, plain, 2.0)
+    np.testing.assert_allclose(s[frown], 0.0)
+    np.testing.assert_allclose(np.delete(s, frown), np.delete(s_plain, frown))
+    np.testing.assert_allclose(s_plain[frown], (1.5 / 2.0) ** 2)  # the brows' own factor
+    np.testing.assert_allclose(
+        l1_scales(names, cfg, 2.0, with_depth=False), l1_scales(names, plain, 2.0, with_depth=False)
+    )
+
+    still_read = _still_face_reader(ict_model, seed=9)
+    e = np.zeros(len(names), np.float32)
+    e[frown] = 0.6
+    read, read_plain = (still_read(c, e, slice(0, 0), 0.0)[frown].mean() for c in (cfg, plain))
+    assert read > 0.4
+    assert read_plain < 0.6 * read
+    rng = np.random.default_rng(7)
+    still = np.zeros(len(names), np.float32)
+    jitters = [rng.normal(0.0, 0.3, (10, 2)) for _ in range(4)]
+    false = [still_read(cfg, still, slice(17, 27), j)[frown].mean() for j in jitters]
+    assert np.mean(false) < 0.15 * read
+    np.testing.assert_allclose(
+        still_read(cfg, e, slice(0, 0), 0.0, depth=False),
+        still_read(plain, e, slice(0, 0), 0.0, depth=False),
+    )
