@@ -253,7 +253,7 @@ class RefineConfig:
     """Factor on the brows' ``e_l1`` for ``browDown_L/R`` (a frown) where the frame has depth
     (1: as the other brows; 0: no sparse prior on it). The face mesh hardly follows a frown,
     and under the brows' prior a frown of 0.3-0.8 read as nothing at 1.5 m; unlike the
-    mouth's shapes and the jaw, nothing reads it falsely. Chosen on the validation performances
+    mouth's shapes and the jaw, little reads it falsely. Chosen on the validation performances
     (9 a distance, tracked twice), 1 / 0.3 / **0**: ``browDown_L`` correlation -0.03 / 0.21 /
     **0.40** at 1.5 m, 0.27 / 0.45 / **0.49** at 2.0 m, 0.43 / 0.50 / **0.55** at 2.5 m, its
     false activity 0.001 / 0.001 / 0.001-0.004; median channel correlation 0.716 / 0.759 /

@@ -103,7 +103,7 @@ BROW_WEIGHTS = (
 reports at a third to a half), whose sparse prior falls with distance
 (``refine.e_l1_brow_ref_m``)."""
 FROWN_WEIGHTS = ("browDown_L", "browDown_R")
-"""The frown, among the brows: the face mesh hardly follows it, and nothing reads it falsely
+"""The frown, among the brows: the face mesh hardly follows it, and little reads it falsely
 (``refine.e_l1_brow_down_scale``)."""
 MOUTH_SHAPE_WEIGHTS = ("mouthFunnel", "mouthPucker", "mouthLeft", "mouthRight")
 """The mouth's shapes short of opening it: lips rounded and pushed out, the mouth drawn to a
