@@ -364,13 +364,12 @@ def l1_scales(
     brows' factor times ``e_l1_brow_down_scale`` on the frown (``recon.face_model.
     FROWN_WEIGHTS``) where there is depth."""
     s = np.ones(len(names))
-    if with_depth:
-        s[_name_mask(names, fm.MOUTH_SHAPE_WEIGHTS)] = cfg.e_l1_mouth_scale
-        s[_name_mask(names, ("jawOpen",))] = cfg.e_l1_jaw_scale
     ref = cfg.e_l1_brow_ref_m
     if ref > 0 and z_m > ref:
         s[_name_mask(names, fm.BROW_WEIGHTS)] = (ref / z_m) ** 2
     if with_depth:
+        s[_name_mask(names, fm.MOUTH_SHAPE_WEIGHTS)] = cfg.e_l1_mouth_scale
+        s[_name_mask(names, ("jawOpen",))] = cfg.e_l1_jaw_scale
         s[_name_mask(names, fm.FROWN_WEIGHTS)] *= cfg.e_l1_brow_down_scale
     return s
 
