@@ -19,6 +19,11 @@ Reported per distance (1.5, 2.0, 2.5 m) and method:
   landmarks; a frame is lost when it is not reported ``tracked`` or its RMSE exceeds
   ``recon.metrics.LOST_RMSE_PX``; ``rmse_inner_px``, the same over the inner 51 (no jaw: the
   scan's annotated jaw points against the model's silhouette points); ``lost_pct``;
+- ``rmse_offset_free_px``: the same mean after each landmark's mean error over its
+  recording's frames that are not lost is taken off (:func:`recon.metrics.offset_free_rmse`):
+  a diagnostic of how much of ``rmse_px`` is a constant per-landmark offset (where the scan's
+  or the SFM's landmark definitions place a point, and the subject's shape as the model holds
+  it) rather than error that changes from frame to frame;
 - ``nme_pct``: mean over tracked frames of the mean error of the visible defined inner points
   (17-67) over the true outer-eye-corner distance, per cent; ``wrong_tracked``: tracked frames
   whose NME exceeds ``bench_real.WRONG_NME_PCT``;
@@ -356,13 +361,14 @@ def scan_metrics(
             a = acc.setdefault(
                 f"{gt.meta['distance_m']:g}",
                 {
-                    **{k: [] for k in ("rmse", "inner", "nme", "rot", "trans")},
+                    **{k: [] for k in ("rmse", "inner", "nme", "rot", "trans", "free")},
                     "wrong": 0,
                     "frames": 0,
                 },
             )
             a["frames"] += len(frames)
             ok = [i for i, f in enumerate(frames) if f.status == TRACKED]
+            kept = []  # (frame, landmarks) of this recording's frames that are not lost
             for i, f in enumerate(frames):
                 if f.status != TRACKED:
                     a["rmse"].append(np.nan)
@@ -371,12 +377,23 @@ def scan_metrics(
                 lm = f.source_2d if own else f.landmarks_2d
                 vis = gt.landmark_visible[i]
                 a["rmse"].append(metrics.landmark_rmse(lm, gt.landmarks_2d[i], vis))
+                if a["rmse"][-1] <= metrics.LOST_RMSE_PX:
+                    kept.append((i, lm))
                 inner = vis.copy()
                 inner[:17] = False  # the jaw: an annotation's points against a silhouette
                 a["inner"].append(metrics.landmark_rmse(lm, gt.landmarks_2d[i], inner))
                 e = nme_visible_pct(lm, gt.landmarks_2d[i], vis)
                 a["nme"].append(e)
                 a["wrong"] += int(e > WRONG_NME_PCT)
+            if kept:
+                idx = [i for i, _ in kept]
+                a["free"] += list(
+                    metrics.offset_free_rmse(
+                        np.stack([lm for _, lm in kept]),
+                        gt.landmarks_2d[idx],
+                        gt.landmark_visible[idx],
+                    )
+                )
             if len(ok) >= 2:
                 R_tr = np.stack([frames[i].R for i in ok])
                 T_tr = np.stack([frames[i].T for i in ok])
@@ -403,6 +420,9 @@ def scan_metrics(
                 "rmse_px": float(np.mean(r[kept])) if kept.any() else float("nan"),
                 "rmse_inner_px": (
                     float(np.mean(np.asarray(a["inner"])[kept])) if kept.any() else float("nan")
+                ),
+                "rmse_offset_free_px": (
+                    float(np.nanmean(a["free"])) if a["free"] else float("nan")
                 ),
                 "lost_pct": float(lost),
                 "tracked_pct": 100.0 * float(np.isfinite(r).sum()) / max(a["frames"], 1),
@@ -446,9 +466,9 @@ def md_scans(name: str, r: dict) -> list[str]:
         f"### {name}: {r['recordings']} recordings x {r['frames_per_recording']} frames "
         "(rendered, Kinect noise)",
         "",
-        "| method | distance | RMSE (px) | RMSE inner 51 (px) | NME % | lost % | rot err (deg) "
-        "| trans err (mm) | tracked with NME > 10 % |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| method | distance | RMSE (px) | RMSE inner 51 (px) | RMSE offset-free (px) | NME % "
+        "| lost % | rot err (deg) | trans err (mm) | tracked with NME > 10 % |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     methods = list(next(iter(r["distances"].values())))
     for m in methods:
@@ -456,6 +476,7 @@ def md_scans(name: str, r: dict) -> list[str]:
             x = row[m]
             lines.append(
                 f"| {m} | {d} m | {x['rmse_px']:.2f} | {x['rmse_inner_px']:.2f} "
+                f"| {x['rmse_offset_free_px']:.2f} "
                 f"| {x['nme_pct']:.2f} | {x['lost_pct']:.1f} "
                 f"| {x['rot_err_deg']:.2f} | {x['trans_err_mm']:.1f} | {x['wrong_tracked']} |"
             )

@@ -38,6 +38,40 @@ def landmark_rmse(
     return float(np.sqrt(d2.mean()))
 
 
+def offset_free_rmse(
+    pred_px: np.ndarray, true_px: np.ndarray, visible: np.ndarray
+) -> np.ndarray:
+    """Per frame, the landmark RMSE (pixels) after each landmark's mean error over the frames
+    where it is visible is taken off: what a constant per-landmark offset (a landmark defined
+    a little elsewhere on the face, or a subject's shape the model holds a little off) does not
+    explain. A diagnostic beside :func:`landmark_rmse`, not a replacement: the offsets come from
+    the truth.
+
+    Args:
+        pred_px, true_px: (F, L, 2) landmark pixels of F frames.
+        visible: (F, L) bool; only these landmarks count, in the means and in the RMSE.
+
+    Returns:
+        (F,) float64, nan for a frame with no visible landmark.
+    """
+    p = np.asarray(pred_px, np.float64)
+    t = np.asarray(true_px, np.float64)
+    vis = np.asarray(visible, bool)
+    if p.shape != t.shape or p.ndim != 3 or p.shape[2] != 2 or vis.shape != p.shape[:2]:
+        raise ValueError(
+            f"landmarks must both be (F, L, 2) and visible (F, L), got {p.shape}, {t.shape} "
+            f"and {vis.shape}"
+        )
+    err = np.where(vis[..., None], p - t, 0.0)
+    n = vis.sum(axis=0)
+    mean = err.sum(axis=0) / np.maximum(n, 1)[:, None]
+    d2 = np.where(vis, np.sum((err - mean) ** 2, axis=2), 0.0)
+    k = vis.sum(axis=1)
+    out = np.full(len(p), np.nan)
+    out[k > 0] = np.sqrt(d2.sum(axis=1)[k > 0] / k[k > 0])
+    return out
+
+
 def is_lost(
     pred_px: np.ndarray | None,
     true_px: np.ndarray,

@@ -15,6 +15,34 @@ def test_landmark_rmse_hand_value():
         metrics.landmark_rmse(p, t[:3])
 
 
+def test_offset_free_rmse_takes_off_each_landmarks_constant_offset():
+    rng = np.random.default_rng(0)
+    F, L = 40, 68
+    true = rng.uniform(0, 640, (F, L, 2))
+    offset = rng.normal(0, 3.0, (L, 2))  # a landmark defined elsewhere: the same every frame
+    jitter = rng.normal(0, 0.5, (F, L, 2))
+    jitter -= jitter.mean(axis=0)  # exactly zero mean per landmark: the known answer below
+    vis = np.ones((F, L), bool)
+    got = metrics.offset_free_rmse(true + offset + jitter, true, vis)
+    want = np.sqrt(np.mean(np.sum(jitter**2, axis=2), axis=1))
+    np.testing.assert_allclose(got, want, rtol=1e-12)
+    raw = [metrics.landmark_rmse(p, t) for p, t in zip(true + offset + jitter, true, strict=True)]
+    assert np.mean(raw) > 3 * np.mean(got)  # the raw RMSE is mostly the offsets
+    # A landmark hidden in some frames: its mean comes from the frames that see it, and the
+    # hidden frames neither count it nor shift its mean.
+    vis[:10, 5] = False
+    pred = true + offset + jitter
+    pred[:10, 5] += 1000.0
+    np.testing.assert_allclose(metrics.offset_free_rmse(pred, true, vis)[10:], want[10:], atol=0.1)
+    only = np.zeros((F, L), bool)
+    only[:, 7] = True
+    only[3] = False
+    res = metrics.offset_free_rmse(pred, true, only)
+    assert np.isnan(res[3]) and np.isfinite(np.delete(res, 3)).all()
+    with pytest.raises(ValueError, match="visible"):
+        metrics.offset_free_rmse(pred, true, vis[:, :10])
+
+
 def test_lost_rule():
     t = np.zeros((68, 2))
     assert metrics.is_lost(None, t)

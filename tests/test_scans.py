@@ -293,6 +293,7 @@ def test_md_real_has_a_table_per_scan_data_set():
     row = {
         "rmse_px": 1.5,
         "rmse_inner_px": 1.25,
+        "rmse_offset_free_px": 0.75,
         "nme_pct": 4.0,
         "lost_pct": 0.0,
         "rot_err_deg": 1.0,
@@ -305,7 +306,7 @@ def test_md_real_has_a_table_per_scan_data_set():
         "distances": {"1.5": {"ours": row}, "2": {"ours": row}},
     }
     md = md_real({"real": {"faces-68": {}, "james": part, "sfm": part}})
-    assert md.count("| ours | 1.5 m | 1.50 | 1.25 | 4.00 | 0.0 | 1.00 | 2.0 | 0 |") == 2
+    assert md.count("| ours | 1.5 m | 1.50 | 1.25 | 0.75 | 4.00 | 0.0 | 1.00 | 2.0 | 0 |") == 2
     assert "### james" in md and "### sfm" in md
 
 
