@@ -368,7 +368,7 @@ def scan_metrics(
             )
             a["frames"] += len(frames)
             ok = [i for i, f in enumerate(frames) if f.status == TRACKED]
-            kept = []  # (frame, landmarks) of this recording's frames that are not lost
+            scored = []  # (frame, landmarks) of this recording's frames that are not lost
             for i, f in enumerate(frames):
                 if f.status != TRACKED:
                     a["rmse"].append(np.nan)
@@ -378,18 +378,18 @@ def scan_metrics(
                 vis = gt.landmark_visible[i]
                 a["rmse"].append(metrics.landmark_rmse(lm, gt.landmarks_2d[i], vis))
                 if a["rmse"][-1] <= metrics.LOST_RMSE_PX:
-                    kept.append((i, lm))
+                    scored.append((i, lm))
                 inner = vis.copy()
                 inner[:17] = False  # the jaw: an annotation's points against a silhouette
                 a["inner"].append(metrics.landmark_rmse(lm, gt.landmarks_2d[i], inner))
                 e = nme_visible_pct(lm, gt.landmarks_2d[i], vis)
                 a["nme"].append(e)
                 a["wrong"] += int(e > WRONG_NME_PCT)
-            if kept:
-                idx = [i for i, _ in kept]
+            if scored:
+                idx = [i for i, _ in scored]
                 a["free"] += list(
                     metrics.offset_free_rmse(
-                        np.stack([lm for _, lm in kept]),
+                        np.stack([lm for _, lm in scored]),
                         gt.landmarks_2d[idx],
                         gt.landmark_visible[idx],
                     )
