@@ -349,21 +349,27 @@ def method_config(method: str, cfg: Config) -> Config:
 
 
 def _smoothed(out: list, stamps: list, restarted: list, names, tc) -> list:
-    """``out``'s (landmarks, R, T, e) with e (weights ``names``) smoothed as ``facerecon run``
-    writes it with :class:`TrackerConfig` ``tc`` (:func:`recon.smoothing.smooth_track`)."""
-    from recon.smoothing import expression_sigmas, smooth_track
+    """``out``'s (landmarks, R, T, e, eye readings) as (landmarks, R, T, e) with e (weights
+    ``names``) as ``facerecon run`` writes it with :class:`TrackerConfig` ``tc``: its blinks
+    read again (:func:`recon.smoothing.reread_blinks`), then smoothed
+    (:func:`recon.smoothing.smooth_track`)."""
+    from recon.smoothing import expression_sigmas, reread_blinks, smooth_track
     from recon.tracker import TRACKED
 
     statuses = [TRACKED if o is not None else "" for o in out]
     sigmas = expression_sigmas(names, tc)
-    E = smooth_track(stamps, statuses, restarted, [o and o[3] for o in out], sigmas)
+    E = reread_blinks(
+        statuses, restarted, [o and o[3] for o in out], [o and o[4] for o in out], names, tc
+    )
+    E = smooth_track(stamps, statuses, restarted, E, sigmas)
     return [o if o is None else (o[0], o[1], o[2], e) for o, e in zip(out, E, strict=True)]
 
 
 def _track_pass(rec, rig, c: Config, reg) -> tuple[list, list, list, dict, object]:
     """One tracker pass over ``rec`` from ``rig`` with configuration ``c`` (fresh landmark
-    tools, as ``facerecon run`` makes per pass): per-frame (landmarks, R, T, e) or None, the
-    frame times, the restart flags, the timings and the final :class:`TrackState`."""
+    tools, as ``facerecon run`` makes per pass): per-frame (landmarks, R, T, e, eye readings)
+    or None, the frame times, the restart flags, the timings and the final
+    :class:`TrackState`."""
     from recon.mediapipe_landmarks import landmark_tools
     from recon.tracker import TRACKED, TrackState, track_frame
 
@@ -387,7 +393,7 @@ def _track_pass(rec, rig, c: Config, reg) -> tuple[list, list, list, dict, objec
         times["track"].append(dt - res.timing_ms.get("identity", 0.0))
         if res.status == TRACKED:
             p = res.params
-            out.append((res.landmarks_2d, p.R, p.T, p.e))
+            out.append((res.landmarks_2d, p.R, p.T, p.e, res.eyes))
         else:
             out.append(None)
     return out, stamps, restarted, times, state

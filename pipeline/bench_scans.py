@@ -238,6 +238,7 @@ class TrackedFrame:
         source_2d: (68, 2) the landmark source's own points (``FrameResult.tracked_2d``), or None.
         R, T: (3, 3) and (3,) metres, the tracked head pose, or None.
         e: (N_e,) the tracked expression weights, or None.
+        eyes: the frame's eye readings (``FrameResult.eyes``), or None.
     """
 
     status: str
@@ -246,6 +247,7 @@ class TrackedFrame:
     R: np.ndarray | None
     T: np.ndarray | None
     e: np.ndarray | None = None
+    eyes: tuple | None = None
 
 
 def _track_recordings(
@@ -257,7 +259,7 @@ def _track_recordings(
     tracker configurations are shared)."""
     from pipeline.run import subject_rig, tracks_twice, with_identity_fixed
     from recon.fitting import SubjectRig
-    from recon.smoothing import expression_sigmas, smooth_track
+    from recon.smoothing import expression_sigmas, reread_blinks, smooth_track
     from recon.tracker import TrackState, track_frame
 
     recs = [open_recording(p) for p in paths]
@@ -278,6 +280,7 @@ def _track_recordings(
                     None if p is None else np.asarray(p.R),
                     None if p is None else np.asarray(p.T),
                     None if p is None else np.asarray(p.e, np.float64),
+                    res.eyes,
                 )
             )
             bar.update()
@@ -292,12 +295,17 @@ def _track_recordings(
                 rig = subject_rig(model, end.rig.w_id)
                 ci = with_identity_fixed(c)
             frames, stamps, restarted, _ = one_pass(rec, rig, ci, source, evidence, bar)
-            E = smooth_track(
-                stamps,
-                [f.status for f in frames],
+            statuses = [f.status for f in frames]
+            E = reread_blinks(
+                statuses,
                 restarted,
                 [f.e for f in frames],
-                expression_sigmas(model.expression_names, ci.tracker),
+                [f.eyes for f in frames],
+                model.expression_names,
+                ci.tracker,
+            )
+            E = smooth_track(
+                stamps, statuses, restarted, E, expression_sigmas(model.expression_names, ci.tracker)
             )  # as ``facerecon run`` writes them
             per_rec.append([dataclasses.replace(f, e=e) for f, e in zip(frames, E, strict=True)])
         return per_rec

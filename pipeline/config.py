@@ -111,6 +111,7 @@ UNIT_INTERVAL = frozenset(
         "tracker.min_depth_agreement",
         "tracker.blink_floor",
         "tracker.blink_ceiling",
+        "tracker.blink_reread_floor",
         "export.rrd_image_scale",
     ]
 )

@@ -40,7 +40,7 @@ from recon import face_model as fm
 from recon.config import Config
 from recon.fitting import FaceParams, SubjectRig
 from recon.identity import IdentityEnergy
-from recon.smoothing import expression_sigmas, smooth_track
+from recon.smoothing import expression_sigmas, reread_blinks, smooth_track
 from recon.tracker import NO_FACE, TRACKED, TrackState, track_frame
 
 log = logging.getLogger(__name__)
@@ -136,6 +136,8 @@ def _frame_record(
     }
     if res.message:
         rec["message"] = res.message
+    if res.eyes is not None:
+        rec["eyes"] = [None if not np.isfinite(x) else round(float(x), 6) for x in res.eyes]
     if res.status == TRACKED:
         p = res.params
         rec.update(
@@ -430,11 +432,19 @@ def run_recording(
 
     counts = {s: sum(1 for r in recs if r["status"] == s) for s in (TRACKED, "lost", NO_FACE)}
     frames_out = []
+    statuses, restarts = [r["status"] for r in recs], [r["restarted"] for r in recs]
     smoothed = smooth_track(
         [r["time_s"] for r in recs],
-        [r["status"] for r in recs],
-        [r["restarted"] for r in recs],
-        [np.asarray(r["e"]) if "e" in r else None for r in recs],
+        statuses,
+        restarts,
+        reread_blinks(
+            statuses,
+            restarts,
+            [np.asarray(r["e"]) if "e" in r else None for r in recs],
+            [r.get("eyes") for r in recs],
+            model.expression_names,
+            cfg.tracker,
+        ),
         expression_sigmas(model.expression_names, cfg.tracker),
     )
     for r, e in zip(recs, smoothed, strict=True):

@@ -610,6 +610,22 @@ class TrackerConfig:
     earlier default, for the contrast alone): 0.730 / -."""
     blink_ceiling: float = 0.2
     """Drops within this of 1 read as 1 (a closed eye keeps some contrast)."""
+    blink_reread: bool = True
+    """Once the recording is tracked, read each frame's blinks again from its eye readings
+    against the median of those of the ``blink_window`` frames centred on it (past and future,
+    within its run of tracked frames; :func:`recon.smoothing.reread_blinks`) instead of the
+    frames before it, with ``blink_reread_floor``: an open eye's readings change with the head's
+    turn and the light (0.29-0.49 over one validation recording), and a reference from both
+    sides of the frame is nearer the eye's look at that moment. Validation performances (9 at
+    1.5 and 9 at 2.0 m, seeds 250-258; the readings of their tracks replayed, expressions
+    smoothed as ``facerecon run`` writes them), ``eyeBlink_L`` / ``_R`` correlation with the
+    truth at 1.5 / 2.0 m: the track's own reading 0.772 / 0.876 and 0.792 / 0.841; centred, floor
+    0.4: 0.794 / 0.899 and 0.829 / 0.942; **0.3: 0.824 / 0.923 and 0.861 / 0.947** (false
+    activity 0.002 / 0.003); 0.35: 0.808 / 0.911 and 0.846 / 0.945; the frames before it with
+    floor 0.3: 0.758 / 0.818 and 0.782 / 0.796 (false activity 0.010-0.011). ``e_raw`` in
+    ``track.json`` keeps the reading made while tracking."""
+    blink_reread_floor: float = 0.3
+    """``blink_floor`` of :attr:`blink_reread`."""
     mesh_fit_iters_tracking: int = 0
     """With a track, the mediapipe source's P* is the last frame's refined (R, T) with a neutral
     expression, moved by this many Gauss-Newton steps of eq. 7 towards the mesh's landmarks (its

@@ -129,3 +129,51 @@ def smooth_track(
     runs = tracked_runs([s if o else "" for s, o in zip(statuses, ok, strict=True)], restarted)
     S = smooth_expressions(np.asarray(times_s, np.float64), E, runs, sigma_s)
     return [S[i] if ok[i] else None for i in range(n)]
+
+
+def reread_blinks(
+    statuses: Sequence[str],
+    restarted: Sequence[bool],
+    expressions: Sequence[np.ndarray | None],
+    eyes: Sequence[Sequence[float] | None],
+    names: Sequence[str],
+    tc: TrackerConfig,
+) -> list[np.ndarray | None]:
+    """``expressions`` with ``eyeBlink_R`` / ``eyeBlink_L`` read again, once the track is
+    finished, from each frame's eye readings (``eyes``: per frame the four
+    :func:`recon.eyes.eye_readings`, or None) against the median of the readings of the
+    ``tc.blink_window`` frames centred on it (the frame itself left out) within its run of
+    tracked frames (:func:`tracked_runs`), with ``tc.blink_reread_floor``
+    (:attr:`recon.config.TrackerConfig.blink_reread`). A weight stays as tracked where the
+    frame has no reading or its window fewer than ``tc.blink_min_frames`` readings; everything
+    stays as it is with ``tc.blink_reread`` off or without the blink weights in ``names``."""
+    from recon.eyes import blink_weights
+
+    out = [None if e is None else np.array(e, np.float64) for e in expressions]
+    names = list(names)
+    if not tc.blink_reread or not {"eyeBlink_R", "eyeBlink_L"} <= set(names):
+        return out
+    if not (len(statuses) == len(restarted) == len(expressions) == len(eyes)):
+        raise ValueError(
+            f"{len(statuses)} statuses, {len(restarted)} restart flags, {len(expressions)} "
+            f"expressions and {len(eyes)} eye readings: one of each per frame"
+        )
+    cols = (names.index("eyeBlink_R"), names.index("eyeBlink_L"))
+    ok = [
+        out[i] is not None and statuses[i] == TRACKED and eyes[i] is not None
+        for i in range(len(out))
+    ]
+    half = tc.blink_window // 2
+    runs = tracked_runs([s if o else "" for s, o in zip(statuses, ok, strict=True)], restarted)
+    for run in runs:
+        readings = np.array([[np.nan if x is None else x for x in eyes[i]] for i in run], float)
+        for j, i in enumerate(run):
+            lo, hi = max(0, j - half), min(len(run), j + half + 1)
+            around = np.delete(readings[lo:hi], j - lo, axis=0)
+            ws = blink_weights(
+                readings[j], around, tc.blink_min_frames, tc.blink_reread_floor, tc.blink_ceiling
+            )
+            for c, w in zip(cols, ws, strict=True):
+                if w is not None:
+                    out[i][c] = w
+    return out

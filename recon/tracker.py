@@ -130,6 +130,8 @@ class FrameResult:
             (nan: not checked).
         confidence: presence x depth agreement (a factor not measured counts as 1; 0 when no
             face was found).
+        eyes: this frame's eye readings (:func:`recon.eyes.eye_readings`: right and left
+            contrast, right and left texture), or None when the blinks were not read.
     """
 
     status: str
@@ -152,6 +154,7 @@ class FrameResult:
     evidence_nme_pct: float = float("nan")
     landmarks_by: str = ""
     confidence: float = 0.0
+    eyes: tuple[float, float, float, float] | None = None
 
 
 def depth_agreement(
@@ -526,4 +529,5 @@ def track_frame(
         evidence_nme_pct=disagree,
         landmarks_by=by,
         confidence=confidence,
+        eyes=eyes_now,
     )

@@ -3,7 +3,13 @@ import pytest
 
 from recon import face_model as fm
 from recon.config import TrackerConfig
-from recon.smoothing import expression_sigmas, smooth_expressions, smooth_track, tracked_runs
+from recon.smoothing import (
+    expression_sigmas,
+    reread_blinks,
+    smooth_expressions,
+    smooth_track,
+    tracked_runs,
+)
 
 
 def test_runs_end_at_a_lost_frame_and_at_a_restart():
@@ -83,3 +89,40 @@ def test_held_weights_get_the_held_width():
     names = ("jawOpen", "mouthSmile_L", "eyeBlink_R", "browDown_L", "cheekPuff_L", "mouthLeft")
     np.testing.assert_allclose(expression_sigmas(names, tc), [0.03, 0.2, 0.03, 0.2, 0.03, 0.2])
     assert set(fm.HELD_WEIGHTS) < set(fm.PERFORMANCE_WEIGHTS)
+
+
+def test_blinks_are_read_again_against_the_eyes_look_around_them():
+    """An open eye whose readings climb from 0.3 to 0.5 as the head turns, closed (a fifth of
+    its look) on frames 60-63: against the frames around it the closed frames read about
+    (1 - 0.2 - floor) / (1 - floor - ceiling) = 1 (the window's median holds the four closed
+    frames too, a hair under the open look) and the open ones 0."""
+    names = ["jawOpen", "eyeBlink_L", "eyeBlink_R"]
+    tc = TrackerConfig()  # window 45, 8 frames at least, floor 0.3, ceiling 0.2
+    n = 90
+    look = np.linspace(0.3, 0.5, n)
+    look[60:64] *= 0.2
+    eyes = [(x, x, x, x) for x in look]
+    E = [np.array([0.5, 0.0, 0.0]) for _ in range(n)]
+    statuses, restarted = ["tracked"] * n, [True] + [False] * (n - 1)
+    out = np.array(reread_blinks(statuses, restarted, E, eyes, names, tc))
+    np.testing.assert_allclose(out[60:64, 1:], 1.0, atol=0.01)
+    assert np.all(np.delete(out[:, 1:], np.s_[60:64], axis=0) == 0.0)
+    np.testing.assert_allclose(out[:, 0], 0.5)  # the other weights as they were
+    # A frame without a reading, or with a window of too few, keeps its tracked weights; a
+    # restart cuts the window; nothing changes with the re-read off.
+    eyes[30] = None
+    E[30] = np.array([0.5, 0.7, 0.6])
+    statuses[70:74] = ["lost"] * 4
+    restarted[74] = True
+    E[80] = np.array([0.5, 0.9, 0.9])
+    out = reread_blinks(statuses, restarted, E, eyes, names, tc)
+    np.testing.assert_allclose(out[30], [0.5, 0.7, 0.6])
+    assert out[80][1] == 0.0  # 16 frames after the restart: 15 others, enough
+    short = list(restarted)
+    short[84] = True  # frames 84-89: 5 others each, fewer than 8
+    out = reread_blinks(statuses, short, E, eyes, names, tc)
+    assert all(out[i][1] == E[i][1] for i in range(84, 90))
+    off = reread_blinks(statuses, restarted, E, eyes, names, TrackerConfig(blink_reread=False))
+    assert all(np.array_equal(a, b) for a, b in zip(off, E, strict=True))
+    with pytest.raises(ValueError, match="one of each per frame"):
+        reread_blinks(statuses, restarted, E, eyes[:-1], names, tc)
