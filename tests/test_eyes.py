@@ -112,6 +112,7 @@ def test_the_tracker_reads_a_rendered_blink(ict_model):
     from recon.config import Config, SynthConfig
     from recon.fitting import SubjectRig
     from recon.mediapipe_landmarks import landmark_tools
+    from recon.smoothing import reread_blinks
     from recon.tracker import TRACKED, TrackState, track_frame
 
     sc = SynthConfig(
@@ -131,11 +132,12 @@ def test_the_tracker_reads_a_rendered_blink(ict_model):
     assert shut.tolist() == [26, 27, 28]  # the recording this test is about
     cfg = Config()
     source, evidence = landmark_tools(cfg.tracker)
-    state, got = TrackState(SubjectRig(ict_model)), []
+    state, got, results = TrackState(SubjectRig(ict_model)), [], []
     for i, f in enumerate(frames):
         state, res = track_frame(state, f.color, f.depth_m, cam, None, cfg, i, source, evidence)
         assert res.status == TRACKED
         got.append(np.asarray(res.params.e)[k])
+        results.append(res)
     got = np.array(got)
     open_ = [i for i in range(cfg.tracker.blink_min_frames, len(true)) if true[i] < 1e-3]
     # Seen in the blink, by the eye whose readings drop most (in these renders the other one,
@@ -145,6 +147,18 @@ def test_the_tracker_reads_a_rendered_blink(ict_model):
     # (Reads 0.38 / 0.52 / 0 for the right eye in frames 26 / 27 / 28, 0 for the left.)
     assert peak > 0.4, got[shut]
     assert got[open_].max() < 0.1
+    # Read again once tracked (as `facerecon run` writes them), against the frames on both
+    # sides: the blink is still seen, the open eyes still read open, and only the blinks move.
+    again = reread_blinks(
+        [TRACKED] * len(results), [False] * len(results),
+        [r.params.e for r in results], [r.eyes for r in results], names, cfg.tracker,
+    )  # fmt: skip
+    re = np.array([a[k] for a in again])
+    assert re[shut].max() > 0.4, re[shut]
+    assert re[open_].max() < 0.1
+    others = [j for j in range(len(names)) if j not in k]
+    for a, r in zip(again, results, strict=True):
+        np.testing.assert_array_equal(a[others], np.asarray(r.params.e)[others])
     # Off, the landmarks alone do not see it.
     off = dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, read_blinks=False))
     state, plain = TrackState(SubjectRig(ict_model)), []

@@ -71,3 +71,7 @@ def test_run_with_mediapipe_landmarks(ict100, ict_path, tmp_path, monkeypatch):
     s = run_recording(tmp_path / "r", tmp_path / "o", cfg, progress=False)
     frames = json.loads((tmp_path / "o" / "track.json").read_text())["frames"]
     assert len(frames) == 3 and s.tracked >= 2
+    # Each tracked frame keeps its four eye readings, which the blinks' re-read works from.
+    for f in frames:
+        if f["status"] == "tracked":
+            assert len(f["eyes"]) == 4 and all(x is None or 0 <= x for x in f["eyes"]), f["eyes"]
