@@ -304,9 +304,8 @@ def _track_recordings(
                 model.expression_names,
                 ci.tracker,
             )
-            E = smooth_track(
-                stamps, statuses, restarted, E, expression_sigmas(model.expression_names, ci.tracker)
-            )  # as ``facerecon run`` writes them
+            sigmas = expression_sigmas(model.expression_names, ci.tracker)
+            E = smooth_track(stamps, statuses, restarted, E, sigmas)  # as ``facerecon run`` does
             per_rec.append([dataclasses.replace(f, e=e) for f, e in zip(frames, E, strict=True)])
         return per_rec
 

@@ -38,9 +38,7 @@ def landmark_rmse(
     return float(np.sqrt(d2.mean()))
 
 
-def offset_free_rmse(
-    pred_px: np.ndarray, true_px: np.ndarray, visible: np.ndarray
-) -> np.ndarray:
+def offset_free_rmse(pred_px: np.ndarray, true_px: np.ndarray, visible: np.ndarray) -> np.ndarray:
     """Per frame, the landmark RMSE (pixels) after each landmark's mean error over the frames
     where it is visible is taken off: what a constant per-landmark offset (a landmark defined
     a little elsewhere on the face, or a subject's shape the model holds a little off) does not

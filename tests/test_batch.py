@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import secrets
 import signal
 import subprocess
 import sys
@@ -44,11 +45,12 @@ def _env() -> dict:
     return env
 
 
-def _in_netns(script: str, **kw) -> subprocess.Popen:
-    """``script`` (sh) in a new network namespace holding only ``lo``."""
+def _in_netns(script: str, env: dict | None = None, **kw) -> subprocess.Popen:
+    """``script`` (sh) in a new network namespace holding only ``lo`` (``env`` added to its
+    environment)."""
     return subprocess.Popen(
         ["unshare", "--net", "sh", "-c", f"ip link set lo up && {script}"],
-        env=_env(),
+        env={**_env(), **(env or {})},
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
@@ -102,9 +104,16 @@ def test_recordings_from_paths_globs_and_lists(tmp_path):
 
 @pytest.fixture(scope="module")
 def cluster_batch(recordings, tiny_regressor_file, tmp_path_factory):
-    """A batch run with --address on a Ray head started on 127.0.0.1, then stopped."""
+    """A batch run with --address on a Ray head started on 127.0.0.1, then stopped. Ray's
+    `ray start` refuses to start a head without an authentication token (token authentication
+    is its default; `ray.init` makes ~/.ray/auth_token itself, `ray start` does not): the
+    cluster gets one of its own through RAY_AUTH_TOKEN_PATH, as a user's cluster shares one
+    between its nodes and the driver, and this machine's ~/.ray is neither needed nor touched."""
     root, paths = recordings
     out = tmp_path_factory.mktemp("batch_out") / "b"
+    token = out.parent / "auth_token"
+    token.write_text(secrets.token_hex(32))
+    token.chmod(0o600)
     port = 6390 + os.getpid() % 500
     ray = Path(sys.executable).parent / "ray"
     script = (
@@ -125,7 +134,7 @@ def cluster_batch(recordings, tiny_regressor_file, tmp_path_factory):
         )
         + f"; rc=$?; {ray} stop --force >/dev/null 2>&1; exit $rc"
     )
-    p = _in_netns(script)
+    p = _in_netns(script, env={"RAY_AUTH_TOKEN_PATH": str(token)})
     log, _ = p.communicate(timeout=600)
     return out, p.returncode, log
 
@@ -134,7 +143,7 @@ def test_batch_on_a_ray_cluster(cluster_batch, recordings, tiny_regressor_file, 
     out, rc, log = cluster_batch
     root, paths = recordings
     # One recording cannot be read: reported, exit 1, the others done.
-    assert rc == 1, log
+    assert rc == 1 and (out / "batch.json").is_file(), log
     report = json.loads((out / "batch.json").read_text())
     rows = {r["name"]: r for r in report["recordings"]}
     assert [r["name"] for r in report["recordings"]] == ["rec0", "rec1", "empty"]

@@ -74,4 +74,4 @@ def test_run_with_mediapipe_landmarks(ict100, ict_path, tmp_path, monkeypatch):
     # Each tracked frame keeps its four eye readings, which the blinks' re-read works from.
     for f in frames:
         if f["status"] == "tracked":
-            assert len(f["eyes"]) == 4 and all(x is None or 0 <= x for x in f["eyes"]), f["eyes"]
+            assert len(f["eyes"]) == 4 and all(x is None or x >= 0 for x in f["eyes"]), f["eyes"]
