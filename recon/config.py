@@ -621,7 +621,8 @@ class TrackerConfig:
     smoothed as ``facerecon run`` writes them), ``eyeBlink_L`` / ``_R`` correlation with the
     truth at 1.5 / 2.0 m: the track's own reading 0.772 / 0.876 and 0.792 / 0.841; centred, floor
     0.4: 0.794 / 0.899 and 0.829 / 0.942; **0.3: 0.824 / 0.923 and 0.861 / 0.947** (false
-    activity 0.002 / 0.003); 0.35: 0.808 / 0.911 and 0.846 / 0.945; the frames before it with
+    activity 0.002 / 0.003; median channel correlation 0.715 -> 0.742 at 1.5 m and 0.760 ->
+    0.769 at 2.0 m); 0.35: 0.808 / 0.911 and 0.846 / 0.945; the frames before it with
     floor 0.3: 0.758 / 0.818 and 0.782 / 0.796 (false activity 0.010-0.011). ``e_raw`` in
     ``track.json`` keeps the reading made while tracking."""
     blink_reread_floor: float = 0.3
