@@ -350,18 +350,15 @@ def method_config(method: str, cfg: Config) -> Config:
 
 def _smoothed(out: list, stamps: list, restarted: list, names, tc) -> list:
     """``out``'s (landmarks, R, T, e, eye readings) as (landmarks, R, T, e) with e (weights
-    ``names``) as ``facerecon run`` writes it with :class:`TrackerConfig` ``tc``: its blinks
-    read again (:func:`recon.smoothing.reread_blinks`), then smoothed
-    (:func:`recon.smoothing.smooth_track`)."""
-    from recon.smoothing import expression_sigmas, reread_blinks, smooth_track
+    ``names``) as ``facerecon run`` writes it with :class:`TrackerConfig` ``tc``
+    (:func:`recon.smoothing.finish_expressions`)."""
+    from recon.smoothing import finish_expressions
     from recon.tracker import TRACKED
 
     statuses = [TRACKED if o is not None else "" for o in out]
-    sigmas = expression_sigmas(names, tc)
-    E = reread_blinks(
-        statuses, restarted, [o and o[3] for o in out], [o and o[4] for o in out], names, tc
+    E = finish_expressions(
+        stamps, statuses, restarted, [o and o[3] for o in out], [o and o[4] for o in out], names, tc
     )
-    E = smooth_track(stamps, statuses, restarted, E, sigmas)
     return [o if o is None else (o[0], o[1], o[2], e) for o, e in zip(out, E, strict=True)]
 
 

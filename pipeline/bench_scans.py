@@ -259,7 +259,7 @@ def _track_recordings(
     tracker configurations are shared)."""
     from pipeline.run import subject_rig, tracks_twice, with_identity_fixed
     from recon.fitting import SubjectRig
-    from recon.smoothing import expression_sigmas, reread_blinks, smooth_track
+    from recon.smoothing import finish_expressions
     from recon.tracker import TrackState, track_frame
 
     recs = [open_recording(p) for p in paths]
@@ -295,17 +295,15 @@ def _track_recordings(
                 rig = subject_rig(model, end.rig.w_id)
                 ci = with_identity_fixed(c)
             frames, stamps, restarted, _ = one_pass(rec, rig, ci, source, evidence, bar)
-            statuses = [f.status for f in frames]
-            E = reread_blinks(
-                statuses,
+            E = finish_expressions(  # as ``facerecon run`` writes them
+                stamps,
+                [f.status for f in frames],
                 restarted,
                 [f.e for f in frames],
                 [f.eyes for f in frames],
                 model.expression_names,
                 ci.tracker,
             )
-            sigmas = expression_sigmas(model.expression_names, ci.tracker)
-            E = smooth_track(stamps, statuses, restarted, E, sigmas)  # as ``facerecon run`` does
             per_rec.append([dataclasses.replace(f, e=e) for f, e in zip(frames, E, strict=True)])
         return per_rec
 

@@ -40,7 +40,7 @@ from recon import face_model as fm
 from recon.config import Config
 from recon.fitting import FaceParams, SubjectRig
 from recon.identity import IdentityEnergy
-from recon.smoothing import expression_sigmas, reread_blinks, smooth_track
+from recon.smoothing import finish_expressions
 from recon.tracker import NO_FACE, TRACKED, TrackState, track_frame
 
 log = logging.getLogger(__name__)
@@ -432,20 +432,14 @@ def run_recording(
 
     counts = {s: sum(1 for r in recs if r["status"] == s) for s in (TRACKED, "lost", NO_FACE)}
     frames_out = []
-    statuses, restarts = [r["status"] for r in recs], [r["restarted"] for r in recs]
-    smoothed = smooth_track(
+    smoothed = finish_expressions(
         [r["time_s"] for r in recs],
-        statuses,
-        restarts,
-        reread_blinks(
-            statuses,
-            restarts,
-            [np.asarray(r["e"]) if "e" in r else None for r in recs],
-            [r.get("eyes") for r in recs],
-            model.expression_names,
-            cfg.tracker,
-        ),
-        expression_sigmas(model.expression_names, cfg.tracker),
+        [r["status"] for r in recs],
+        [r["restarted"] for r in recs],
+        [np.asarray(r["e"]) if "e" in r else None for r in recs],
+        [r.get("eyes") for r in recs],
+        model.expression_names,
+        cfg.tracker,
     )
     for r, e in zip(recs, smoothed, strict=True):
         keep = {k: v for k, v in r.items() if k != "state"}

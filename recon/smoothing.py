@@ -159,14 +159,13 @@ def reread_blinks(
             f"expressions and {len(eyes)} eye readings: one of each per frame"
         )
     cols = (names.index("eyeBlink_R"), names.index("eyeBlink_L"))
-    ok = [
-        out[i] is not None and statuses[i] == TRACKED and eyes[i] is not None
-        for i in range(len(out))
-    ]
     half = tc.blink_window // 2
-    runs = tracked_runs([s if o else "" for s, o in zip(statuses, ok, strict=True)], restarted)
-    for run in runs:
-        readings = np.array([[np.nan if x is None else x for x in eyes[i]] for i in run], float)
+    ok = [s if e is not None else "" for s, e in zip(statuses, out, strict=True)]
+    nan4 = (np.nan,) * 4  # a frame without readings: none of its own, none for the others
+    for run in tracked_runs(ok, restarted):
+        readings = np.array(
+            [[np.nan if x is None else x for x in (eyes[i] or nan4)] for i in run], float
+        )
         for j, i in enumerate(run):
             lo, hi = max(0, j - half), min(len(run), j + half + 1)
             around = np.delete(readings[lo:hi], j - lo, axis=0)
@@ -177,3 +176,19 @@ def reread_blinks(
                 if w is not None:
                     out[i][c] = w
     return out
+
+
+def finish_expressions(
+    times_s: Sequence[float],
+    statuses: Sequence[str],
+    restarted: Sequence[bool],
+    expressions: Sequence[np.ndarray | None],
+    eyes: Sequence[Sequence[float] | None],
+    names: Sequence[str],
+    tc: TrackerConfig,
+) -> list[np.ndarray | None]:
+    """The expression weights of a finished track as ``facerecon run`` writes them: the blinks
+    read again (:func:`reread_blinks`), then every weight smoothed over time
+    (:func:`smooth_track` with :func:`expression_sigmas`). Arguments as theirs."""
+    E = reread_blinks(statuses, restarted, expressions, eyes, names, tc)
+    return smooth_track(times_s, statuses, restarted, E, expression_sigmas(names, tc))
