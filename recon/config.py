@@ -615,7 +615,8 @@ class TrackerConfig:
     against the median of those of the ``blink_window`` frames centred on it (past and future,
     within its run of tracked frames; :func:`recon.smoothing.reread_blinks`) instead of the
     frames before it, with ``blink_reread_floor``: an open eye's readings change with the head's
-    turn and the light (0.29-0.49 over one validation recording), and a reference from both
+    turn and the light (the median of the 45 around a frame, left eye's contrast, moved within
+    one validation recording by up to a factor 1.9: 0.17-0.32), and a reference from both
     sides of the frame is nearer the eye's look at that moment. Validation performances (9 at
     1.5 and 9 at 2.0 m, seeds 250-258; the readings of their tracks replayed, expressions
     smoothed as ``facerecon run`` writes them), ``eyeBlink_L`` / ``_R`` correlation with the
