@@ -172,6 +172,42 @@ def nme_pct(pred: np.ndarray, true: np.ndarray) -> float:
     return landmark_disagreement_pct(pred, true)
 
 
+READOUT_CHANNELS = {"smile": fm.SMILE_WEIGHTS, "jaw": ("jawOpen",)}
+"""The expressions that faces-68's annotated points pin down, read against the tracker's
+(:func:`expression_readout`): on renders of the face model, fitted to its exact landmarks,
+they follow the true weights at a correlation of 0.92 (``jawOpen``) and 0.93-0.95 (the smile
+halves), 4 validation performance recordings at 2 m sampled every 5th frame."""
+
+
+def annotation_expression(model, points: np.ndarray, cam: PinholeCamera) -> np.ndarray:
+    """(N_e,) the expression of the face model fitted to a face's 68 annotated points, its
+    identity free (eq. 5, :func:`recon.landmark_fit.fit_landmarks`, 20 iterations): what the
+    annotation says the face does, the reference of :func:`expression_readout`."""
+    from recon.fitting import SubjectRig
+    from recon.landmark_fit import fit_landmarks
+
+    res, _ = fit_landmarks(SubjectRig(model), points, cam, fit_identity=True, iters=20)
+    return np.asarray(res.params.e, np.float64)
+
+
+def expression_readout(tracked: list, reference: list, names: list[str]) -> dict:
+    """Per :data:`READOUT_CHANNELS` channel (the mean of its weights), over the found faces:
+    ``{channel}_corr``, the correlation across faces of the tracked weight with the
+    annotation's (:func:`annotation_expression`), and ``{channel}_ratio``, the tracked mean
+    over the annotation's mean (1: the size the annotation reads; nan with fewer than 3 faces
+    or a reference that does not move)."""
+    out = {}
+    for ch, group in READOUT_CHANNELS.items():
+        cols = [names.index(n) for n in group]
+        x = np.array([t[cols].mean() for t in tracked]) if tracked else np.zeros(0)
+        y = np.array([r[cols].mean() for r in reference]) if reference else np.zeros(0)
+        ok = len(x) >= 3 and y.std() > 1e-6
+        corr = float(np.corrcoef(x, y)[0, 1]) if ok and x.std() > 1e-9 else 0.0 if ok else None
+        out[f"{ch}_corr"] = float("nan") if corr is None else corr
+        out[f"{ch}_ratio"] = float(x.mean() / y.mean()) if ok and y.mean() > 0 else float("nan")
+    return out
+
+
 def bench_faces68(cfg: Config, model, reg, progress: bool = True) -> dict:
     from recon.fitting import SubjectRig
     from recon.tracker import TRACKED, TrackState, track_frame
@@ -180,6 +216,14 @@ def bench_faces68(cfg: Config, model, reg, progress: bool = True) -> dict:
     cam = PinholeCamera(525.0, 525.0, 319.5, 239.5, 640, 480)
     res: dict = {}
     frames = {(i, w): face_frame(f, w) for i, f in enumerate(faces) for w in FACE_WIDTHS_PX}
+    names = list(model.expression_names)
+    refs: dict = {}
+
+    def reference(i: int, w: int) -> np.ndarray:
+        """The expression of the face model fitted to face i's annotated points at width w."""
+        if (i, w) not in refs:
+            refs[(i, w)] = annotation_expression(model, frames[(i, w)][1], cam)
+        return refs[(i, w)]
 
     def run_one(c, source, evidence, bar) -> dict:
         """Per (face, width): (status, model landmarks, source landmarks)."""
@@ -188,7 +232,8 @@ def bench_faces68(cfg: Config, model, reg, progress: bool = True) -> dict:
             _, fr = track_frame(
                 TrackState(SubjectRig(model)), rgb, None, cam, reg, c, i, source, evidence
             )
-            out[(i, w)] = (fr.status, fr.landmarks_2d, fr.tracked_2d)
+            e = None if fr.params is None else np.asarray(fr.params.e, np.float64)
+            out[(i, w)] = (fr.status, fr.landmarks_2d, fr.tracked_2d, e)
             bar.update()
         return out
 
@@ -197,14 +242,15 @@ def bench_faces68(cfg: Config, model, reg, progress: bool = True) -> dict:
         for split in ("all", "training", "testing"):
             row = {}
             for w in FACE_WIDTHS_PX:
-                nmes, n, wrong = [], 0, 0
+                nmes, n, wrong, kept = [], 0, 0, []
                 for i, f in enumerate(faces):
                     if split != "all" and f.split != split:
                         continue
                     n += 1
-                    status, lm_model, lm_src = out[(i, w)]
+                    status, lm_model, lm_src, _ = out[(i, w)]
                     if status != TRACKED:
                         continue
+                    kept.append(i)
                     e = nme_pct(lm_src if own else lm_model, frames[(i, w)][1])
                     nmes.append(e)
                     wrong += e > WRONG_NME_PCT
@@ -214,6 +260,9 @@ def bench_faces68(cfg: Config, model, reg, progress: bool = True) -> dict:
                     "nme_pct": float(np.mean(nmes)) if nmes else float("nan"),
                     "nme_median_pct": float(np.median(nmes)) if nmes else float("nan"),
                     "wrong_tracked": int(wrong),
+                    **expression_readout(
+                        [out[(i, w)][3] for i in kept], [reference(i, w) for i in kept], names
+                    ),
                 }
             res.setdefault(split, {})[method] = row
     return res
@@ -393,6 +442,22 @@ def md_real(r: dict) -> str:
             cells = [
                 f"{row[str(w)]['found_pct']:.0f} / {row[str(w)]['nme_pct']:.2f} / "
                 f"{row[str(w)]['wrong_tracked']}"
+                for w in FACE_WIDTHS_PX
+            ]
+            lines.append(f"| {m} | " + " | ".join(cells) + " |")
+        lines.append("")
+    for split, rows in f68.items():
+        lines += [
+            f"### faces-68 ({split}) expressions against the annotation's: smile corr / ratio, "
+            "jawOpen corr / ratio",
+            "",
+            "| method | " + " | ".join(f"{w} px" for w in FACE_WIDTHS_PX) + " |",
+            "| --- |" + " --- |" * len(FACE_WIDTHS_PX),
+        ]
+        for m, row in rows.items():
+            cells = [
+                f"{row[str(w)]['smile_corr']:.2f} / {row[str(w)]['smile_ratio']:.2f}, "
+                f"{row[str(w)]['jaw_corr']:.2f} / {row[str(w)]['jaw_ratio']:.2f}"
                 for w in FACE_WIDTHS_PX
             ]
             lines.append(f"| {m} | " + " | ".join(cells) + " |")

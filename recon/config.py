@@ -261,6 +261,24 @@ class RefineConfig:
     MAE 0.1004 / 0.1072 / 0.1152, 0.1003 / 0.1069 / 0.1152, **0.1001 / 0.1067 / 0.1151**. It
     still reads small (bias -0.11, against a mean true frown of 0.11). Colour photographs read
     as before."""
+    e_l1_smile_scale: float = 0.0
+    """Factor on ``e_l1`` for the smile, ``mouthSmile_L/R`` (``recon.face_model.SMILE_WEIGHTS``),
+    with or without depth (1: as every other weight; 0: no sparse prior on it). Little reads
+    a smile falsely, and under the prior a held smile read small on real photographs as on
+    renders. Real photographs (faces-68 through ``bench real``'s read-out against the smile of
+    the face model fitted to each face's 68 annotated points; training split, 17 faces found at
+    30 / 40 / 55 / 80 px): the tracked smile's mean over the annotation's, 1: 0.55 / 0.71 / 0.78
+    / 0.73; **0: 1.08 / 1.19 / 1.12 / 1.05**, its correlation across faces 0.52 / 0.33 / 0.18 /
+    0.27 -> 0.55 / 0.38 / 0.27 / 0.31, NME 5.57 / 5.18 / 4.96 / 5.13 -> 5.52 / 5.17 / 4.95 / 5.11
+    %. Validation performances (9 a distance, tracked twice) at 1.5 / 2.0 m, 1 / 0.5 / **0**:
+    smile correlation 0.86 / 0.87, 0.88 / 0.89, **0.90 / 0.91**, bias -0.216 / -0.245, -0.199 /
+    -0.225, **-0.182 / -0.202**, false activity 0.005, 0.008, **0.012**; moved-weight MAE
+    0.0994 / 0.1059, 0.0966 / 0.1029, **0.0942 / 0.0996**. On renders the smile keeps most of its
+    bias: the face mesh follows a rendered smile at a third of its size (the face model fitted
+    to the mesh's 68 points against fitted to the true ones: mean smile 0.115 against 0.338,
+    validation performances at 2 m), a real one at nine tenths (faces-68: 0.34 / 0.27 against
+    0.36 / 0.30 at 40 px, 0.34 / 0.25 against 0.35 / 0.27 at 55 and 80 px): the renders'
+    smile, not the tracker, is most of what remains."""
     e_l1_brow_ref_m: float = 1.5
     """For heads farther than this (metres), ``e_l1`` on the brow weights
     (``recon.face_model.BROW_WEIGHTS``) is scaled by ``(e_l1_brow_ref_m / z)^2``, as a brow's
@@ -276,8 +294,15 @@ class RefineConfig:
     at distance (``e_l1`` 0.1 at 2.0 / 2.5 m, above) raised the largest false activity to
     0.113 / 0.139."""
     e_chin_weight: float = 0.0
-    """Weight of the chin's five landmarks (iBUG 7-11) in the expression step's E2D (1: as every
-    other landmark, the paper; the pose step keeps them at 1). On a shut mouth the face mesh's
+    """Weight of the chin's five landmarks (iBUG 7-11) in the expression step's E2D where the
+    frame has depth (1: as every other landmark, the paper; the pose step keeps them at 1, and
+    so does the expression step of a frame without depth, where the chin is the jaw's best
+    evidence: on faces-68's real photographs, training split, the tracked ``jawOpen`` against
+    the face model's fitted to the annotated points (``e_l1_smile_scale`` 0), mean ratio 0.47
+    / 0.43 / 0.55 / 0.54 -> 0.62 / 0.62 / 0.81 / 0.85 at 30 / 40 / 55 / 80 px and correlation
+    across faces 0.73 / 0.63 / 0.64 / 0.63 -> 0.80 / 0.68 / 0.70 / 0.71, NME 5.52 / 5.17 / 4.95 /
+    5.11 -> 5.51 / 5.15 / 4.94 / 5.10 %, with the chin at 1 there). On a shut mouth the face
+    mesh's
     chin points lie ~1 px (at 2 m) below the renders' true chin, and the expression step read
     that as an open jaw; the jaw's opening is also seen by the lips and the depth. Validation
     split's performance recordings (expressions smoothed) at 1.5 / 2.0 / 2.5 m, ``jawOpen``
@@ -302,6 +327,21 @@ class RefineConfig:
     recordings at 2 m (with the blink reading), median channel correlation 0.21 -> 0.23, brow
     and smile halves closer to each other; with ``alpha_e`` 1: 0.40, but ``jawOpen`` then sits
     at 0.16 when the mouth is shut."""
+    e_brow_coupling: float = 3.0
+    """Weight on ``(browInnerUp_X - browOuterUp_X)^2`` for each side X (0: the inner and outer
+    brow are free): a prior that the brow rises as a whole, as in a raise of surprise or
+    emphasis (the inner and the outer frontalis together), which lends the inner brow, the
+    faintest weight in the landmarks (a third of a pixel a unit at 2 m), the outer brow's
+    evidence. Its cost: an inner brow raised alone (worry, sadness) is hardly read (a still
+    render at 2 m, 0.6: 0.03 with it, 0.17 without). The benchmark's performances always raise
+    both together, so they show the gain and not the cost. Validation performances (9 a
+    distance, tracked twice) at 1.5 / 2.0 m, 0 / **3** / 10: median channel correlation 0.742 /
+    0.769, **0.802 / 0.827**, 0.803 / 0.827; ``browInnerUp_L`` 0.66 / 0.73, **0.79 / 0.82**, 0.80
+    / 0.83, ``browOuterUp_L`` 0.84 / 0.86, **0.80 / 0.83**, 0.80 / 0.83; largest false activity
+    0.042 / 0.041, **0.042 / 0.040**, 0.042 / 0.040; moved-weight MAE 0.0994 / 0.1059, **0.0988
+    / 0.1054**, 0.0988 / 0.1054. With ``e_l1_smile_scale`` 0 as well, **3**: **0.806 / 0.836**,
+    false activity 0.043 / 0.042, MAE 0.0937 / 0.0990; 1: 0.804 / 0.826, 0.043 / 0.042, 0.0938 /
+    0.0993 (on the still render 1 and 3 read alike)."""
     noise_ref_m: float = 1.5
     """Both w3D hold up to this head distance and are scaled by ``(noise_ref_m / T_z)^4``
     beyond, 1 / sigma^2 for depth noise growing as z^2, as the identity's depth term is (0:

@@ -102,6 +102,8 @@ BROW_WEIGHTS = (
 """The brow weights: the faintest in the landmarks (1-2 px a unit at 2 m, which the face mesh
 reports at a third to a half), whose sparse prior falls with distance
 (``refine.e_l1_brow_ref_m``)."""
+SMILE_WEIGHTS = ("mouthSmile_L", "mouthSmile_R")
+"""The smile's weights (``refine.e_l1_smile_scale``)."""
 FROWN_WEIGHTS = ("browDown_L", "browDown_R")
 """The frown, among the brows: the face mesh hardly follows it, and little reads it falsely
 (``refine.e_l1_brow_down_scale``)."""

@@ -371,6 +371,7 @@ def l1_scales(
         s[_name_mask(names, fm.MOUTH_SHAPE_WEIGHTS)] = cfg.e_l1_mouth_scale
         s[_name_mask(names, ("jawOpen",))] = cfg.e_l1_jaw_scale
         s[_name_mask(names, fm.FROWN_WEIGHTS)] *= cfg.e_l1_brow_down_scale
+    s[_name_mask(names, fm.SMILE_WEIGHTS)] *= cfg.e_l1_smile_scale
     return s
 
 
@@ -390,6 +391,22 @@ def symmetry_matrix(names: tuple[str, ...]) -> np.ndarray:
     return D
 
 
+@functools.lru_cache(maxsize=16)
+def brow_coupling_matrix(names: tuple[str, ...]) -> np.ndarray:
+    """(P, N_e) rows ``browInnerUp_X - browOuterUp_X`` for each side X among expression
+    ``names`` (read-only, cached)."""
+    rows = []
+    for side in ("L", "R"):
+        a, b = f"browInnerUp_{side}", f"browOuterUp_{side}"
+        if a in names and b in names:
+            r = np.zeros(len(names))
+            r[names.index(a)], r[names.index(b)] = 1.0, -1.0
+            rows.append(r)
+    D = np.array(rows).reshape(-1, len(names))
+    D.flags.writeable = False
+    return D
+
+
 def _expr_reg(
     p: FaceParams,
     star: FaceParams | None,
@@ -397,6 +414,7 @@ def _expr_reg(
     cfg: RefineConfig,
     sym: np.ndarray | None = None,
     alpha: np.ndarray | None = None,
+    couple: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     n = len(p.e)
     rs, Js = [], []
@@ -404,6 +422,9 @@ def _expr_reg(
     if sym is not None and len(sym) and cfg.e_symmetry > 0:
         rs.append(np.sqrt(cfg.e_symmetry) * (sym @ p.e))
         Js.append(np.sqrt(cfg.e_symmetry) * sym)
+    if couple is not None and len(couple) and cfg.e_brow_coupling > 0:
+        rs.append(np.sqrt(cfg.e_brow_coupling) * (couple @ p.e))
+        Js.append(np.sqrt(cfg.e_brow_coupling) * couple)
     if star is not None and a.any():
         rs.append(a * (p.e - star.e))
         Js.append(np.diag(a))
@@ -617,9 +638,10 @@ def refine(
     targets = _PoseTargets.of(star, prev)
     names = tuple(rig.model.expression_names)
     sym = symmetry_matrix(names) if cfg.e_symmetry > 0 else None
+    couple = brow_coupling_matrix(names) if cfg.e_brow_coupling > 0 else None
     alpha_e = alpha_e_weights(names, cfg)
     l1 = cfg.e_l1 * l1_scales(names, cfg, float(p.T[2]), use_3d) if cfg.e_l1 > 0 else None
-    e_lm_w = _chin_weights(cfg.e_chin_weight) if cfg.e_chin_weight != 1.0 else None
+    e_lm_w = _chin_weights(cfg.e_chin_weight) if use_3d and cfg.e_chin_weight != 1.0 else None
     if cfg.e2d_ref_m > 0 and 0 < float(p.T[2]) < cfg.e2d_ref_m:
         w2d = w2d * (float(p.T[2]) / cfg.e2d_ref_m) ** 2  # E2D in pixels at e2d_ref_m
     w2d_e = w2d if e_lm_w is None else w2d * e_lm_w  # the expression step's E2D weight(s)
@@ -665,7 +687,7 @@ def refine(
             terms = _data_terms(lm, fit, p, l_px, pairs, cam, w2d_e, k3d * cfg.w3d_expr, "e")
             if not terms:
                 break
-            r_reg, J_reg = _expr_reg(p, star, prev, cfg, sym, alpha_e)
+            r_reg, J_reg = _expr_reg(p, star, prev, cfg, sym, alpha_e, couple)
             J = np.concatenate([t.J_e for t in terms] + [J_reg])
             r = np.concatenate([t.r for t in terms] + [r_reg])
             H = _damped_normal_matrix(J, cfg.damping)

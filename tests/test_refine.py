@@ -4,12 +4,21 @@ import numpy as np
 import pytest
 from scipy.optimize import lsq_linear
 
+from recon import face_model as fm
 from recon import synth
 from recon.camera import PinholeCamera
 from recon.config import RefineConfig, SynthConfig
 from recon.fitting import FaceParams, SubjectRig, landmark_terms, plane_terms
 from recon.geometry import head_rotation, rotation_angle_deg, so3_exp
-from recon.refine import box_qp, icp_pairs, l1_scales, prepare_cloud, projective_pairs, refine
+from recon.refine import (
+    box_qp,
+    brow_coupling_matrix,
+    icp_pairs,
+    l1_scales,
+    prepare_cloud,
+    projective_pairs,
+    refine,
+)
 
 
 def _fd_check(fun, J, n, h=1e-7):
@@ -231,30 +240,30 @@ def test_cloud_normals_face_the_camera_and_come_from_the_nearest_estimated_point
             assert np.allclose(n, own, atol=1e-6)
 
 
-def test_the_chin_landmarks_do_not_open_the_jaw_in_the_expression_step(proc_model, clean_frame):
+def test_the_chin_landmarks_do_not_open_the_jaw_where_there_is_depth(ict_model):
     """Landmarks of a shut mouth with the chin's five points read 3 px low (as the face mesh's
-    are): with ``e_chin_weight`` 1 the expression step opens the jaw to meet them, with the
-    default 0 it does not, while a jaw that really opens is still read from the lips (less of
-    it here: this model's lips move by a half and a sixth of its chin's 8.5 px)."""
-    scene, f = clean_frame
-    rig = SubjectRig(proc_model, scene.subject.w_id)
-    names = list(proc_model.expression_names)
-    jaw = names.index("jawOpen")
-    shut = FaceParams(f.R, f.T, np.zeros(proc_model.n_exp, np.float32))
-    lm = rig.landmarks_2d(shut, scene.camera, with_d=False).copy()
-    lm[6:11, 1] += 3.0
+    are on renders): with ``e_chin_weight`` 1 the expression step opens the jaw to meet them,
+    with the default 0 it does not where the frame has depth, while a jaw that really opens is
+    still read from the lips and the depth. Without depth the chin always counts (weight 1):
+    there it is the jaw's best evidence, and the 0 changes nothing."""
     assert RefineConfig().e_chin_weight == 0.0
+    names = tuple(ict_model.expression_names)
+    jaw = names.index("jawOpen")
+    still_read = _still_face_reader(ict_model, seed=11)
+    shut = np.zeros(len(names), np.float32)
+    low = np.array([0.0, 3.0])
 
-    def jaw_read(landmarks, weight):
-        cfg = RefineConfig(e_chin_weight=weight)
-        return float(refine(rig, scene.camera, None, shut, landmarks, cfg).params.e[jaw])
+    def jaw_read(e, jitter, weight, depth=True):
+        return float(
+            still_read(RefineConfig(e_chin_weight=weight), e, slice(6, 11), jitter, depth)[jaw]
+        )
 
-    assert jaw_read(lm, 1.0) > 0.1
-    assert jaw_read(lm, 0.0) < 0.02
-    e_open = np.zeros(proc_model.n_exp, np.float32)
-    e_open[jaw] = 0.6
-    opened = rig.landmarks_2d(FaceParams(f.R, f.T, e_open), scene.camera, with_d=False)
-    assert jaw_read(opened, 0.0) > 0.25 and jaw_read(opened, 1.0) > 0.45
+    assert jaw_read(shut, low, 1.0) > 0.1
+    assert jaw_read(shut, low, 0.0) < 0.03
+    opened = shut.copy()
+    opened[jaw] = 0.5
+    assert jaw_read(opened, 0.0, 0.0) > 0.35
+    assert jaw_read(shut, low, 0.0, depth=False) == jaw_read(shut, low, 1.0, depth=False) > 0.1
 
 
 def test_the_brows_sparse_prior_falls_with_distance(proc_model, clean_frame):
@@ -265,7 +274,13 @@ def test_the_brows_sparse_prior_falls_with_distance(proc_model, clean_frame):
     the default 0.2 neither reads them)."""
     names = tuple(proc_model.expression_names)
     brows = [i for i, n in enumerate(names) if n.startswith("brow")]
-    cfg = RefineConfig(e_l1_mouth_scale=1.0, e_l1_jaw_scale=1.0, e_l1_brow_down_scale=1.0)
+    cfg = RefineConfig(
+        e_l1_mouth_scale=1.0,
+        e_l1_jaw_scale=1.0,
+        e_l1_brow_down_scale=1.0,
+        e_l1_smile_scale=1.0,
+        e_brow_coupling=0.0,  # the inner brows are raised alone here
+    )
     assert cfg.e_l1_brow_ref_m == RefineConfig().e_l1_brow_ref_m == 1.5
     s = l1_scales(names, cfg, 2.5)
     np.testing.assert_allclose(s[brows], (1.5 / 2.5) ** 2)
@@ -327,7 +342,8 @@ def test_the_mouths_shapes_need_more_evidence(ict_model):
     read, by more than half of what the plain L1 reads; without depth the scale changes nothing."""
     names = tuple(ict_model.expression_names)
     mouth = [names.index(n) for n in ("mouthFunnel", "mouthPucker", "mouthLeft", "mouthRight")]
-    cfg = RefineConfig(e_l1_jaw_scale=1.0, e_l1_brow_down_scale=1.0)  # theirs: the next tests
+    # theirs: the next tests
+    cfg = RefineConfig(e_l1_jaw_scale=1.0, e_l1_brow_down_scale=1.0, e_l1_smile_scale=1.0)
     k = cfg.e_l1_mouth_scale
     assert k > 1
     s = l1_scales(names, cfg, 1.5)  # at the brows' reference distance: the brows keep 1
@@ -431,3 +447,56 @@ def test_a_frown_keeps_no_sparse_prior_where_there_is_depth(ict_model):
         still_read(cfg, e, slice(0, 0), 0.0, depth=False),
         still_read(plain, e, slice(0, 0), 0.0, depth=False),
     )
+
+
+def test_the_smile_keeps_no_sparse_prior(ict_model):
+    """``e_l1_smile_scale`` (default 0) multiplies ``e_l1`` on ``mouthSmile_L/R`` only, with
+    depth or without. On a still ICT face rendered at 2 m (no sensor noise) a smile of 0.5
+    reads within 0.06 of its size with the default and at least 0.05 smaller under the common
+    L1 (measured: 0.46 against 0.28 from the landmarks alone, 0.50 against 0.43 with depth)."""
+    names = tuple(ict_model.expression_names)
+    smile = [names.index(n) for n in fm.SMILE_WEIGHTS]
+    cfg = RefineConfig()
+    assert cfg.e_l1_smile_scale == 0.0
+    plain = dataclasses.replace(cfg, e_l1_smile_scale=1.0)
+    for depth in (True, False):
+        s, s_plain = l1_scales(names, cfg, 2.0, depth), l1_scales(names, plain, 2.0, depth)
+        np.testing.assert_allclose(s[smile], 0.0)
+        np.testing.assert_allclose(np.delete(s, smile), np.delete(s_plain, smile))
+    still_read = _still_face_reader(ict_model, seed=10)
+    e = np.zeros(len(names), np.float32)
+    e[smile] = 0.5
+    for depth in (True, False):
+        read, read_plain = (
+            still_read(c, e, slice(0, 0), 0.0, depth)[smile].mean() for c in (cfg, plain)
+        )
+        assert abs(read - 0.5) < 0.06
+        assert read_plain < read - 0.05
+
+
+def test_the_inner_and_outer_brows_are_read_together(ict_model):
+    """``e_brow_coupling`` (default 3) weighs ``(browInnerUp_X - browOuterUp_X)^2`` per side.
+    On a still ICT face rendered at 2 m with depth (no sensor noise), a brow raise of 0.6
+    (inner and outer) reads the inner brows within 0.05 of the outer ones and nearer 0.6 than
+    without the coupling (measured: 0.40 / 0.40 against 0.23 / 0.52). What it costs: the inner
+    brows raised alone by 0.6 read under 0.1 (0.03; 0.17 without it)."""
+    names = tuple(ict_model.expression_names)
+    inner = [names.index(f"browInnerUp_{s}") for s in "LR"]
+    outer = [names.index(f"browOuterUp_{s}") for s in "LR"]
+    C = brow_coupling_matrix(names)
+    assert C.shape == (2, len(names))
+    for row, (i, o) in zip(C, zip(inner, outer, strict=True), strict=True):
+        assert row[i] == 1.0 and row[o] == -1.0 and np.count_nonzero(row) == 2
+    cfg = RefineConfig()
+    assert cfg.e_brow_coupling == 3.0
+    free = dataclasses.replace(cfg, e_brow_coupling=0.0)
+    still_read = _still_face_reader(ict_model, seed=10)
+    raise_ = np.zeros(len(names), np.float32)
+    raise_[inner + outer] = 0.6
+    r, r_free = (still_read(c, raise_, slice(0, 0), 0.0) for c in (cfg, free))
+    assert np.abs(r[inner] - r[outer]).max() < 0.05
+    assert np.abs(r[inner] - 0.6).max() < np.abs(r_free[inner] - 0.6).min()
+    alone = np.zeros(len(names), np.float32)
+    alone[inner] = 0.6
+    r, r_free = (still_read(c, alone, slice(0, 0), 0.0) for c in (cfg, free))
+    assert r[inner].max() < 0.1 < r_free[inner].min()

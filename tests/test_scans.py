@@ -305,9 +305,14 @@ def test_md_real_has_a_table_per_scan_data_set():
         "frames_per_recording": 60,
         "distances": {"1.5": {"ours": row}, "2": {"ours": row}},
     }
-    md = md_real({"real": {"faces-68": {}, "james": part, "sfm": part}})
+    face = {"found_pct": 98.0, "nme_pct": 4.5, "wrong_tracked": 0, "smile_corr": 0.7}
+    face |= {"smile_ratio": 0.9, "jaw_corr": 0.6, "jaw_ratio": 0.75}
+    f68 = {"testing": {"ours": {str(w): face for w in (30, 40, 55, 80)}}}
+    md = md_real({"real": {"faces-68": f68, "james": part, "sfm": part}})
     assert md.count("| ours | 1.5 m | 1.50 | 1.25 | 0.75 | 4.00 | 0.0 | 1.00 | 2.0 | 0 |") == 2
     assert "### james" in md and "### sfm" in md
+    assert "| ours | " + " | ".join(["98 / 4.50 / 0"] * 4) + " |" in md
+    assert "| ours | " + " | ".join(["0.70 / 0.90, 0.60 / 0.75"] * 4) + " |" in md
 
 
 def test_expression_reads_correlate_the_driven_weights():
@@ -334,3 +339,34 @@ def test_expression_reads_correlate_the_driven_weights():
     assert np.isnan(r["surprise -> brows up"])  # the brows never move
     none = bench_scans.expression_reads(names, [SimpleNamespace(meta={}, e=gt.e)], [frames])
     assert all(np.isnan(v) for v in none.values())  # a scan without expressions
+
+
+def test_faces68_expression_readout_against_the_annotation(ict_model, rng):
+    """``annotation_expression`` reads a face model's own smile and open jaw back from its 68
+    landmarks (identity free, random identity, frontal at 1 m); ``expression_readout`` gives
+    the correlation and the ratio of means of tracked against reference weights, and nan with
+    fewer than three faces."""
+    from pipeline.bench_real import annotation_expression, expression_readout
+    from recon.fitting import FaceParams, SubjectRig
+
+    cam = PinholeCamera(525.0, 525.0, 319.5, 239.5, 640, 480)
+    names = list(ict_model.expression_names)
+    smile = [names.index(n) for n in fm.SMILE_WEIGHTS]
+    jaw = names.index("jawOpen")
+    rig = SubjectRig(ict_model, rng.normal(0, 0.5, ict_model.n_id).astype(np.float32))
+    e = np.zeros(ict_model.n_exp, np.float32)
+    e[smile], e[jaw] = 0.5, 0.3
+    lm = rig.landmarks_2d(FaceParams(head_rotation(0, 10, 0), np.array([0, 0, 1.0]), e), cam)
+    got = annotation_expression(ict_model, lm, cam)
+    assert abs(got[smile].mean() - 0.5) < 0.1 and abs(got[jaw] - 0.3) < 0.1
+
+    ref = [np.zeros(len(names)) for _ in range(5)]
+    for k, r in enumerate(ref):
+        r[smile], r[jaw] = 0.1 * (k + 1), 0.05 * (5 - k)
+    half = [0.5 * r for r in ref]
+    out = expression_readout(half, ref, names)
+    assert out["smile_ratio"] == pytest.approx(0.5) and out["smile_corr"] == pytest.approx(1.0)
+    assert out["jaw_ratio"] == pytest.approx(0.5) and out["jaw_corr"] == pytest.approx(1.0)
+    flipped = expression_readout(ref[::-1], ref, names)
+    assert flipped["smile_corr"] == pytest.approx(-1.0)
+    assert np.isnan(expression_readout(half[:2], ref[:2], names)["smile_corr"])
