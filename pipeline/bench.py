@@ -299,22 +299,36 @@ def _performance_recordings(cfg: Config, out: Path, quick: bool, split: str = "t
 
 def bench_expressions(
     cfg: Config, model, reg, paths: list[Path], progress: bool = True
-) -> tuple[dict, dict]:
+) -> tuple[dict, dict, dict]:
     """``ours`` on the performance recordings ``paths``: (per distance
     :func:`pipeline.bench_expr.expression_table`, per distance the moved-weight MAE of ours and
-    of always answering neutral)."""
+    of always answering neutral, per distance :func:`pipeline.bench_real.points_readout` of the
+    face mesh's 68 points on every ``MESH_POINTS_EVERY``-th frame against the true landmarks:
+    how much of the renders' smile and jaw the face mesh sees, beside faces-68's real
+    photographs)."""
     from tqdm import tqdm
 
     from pipeline.bench_expr import expression_table
+    from pipeline.bench_real import points_readout
     from pipeline.io import load_ground_truth, open_recording
+    from recon.mediapipe_landmarks import MediapipeSource, mesh_to_68
 
     names = list(model.expression_names)
     acc: dict = {}
+    mesh_source = MediapipeSource(cfg.tracker) if cfg.tracker.landmarks != "regressor" else None
     for path in tqdm(paths, desc="bench expressions", disable=not progress):
         rec, gt = open_recording(path), load_ground_truth(path)
         a = acc.setdefault(
-            f"{gt.meta['distance_m']:g}", {"tracked": [], "true": [], "mae": [], "neutral": []}
+            f"{gt.meta['distance_m']:g}",
+            {"tracked": [], "true": [], "mae": [], "neutral": [], "mesh": [], "cams": []},
         )
+        for i in range(0, len(rec), MESH_POINTS_EVERY) if mesh_source else ():
+            m = mesh_source.mesh(rec[i].color, gt.landmarks_2d[i])
+            if m is not None:
+                a["mesh"].append(
+                    (mesh_to_68(m.points, cfg.tracker.mesh_offsets), gt.landmarks_2d[i])
+                )
+                a["cams"].append(rec[i].camera)
         res, _ = _track_method("ours", rec, gt, model, reg, cfg)
         active = moved_weights(gt.e)
         for i, r in enumerate(res):
@@ -332,7 +346,12 @@ def bench_expressions(
         }
         for d, a in acc.items()
     }
-    return table, mae
+    mesh = {
+        d: points_readout(model, [p for p, _ in a["mesh"]], [t for _, t in a["mesh"]], a["cams"])
+        for d, a in acc.items()
+        if a["mesh"]
+    }
+    return table, mae, mesh
 
 
 def _with_tracker(cfg: Config, **changes) -> Config:
@@ -587,7 +606,7 @@ def bench_tracking(
                 }
             bar.update()
     bar.close()
-    expressions, perf_mae = bench_expressions(
+    expressions, perf_mae, mesh_points = bench_expressions(
         cfg, model, reg, _performance_recordings(cfg, out, quick, split), progress
     )
     table: dict = {}
@@ -621,12 +640,17 @@ def bench_tracking(
         "per_subject_ours": per_subject,
         "expressions": expressions,
         "expr_mae_active_performance": perf_mae,
+        "expr_mesh_points": mesh_points,
         "recordings": len(paths),
         "split": split,
         "frames_per_recording": len(open_recording(paths[0])),
         "regressor": reg.meta.get("stages", []),
     }
 
+
+MESH_POINTS_EVERY = 10
+"""Every how many frames of a performance recording the face mesh's points are fitted for
+``expr_mesh_points``."""
 
 ACTIVE_WEIGHT = 0.05
 """An expression weight counts as moved by a recording (``expr_mae_active``) when its true
@@ -697,6 +721,19 @@ def _md_tracking(r: dict) -> str:
                 f"{d} m {v['ours']:.3f} (neutral {v['neutral']:.3f})" for d, v in mae.items()
             )
             lines += [f"Moved-weight MAE on them: {vals}.", ""]
+        mesh = r.get("expr_mesh_points", {})
+        if mesh:
+            vals = "; ".join(
+                f"{d} m {v['smile_corr']:.2f} / {v['smile_ratio']:.2f}, "
+                f"{v['jaw_corr']:.2f} / {v['jaw_ratio']:.2f}"
+                for d, v in mesh.items()
+            )
+            lines += [
+                "The face model fitted to the face mesh's 68 points against fitted to the true "
+                f"ones (every {MESH_POINTS_EVERY}th frame), smile corr / ratio, jawOpen corr / "
+                f"ratio (faces-68 in `bench real`: the same on real photographs): {vals}.",
+                "",
+            ]
     per = r.get("per_subject_ours")
     if per:
         lines += ["### Per recording (ours): median rotation (deg) / translation (mm) error", ""]

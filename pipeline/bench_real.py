@@ -10,7 +10,11 @@ working directory; never copied into the project):
   fresh state (a restart). Reported per width (30, 40, 55, 80 px): ``found_pct`` (frames
   reported ``tracked``), ``nme_pct`` (mean over found frames of the inner-51-point error
   divided by the outer-eye-corner distance, in per cent), ``wrong_tracked`` (frames reported
-  ``tracked`` whose NME exceeds 10 %). ``training_with_face_landmarks.xml`` (18 faces) and
+  ``tracked`` whose NME exceeds 10 %), and the expressions read against the annotation's
+  (:func:`expression_readout`: for the smile and ``jawOpen``, ``smile_corr`` / ``jaw_corr``,
+  the correlation across the found faces of the tracked weight with that of the face model
+  fitted to the face's 68 annotated points, and ``smile_ratio`` / ``jaw_ratio``, their means'
+  ratio). ``training_with_face_landmarks.xml`` (18 faces) and
   ``testing_with_face_landmarks.xml`` (25) are also reported apart (``split``).
 - ``james`` and ``sfm`` (pipeline.bench_scans): a real person's textured scan (menpo3d's
   james, rigid) and Surrey Face Model subjects (random shapes, its 6 expressions animated, a
@@ -208,6 +212,23 @@ def expression_readout(tracked: list, reference: list, names: list[str]) -> dict
     return out
 
 
+def points_readout(model, points: list, reference: list, cams: list) -> dict:
+    """:func:`expression_readout` of the face model fitted to ``points`` (per face, (68, 2))
+    against it fitted to ``reference`` points, both by :func:`annotation_expression` with
+    each face's camera: how much of what the reference points say a landmark source's points
+    say (the face mesh's 68 points against the annotated or true ones)."""
+    names = list(model.expression_names)
+    fit = [annotation_expression(model, p, c) for p, c in zip(points, cams, strict=True)]
+    ref = [annotation_expression(model, p, c) for p, c in zip(reference, cams, strict=True)]
+    return expression_readout(fit, ref, names)
+
+
+MESH_POINTS_ROW = "face mesh's 68 points, fitted"
+"""faces-68's read-out row of the face mesh's own points (the ``mediapipe`` method's run) fitted
+as the annotation is (:func:`points_readout`): what the landmarks say before the tracker's
+priors, against what the annotated points say."""
+
+
 def bench_faces68(cfg: Config, model, reg, progress: bool = True) -> dict:
     from recon.fitting import SubjectRig
     from recon.tracker import TRACKED, TrackState, track_frame
@@ -218,6 +239,7 @@ def bench_faces68(cfg: Config, model, reg, progress: bool = True) -> dict:
     frames = {(i, w): face_frame(f, w) for i, f in enumerate(faces) for w in FACE_WIDTHS_PX}
     names = list(model.expression_names)
     refs: dict = {}
+    mesh_fits: dict = {}
 
     def reference(i: int, w: int) -> np.ndarray:
         """The expression of the face model fitted to face i's annotated points at width w."""
@@ -225,8 +247,14 @@ def bench_faces68(cfg: Config, model, reg, progress: bool = True) -> dict:
             refs[(i, w)] = annotation_expression(model, frames[(i, w)][1], cam)
         return refs[(i, w)]
 
+    def mesh_fit(i: int, w: int) -> np.ndarray:
+        """The same fitted to the face mesh's 68 points (the ``mediapipe`` method's run)."""
+        if (i, w) not in mesh_fits:
+            mesh_fits[(i, w)] = annotation_expression(model, runs["mediapipe"][(i, w)][2], cam)
+        return mesh_fits[(i, w)]
+
     def run_one(c, source, evidence, bar) -> dict:
-        """Per (face, width): (status, model landmarks, source landmarks)."""
+        """Per (face, width): (status, model landmarks, source landmarks, expression)."""
         out = {}
         for (i, w), (rgb, _) in frames.items():
             _, fr = track_frame(
@@ -237,7 +265,8 @@ def bench_faces68(cfg: Config, model, reg, progress: bool = True) -> dict:
             bar.update()
         return out
 
-    for method, out in run_methods(cfg, reg, run_one, len(frames), progress).items():
+    runs = run_methods(cfg, reg, run_one, len(frames), progress)
+    for method, out in runs.items():
         own = method == "mediapipe"  # the network's own points, not the fitted model's
         for split in ("all", "training", "testing"):
             row = {}
@@ -265,6 +294,20 @@ def bench_faces68(cfg: Config, model, reg, progress: bool = True) -> dict:
                     ),
                 }
             res.setdefault(split, {})[method] = row
+    for split in ("all", "training", "testing"):
+        row = {}
+        for w in FACE_WIDTHS_PX:
+            found = [
+                i
+                for i, f in enumerate(faces)
+                if (split == "all" or f.split == split)
+                and runs["mediapipe"][(i, w)][0] == TRACKED
+                and runs["mediapipe"][(i, w)][2] is not None
+            ]
+            row[f"{w}"] = expression_readout(
+                [mesh_fit(i, w) for i in found], [reference(i, w) for i in found], names
+            )
+        res.setdefault(split, {})[MESH_POINTS_ROW] = row
     return res
 
 
@@ -428,40 +471,39 @@ def bench_real(
     return {"real": real, "default_landmarks": cfg.tracker.landmarks}
 
 
+def _width_table(title: str, rows: dict, cell) -> list[str]:
+    """Markdown lines: a ``### title`` table, a row per method of ``rows`` ({method: {width:
+    figures}}), ``cell(figures)`` per :data:`FACE_WIDTHS_PX` width."""
+    lines = [
+        f"### {title}",
+        "",
+        "| method | " + " | ".join(f"{w} px" for w in FACE_WIDTHS_PX) + " |",
+        "| --- |" + " --- |" * len(FACE_WIDTHS_PX),
+    ]
+    for m, row in rows.items():
+        lines.append(f"| {m} | " + " | ".join(cell(row[str(w)]) for w in FACE_WIDTHS_PX) + " |")
+    return [*lines, ""]
+
+
 def md_real(r: dict) -> str:
     lines = ["## Real faces (`bench real`)", ""]
     f68 = r["real"]["faces-68"]
     for split, rows in f68.items():
-        lines += [
-            f"### faces-68 ({split}): found % / NME % / tracked with NME > 10 %",
-            "",
-            "| method | " + " | ".join(f"{w} px" for w in FACE_WIDTHS_PX) + " |",
-            "| --- |" + " --- |" * len(FACE_WIDTHS_PX),
-        ]
-        for m, row in rows.items():
-            cells = [
-                f"{row[str(w)]['found_pct']:.0f} / {row[str(w)]['nme_pct']:.2f} / "
-                f"{row[str(w)]['wrong_tracked']}"
-                for w in FACE_WIDTHS_PX
-            ]
-            lines.append(f"| {m} | " + " | ".join(cells) + " |")
-        lines.append("")
+        lines += _width_table(
+            f"faces-68 ({split}): found % / NME % / tracked with NME > 10 %",
+            {m: row for m, row in rows.items() if m != MESH_POINTS_ROW},  # the read-out's alone
+            lambda x: f"{x['found_pct']:.0f} / {x['nme_pct']:.2f} / {x['wrong_tracked']}",
+        )
     for split, rows in f68.items():
-        lines += [
-            f"### faces-68 ({split}) expressions against the annotation's: smile corr / ratio, "
+        lines += _width_table(
+            f"faces-68 ({split}) expressions against the annotation's: smile corr / ratio, "
             "jawOpen corr / ratio",
-            "",
-            "| method | " + " | ".join(f"{w} px" for w in FACE_WIDTHS_PX) + " |",
-            "| --- |" + " --- |" * len(FACE_WIDTHS_PX),
-        ]
-        for m, row in rows.items():
-            cells = [
-                f"{row[str(w)]['smile_corr']:.2f} / {row[str(w)]['smile_ratio']:.2f}, "
-                f"{row[str(w)]['jaw_corr']:.2f} / {row[str(w)]['jaw_ratio']:.2f}"
-                for w in FACE_WIDTHS_PX
-            ]
-            lines.append(f"| {m} | " + " | ".join(cells) + " |")
-        lines.append("")
+            rows,
+            lambda x: (
+                f"{x['smile_corr']:.2f} / {x['smile_ratio']:.2f}, "
+                f"{x['jaw_corr']:.2f} / {x['jaw_ratio']:.2f}"
+            ),
+        )
     sv = r["real"].get("sven-truedepth")
     if sv:
         lines += [

@@ -276,9 +276,14 @@ class RefineConfig:
     0.0994 / 0.1059, 0.0966 / 0.1029, **0.0942 / 0.0996**. On renders the smile keeps most of its
     bias: the face mesh follows a rendered smile at a third of its size (the face model fitted
     to the mesh's 68 points against fitted to the true ones: mean smile 0.115 against 0.338,
-    validation performances at 2 m), a real one at nine tenths (faces-68: 0.34 / 0.27 against
-    0.36 / 0.30 at 40 px, 0.34 / 0.25 against 0.35 / 0.27 at 55 and 80 px): the renders'
-    smile, not the tracker, is most of what remains."""
+    validation performances at 2 m; ``bench tracking``'s line under its expression tables, on
+    the test split: 0.18-0.22), a real one at nine tenths (faces-68: 0.34 / 0.27 against 0.36 /
+    0.30 at 40 px, 0.34 / 0.25 against 0.35 / 0.27 at 55 and 80 px; ``bench real``'s read-out row
+    of the face mesh's points: 0.90-0.97): the renders'
+    smile, not the tracker, is most of what remains. What it costs: the Surrey Face Model
+    validation renders (8 subjects, seeds 320-327, 60 frames) read ``happiness`` -> smile at
+    0.78 / 0.79 / 0.77 at 1.5 / 2.0 / 2.5 m against 0.80 / 0.82 / 0.81 under the prior (their
+    other expressions draw the mouth's corners too, and read more as a smile)."""
     e_l1_brow_ref_m: float = 1.5
     """For heads farther than this (metres), ``e_l1`` on the brow weights
     (``recon.face_model.BROW_WEIGHTS``) is scaled by ``(e_l1_brow_ref_m / z)^2``, as a brow's
@@ -341,7 +346,12 @@ class RefineConfig:
     0.042 / 0.041, **0.042 / 0.040**, 0.042 / 0.040; moved-weight MAE 0.0994 / 0.1059, **0.0988
     / 0.1054**, 0.0988 / 0.1054. With ``e_l1_smile_scale`` 0 as well, **3**: **0.806 / 0.836**,
     false activity 0.043 / 0.042, MAE 0.0937 / 0.0990; 1: 0.804 / 0.826, 0.043 / 0.042, 0.0938 /
-    0.0993 (on the still render 1 and 3 read alike)."""
+    0.0993 (on the still render 1 and 3 read alike). The Surrey Face Model validation renders (8
+    subjects, seeds 320-327), ``surprise`` -> brows up at 1.5 / 2.0 / 2.5 m: 0.65 / 0.72 / 0.74
+    without it, 0.65 / 0.72 / 0.72 with it (0.66 / 0.71 / 0.72 with the smile's prior off too);
+    on ``bench real``'s 3 SFM test subjects it read 0.60 / 0.71 / 0.79 without it and 0.14 /
+    0.66 / 0.80 with it: at 1.5 m their brows were read worse, seen on the test set and not
+    on the validation one (the cost above, a brow that does not rise as a whole)."""
     noise_ref_m: float = 1.5
     """Both w3D hold up to this head distance and are scaled by ``(noise_ref_m / T_z)^4``
     beyond, 1 / sigma^2 for depth noise growing as z^2, as the identity's depth term is (0:

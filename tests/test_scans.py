@@ -370,3 +370,41 @@ def test_faces68_expression_readout_against_the_annotation(ict_model, rng):
     flipped = expression_readout(ref[::-1], ref, names)
     assert flipped["smile_corr"] == pytest.approx(-1.0)
     assert np.isnan(expression_readout(half[:2], ref[:2], names)["smile_corr"])
+
+
+def test_points_readout_fits_both_point_sets(ict_model):
+    """``points_readout``: the face model fitted to the same points as the reference reads
+    the reference's size (ratio 1, correlation 1); the mesh-points line of ``bench
+    tracking``'s markdown shows it per distance."""
+    from pipeline.bench import _md_tracking
+    from pipeline.bench_real import points_readout
+    from recon.fitting import FaceParams, SubjectRig
+
+    cam = PinholeCamera(525.0, 525.0, 319.5, 239.5, 640, 480)
+    names = list(ict_model.expression_names)
+    smile = [names.index(n) for n in fm.SMILE_WEIGHTS]
+    rig = SubjectRig(ict_model)
+    pts = []
+    for k in range(4):
+        e = np.zeros(ict_model.n_exp, np.float32)
+        e[smile], e[names.index("jawOpen")] = 0.2 * (k + 1), 0.1 * (4 - k)
+        pts.append(rig.landmarks_2d(FaceParams(np.eye(3), np.array([0, 0, 1.5]), e), cam))
+    r = points_readout(ict_model, pts, pts, [cam] * 4)
+    for ch in ("smile", "jaw"):
+        assert r[f"{ch}_ratio"] == pytest.approx(1.0) and r[f"{ch}_corr"] == pytest.approx(1.0)
+    from pipeline.bench_expr import expression_table
+
+    ch = list(fm.PERFORMANCE_WEIGHTS)
+    y = np.random.default_rng(0).uniform(0, 1, (20, len(ch)))
+    row = {"ours": {"rmse_px": 1.0}}
+    md = _md_tracking(
+        {
+            "recordings": 1,
+            "frames_per_recording": 20,
+            "tracking": {"2": row},
+            "expressions": {"2": expression_table(list(y), list(y), ch)},
+            "expr_mesh_points": {"2": r},
+            "speed": dict.fromkeys(("regress_ms", "refine_ms", "identity_ms", "track_fps"), 1.0),
+        }
+    )
+    assert "fitted to the face mesh's 68 points" in md and "2 m 1.00 / 1.00, 1.00 / 1.00" in md
