@@ -205,10 +205,12 @@ def expression_readout(tracked: list, reference: list, names: list[str]) -> dict
         cols = [names.index(n) for n in group]
         x = np.array([t[cols].mean() for t in tracked]) if tracked else np.zeros(0)
         y = np.array([r[cols].mean() for r in reference]) if reference else np.zeros(0)
-        ok = len(x) >= 3 and y.std() > 1e-6
-        corr = float(np.corrcoef(x, y)[0, 1]) if ok and x.std() > 1e-9 else 0.0 if ok else None
-        out[f"{ch}_corr"] = float("nan") if corr is None else corr
-        out[f"{ch}_ratio"] = float(x.mean() / y.mean()) if ok and y.mean() > 0 else float("nan")
+        nan = float("nan")
+        if len(x) < 3 or y.std() <= 1e-6:
+            out[f"{ch}_corr"], out[f"{ch}_ratio"] = nan, nan
+            continue
+        out[f"{ch}_corr"] = float(np.corrcoef(x, y)[0, 1]) if x.std() > 1e-9 else 0.0
+        out[f"{ch}_ratio"] = float(x.mean() / y.mean()) if y.mean() > 0 else nan
     return out
 
 

@@ -375,36 +375,30 @@ def l1_scales(
     return s
 
 
+def _difference_rows(names: tuple[str, ...], pairs: list[tuple[str, str]]) -> np.ndarray:
+    """(P, N_e) rows ``e_a - e_b`` for the ``(a, b)`` pairs of ``pairs`` (both among ``names``),
+    read-only."""
+    D = np.zeros((len(pairs), len(names)))
+    for row, (a, b) in enumerate(pairs):
+        D[row, names.index(a)], D[row, names.index(b)] = 1.0, -1.0
+    D.flags.writeable = False
+    return D
+
+
 @functools.lru_cache(maxsize=16)
 def symmetry_matrix(names: tuple[str, ...]) -> np.ndarray:
     """(P, N_e) rows ``e_L - e_R`` for the ``*_L`` / ``*_R`` pairs among expression ``names``
     (read-only, cached)."""
-    pairs = [
-        (i, names.index(n[:-2] + "_R"))
-        for i, n in enumerate(names)
-        if n.endswith("_L") and n[:-2] + "_R" in names
-    ]
-    D = np.zeros((len(pairs), len(names)))
-    for row, (left, right) in enumerate(pairs):
-        D[row, left], D[row, right] = 1.0, -1.0
-    D.flags.writeable = False
-    return D
+    pairs = [(n, n[:-2] + "_R") for n in names if n.endswith("_L") and n[:-2] + "_R" in names]
+    return _difference_rows(names, pairs)
 
 
 @functools.lru_cache(maxsize=16)
 def brow_coupling_matrix(names: tuple[str, ...]) -> np.ndarray:
     """(P, N_e) rows ``browInnerUp_X - browOuterUp_X`` for each side X among expression
     ``names`` (read-only, cached)."""
-    rows = []
-    for side in ("L", "R"):
-        a, b = f"browInnerUp_{side}", f"browOuterUp_{side}"
-        if a in names and b in names:
-            r = np.zeros(len(names))
-            r[names.index(a)], r[names.index(b)] = 1.0, -1.0
-            rows.append(r)
-    D = np.array(rows).reshape(-1, len(names))
-    D.flags.writeable = False
-    return D
+    pairs = [(f"browInnerUp_{x}", f"browOuterUp_{x}") for x in "LR"]
+    return _difference_rows(names, [(a, b) for a, b in pairs if a in names and b in names])
 
 
 def _expr_reg(
@@ -419,12 +413,10 @@ def _expr_reg(
     n = len(p.e)
     rs, Js = [], []
     a = np.sqrt(np.full(n, cfg.alpha_e) if alpha is None else alpha)
-    if sym is not None and len(sym) and cfg.e_symmetry > 0:
-        rs.append(np.sqrt(cfg.e_symmetry) * (sym @ p.e))
-        Js.append(np.sqrt(cfg.e_symmetry) * sym)
-    if couple is not None and len(couple) and cfg.e_brow_coupling > 0:
-        rs.append(np.sqrt(cfg.e_brow_coupling) * (couple @ p.e))
-        Js.append(np.sqrt(cfg.e_brow_coupling) * couple)
+    for D, weight in ((sym, cfg.e_symmetry), (couple, cfg.e_brow_coupling)):
+        if D is not None and len(D) and weight > 0:  # pairs that move together
+            rs.append(np.sqrt(weight) * (D @ p.e))
+            Js.append(np.sqrt(weight) * D)
     if star is not None and a.any():
         rs.append(a * (p.e - star.e))
         Js.append(np.diag(a))
