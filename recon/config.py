@@ -154,10 +154,20 @@ class RefineConfig:
 
     w3d_pose: float = 2.0
     """omega_3D in the (R, T) step."""
-    w3d_expr: float = 1.0
+    w3d_expr: float = 2.0
     """omega_3D in the e step (the paper: 0.5). The depth reads what the face mesh's landmarks on
     renders hardly do (the jaw, a smile's cheeks, the brows' bulk), but on faces that are not
     the model's it can also take the shape the identity has not matched into the expression.
+    **2** was chosen with ``alpha_e_performance`` 0.1, ``alpha_e_brow`` 0.3 and
+    ``e_l1_mouth_scale`` 5 (all four together; see ``alpha_e_performance`` for the figures):
+    alone, against 1, on the validation performances (9 a distance, seeds 250-258, tracked
+    twice) at 1.5 / 2.0 m, median channel correlation 0.806 / 0.836 -> 0.807 / 0.820, largest
+    |bias| (the smile's) 0.183 / 0.202 -> 0.150 / 0.181, largest false activity 0.043 / 0.042
+    -> 0.053 / 0.059 (``mouthRight``'s, which ``e_l1_mouth_scale`` 5 takes back to 0.034),
+    moved-weight MAE 0.0937 / 0.0990 -> 0.0889 / 0.0977; 3: 0.805 / 0.812, 0.121 / 0.165, 0.070
+    / 0.078, 0.0873 / 0.0977 (``jawOpen`` 0.92 -> 0.91 at 1.5 m). The frown (``browDown``) and
+    the rounded mouth gain most: at 1.5 m their correlation 0.40 -> 0.56 and 0.48 -> 0.62.
+    Until then it was 1, chosen as follows.
     Chosen on the validation split's performance recordings (9 x 150 frames a distance, seeds
     250-258, expressions smoothed), with the identity prior at 2 and the chin out of the e step:
     median channel correlation at 1.5 / 2.0 / 2.5 m **0.5: 0.499 / 0.393 / 0.285; 1: 0.536 /
@@ -192,13 +202,38 @@ class RefineConfig:
     alpha_e: float = 10.0
     """Data-fidelity weight on e towards the regressor's e* (the paper: 0; with 0 the 53
     weights over-fit the landmarks and the noisy cloud: expression MAE 0.35 instead of 0.02)."""
-    alpha_e_performance: float = 0.3
+    alpha_e_performance: float = 0.1
     """``alpha_e`` of the weights that carry a performance (``recon.face_model.
     PERFORMANCE_WEIGHTS``; below 0: ``alpha_e``), with ``e_l1`` in its place. Validation
     performance recordings at 2 m, median channel correlation / largest false activity: 10
     (= ``alpha_e``) 0.23 / 0.05; 1: 0.39 / 0.14; **0.3 with** ``e_l1`` **0.3: 0.44 / 0.13**;
     0.3 with ``e_l1`` 0.1: 0.44 / 0.16. The pull towards neutral was the limit less than the
-    landmarks are: the smiles' bias is -0.23 to -0.28 with any of these."""
+    landmarks are: the smiles' bias is -0.23 to -0.28 with any of these.
+
+    **0.1** since the priors around it changed (the sparse prior, the brows' coupling, the depth's
+    weight). What shrinks a read, measured on the validation performances at 1.5 m (9 recordings,
+    seeds 250-258) with the true 68 landmarks in place of the face mesh's: the tracker then reads a
+    median channel correlation of 0.940, moved-weight MAE 0.0652 and the smile at 0.70 of its size
+    (slope of tracked on true; 0.39 from the face mesh's points); with this pull off as well, MAE
+    0.0495 and the smile at 0.85; with ``e_l1`` off instead, the brows at 0.53 of their size instead
+    of 0.34. So the landmarks are a little over half of the smile's shrinking, and this pull a part
+    of the rest. Chosen with ``alpha_e_brow`` 0.3, ``w3d_expr`` 2 and ``e_l1_mouth_scale`` 5,
+    tracked twice, at 1.5 / 2.0 m, median channel correlation / largest |bias| / largest false
+    activity / moved-weight MAE: before (0.3, 1, 3) 0.806 / 0.836, 0.183 / 0.202, 0.043 / 0.042,
+    0.0937 / 0.0990; 0.1 alone 0.811 / 0.838, 0.160 / 0.177, 0.054 / 0.044, 0.0876 / 0.0919 (the
+    false activity the brows'); 0.03 alone 0.812 / 0.824, 0.149 / 0.178, 0.064 / 0.045, 0.0860 /
+    0.0931; 0.1 with ``w3d_expr`` 2 and ``e_l1_mouth_scale`` 5: 0.807 / 0.829, 0.134 / 0.158, 0.061
+    / 0.043 (the brows'), 0.0835 / 0.0902; **and the brows at 0.3** (``alpha_e_brow``): **0.810 /
+    0.825, 0.135 / 0.161, 0.043 / 0.039, 0.0853 / 0.0937**; ``w3d_expr`` 2 and ``e_l1_mouth_scale``
+    5 with this at 0.3: 0.803 / 0.819, 0.156 / 0.182, 0.044 / 0.038, 0.0879 / 0.0963. On colour
+    photographs (faces-68 training split, 30 / 40 / 55 / 80 px) 0.1 alone moved the NME from 5.51 /
+    5.15 / 4.94 / 5.10 to 5.57 / 5.19 / 4.95 / 5.10 % and the smile's size against the annotation's
+    from 1.09 / 1.19 / 1.12 / 1.05 to 1.13 / 1.24 / 1.14 / 1.05."""
+    alpha_e_brow: float = 0.3
+    """``alpha_e`` of the brow weights (``recon.face_model.BROW_WEIGHTS``), in place of
+    ``alpha_e_performance``: under 0.1 the brows, read from the faintest landmark motion,
+    rose at rest (false activity 0.054-0.061 at 1.5 m against 0.037-0.043 at 0.3, validation
+    performances; see ``alpha_e_performance``)."""
     e_l1: float = 0.2
     """A sparse prior ``e_l1 * sum_j e_j`` on the expression (the weights are >= 0, so this is
     their L1 norm): a weight that the data do not ask for stays at 0, and one they do is
@@ -215,7 +250,7 @@ class RefineConfig:
     ``jawOpen`` 0.80 / 0.71 -> 0.79 / 0.70, brows up 0.42 / 0.44 -> 0.43 / 0.45. With
     renderer 1's white eyes (3 recordings a distance) 0.2 had read 0.640 / 0.624 / 0.398
     against 0.3's 0.622 / 0.618 / 0.405."""
-    e_l1_mouth_scale: float = 3.0
+    e_l1_mouth_scale: float = 5.0
     """Factor on ``e_l1`` for the mouth's shapes, ``mouthFunnel``, ``mouthPucker``, ``mouthLeft``
     and ``mouthRight`` (``recon.face_model.MOUTH_SHAPE_WEIGHTS``: their landmark motion is small
     beside the face mesh's jitter of the mouth, which they read as false activity; 1: ``e_l1``
@@ -237,7 +272,11 @@ class RefineConfig:
     drawn aside by 0.6 0.15-0.31 against 0.25-0.41, a funnel of 0.6 0.23-0.35 against
     0.33-0.47). The 8 SFM validation subjects' expression reads, 1 -> 3: smile 0.80 / 0.76 /
     0.69 -> 0.80 / 0.76 / 0.73, brows up 0.54 / 0.61 / 0.65 -> 0.56 / 0.64 / 0.67, ``jawOpen``
-    0.77 / 0.78 / 0.70 -> 0.76 / 0.79 / 0.72."""
+    0.77 / 0.78 / 0.70 -> 0.76 / 0.79 / 0.72. **5** since the expression step's depth weight
+    rose to 2 (``w3d_expr``): with it and ``alpha_e_performance`` 0.1, 3 -> 5 took the false
+    activity at 1.5 m of ``mouthRight`` from 0.055 to 0.034 and of ``mouthLeft`` from 0.034 to
+    0.019 (the largest left was the brows', which ``alpha_e_brow`` answers) and the
+    moved-weight MAE from 0.0840 to 0.0835 (validation performances, 9 recordings)."""
     e_l1_jaw_scale: float = 2.0
     """Factor on ``e_l1`` for ``jawOpen`` where the frame has depth (1: ``e_l1``): the face mesh's
     jitter of the chin and the lower lip reads as the jaw's false activity between syllables,
@@ -279,11 +318,15 @@ class RefineConfig:
     validation performances at 2 m; ``bench tracking``'s line under its expression tables, on
     the test split: 0.18-0.22), a real one at nine tenths (faces-68: 0.34 / 0.27 against 0.36 /
     0.30 at 40 px, 0.34 / 0.25 against 0.35 / 0.27 at 55 and 80 px; ``bench real``'s read-out row
-    of the face mesh's points: 0.90-0.97): the renders'
-    smile, not the tracker, is most of what remains. What it costs: the Surrey Face Model
-    validation renders (8 subjects, seeds 320-327, 60 frames) read ``happiness`` -> smile at
-    0.78 / 0.79 / 0.77 at 1.5 / 2.0 / 2.5 m against 0.80 / 0.82 / 0.81 under the prior (their
-    other expressions draw the mouth's corners too, and read more as a smile)."""
+    of the face mesh's points: 0.90-0.97). That fitted read-out overstates the contrast: the
+    face mesh's mouth points move at 0.74-0.82 of a rendered smile's pixel motion (still
+    renders, 6 validation subjects at 1.5 m), and tracked from the true 68 points the smile
+    still reads at 0.70 of its size (0.39 from the face mesh's; see ``alpha_e_performance``):
+    the landmarks are a little over half of what remains, the priors the rest. What it costs:
+    the Surrey Face Model validation renders (8 subjects, seeds 320-327, 60 frames) read
+    ``happiness`` -> smile at 0.78 / 0.79 / 0.77 at 1.5 / 2.0 / 2.5 m against 0.80 / 0.82 /
+    0.81 under the prior (their other expressions draw the mouth's corners too, and read more as
+    a smile)."""
     e_l1_brow_ref_m: float = 1.5
     """For heads farther than this (metres), ``e_l1`` on the brow weights
     (``recon.face_model.BROW_WEIGHTS``) is scaled by ``(e_l1_brow_ref_m / z)^2``, as a brow's

@@ -6,7 +6,7 @@
     Ereg = alpha || theta - theta* ||^2 + beta || theta - 2 theta_(t-1) + theta_(t-2) ||^2   (11)
 
 (R, T) and e are optimised alternately, as the paper does: an (R, T) step with w3D = 2 and an
-e step with w3D = 1 (the paper: 0.5; :attr:`recon.config.RefineConfig.w3d_expr` says why) and
+e step with w3D = 2 (the paper: 0.5; :attr:`recon.config.RefineConfig.w3d_expr` says why) and
 e bounded to [0, 1]. Each alternation takes fresh ICP pairs. The
 paper's alpha / beta are 100 / 10000 on R, 0.1 / 10 on T and 0 on e; the defaults in
 :class:`recon.config.RefineConfig` keep the pose step's w3D (up to 1.5 m; beyond, both w3D fall
@@ -341,6 +341,7 @@ def alpha_e_weights(names: tuple[str, ...], cfg: RefineConfig) -> np.ndarray:
     a = np.full(len(names), cfg.alpha_e, np.float64)
     if cfg.alpha_e_performance >= 0:
         a[[i for i, n in enumerate(names) if n in fm.PERFORMANCE_WEIGHTS]] = cfg.alpha_e_performance
+    a[_name_mask(names, fm.BROW_WEIGHTS)] = cfg.alpha_e_brow
     a.flags.writeable = False
     return a
 

@@ -11,6 +11,7 @@ from recon.config import RefineConfig, SynthConfig
 from recon.fitting import FaceParams, SubjectRig, landmark_terms, plane_terms
 from recon.geometry import head_rotation, rotation_angle_deg, so3_exp
 from recon.refine import (
+    alpha_e_weights,
     box_qp,
     brow_coupling_matrix,
     icp_pairs,
@@ -258,8 +259,10 @@ def test_the_chin_landmarks_do_not_open_the_jaw_where_there_is_depth(ict_model):
             still_read(RefineConfig(e_chin_weight=weight), e, slice(6, 11), jitter, depth)[jaw]
         )
 
-    assert jaw_read(shut, low, 1.0) > 0.1
-    assert jaw_read(shut, low, 0.0) < 0.03
+    # 0.086 against 0.036 (over 0.1 against under 0.03 with the e step's depth weight at 1 and
+    # the performance weights' pull at 0.3)
+    assert jaw_read(shut, low, 1.0) > max(0.06, 2 * jaw_read(shut, low, 0.0))
+    assert jaw_read(shut, low, 0.0) < 0.05
     opened = shut.copy()
     opened[jaw] = 0.5
     assert jaw_read(opened, 0.0, 0.0) > 0.35
@@ -307,6 +310,43 @@ def test_the_brows_sparse_prior_falls_with_distance(proc_model, clean_frame):
     assert scaled[brows[:2]].mean() > const[brows[:2]].mean() + 0.1
     assert abs(scaled[brows[:2]].mean() - 0.6) < abs(const[brows[:2]].mean() - 0.6)
     assert abs(scaled[jaw] - const[jaw]) < 0.02
+
+
+def test_the_brows_own_pull_towards_p_star(proc_model, clean_frame):
+    """``alpha_e_brow`` is the brows' ``alpha_e`` (the other performance weights have
+    ``alpha_e_performance``, the rest ``alpha_e``); a brow raise of 0.6 seen at 1.5 m reads
+    smaller under a stronger pull, and the jaw reads alike."""
+    names = tuple(proc_model.expression_names)
+    brows = [i for i, n in enumerate(names) if n in fm.BROW_WEIGHTS]
+    perf = [i for i, n in enumerate(names) if n in fm.PERFORMANCE_WEIGHTS and i not in brows]
+    rest = [i for i, n in enumerate(names) if n not in fm.PERFORMANCE_WEIGHTS]
+    assert brows and perf
+    cfg = RefineConfig(alpha_e=10.0, alpha_e_performance=0.1, alpha_e_brow=0.3)
+    a = alpha_e_weights(names, cfg)
+    np.testing.assert_allclose(a[brows], 0.3)
+    np.testing.assert_allclose(a[perf], 0.1)
+    np.testing.assert_allclose(a[rest], 10.0)
+
+    scene, f = clean_frame
+    rig = SubjectRig(proc_model, scene.subject.w_id)
+    T = np.asarray(f.T) * (1.5 / float(f.T[2]))
+    e = np.zeros(len(names), np.float32)
+    inner = [i for i in brows if names[i].startswith("browInnerUp")]
+    e[inner] = 0.6
+    jaw = names.index("jawOpen")
+    e[jaw] = 0.4
+    lm = rig.landmarks_2d(FaceParams(f.R, T, e), scene.camera, with_d=False)
+    start = FaceParams(f.R, T, np.zeros(len(names), np.float32))
+    base = RefineConfig(e_l1=0.0, e_brow_coupling=0.0)
+
+    def read(brow_alpha):
+        c = dataclasses.replace(base, alpha_e_brow=brow_alpha)
+        return refine(rig, scene.camera, None, start, lm, c, star=start).params.e
+
+    free, pulled = read(0.0), read(1000.0)
+    assert free[inner].mean() > 0.4
+    assert pulled[inner].mean() < 0.5 * free[inner].mean()
+    assert abs(free[jaw] - pulled[jaw]) < 0.05
 
 
 def _still_face_reader(model, seed: int):
@@ -406,7 +446,7 @@ def test_the_jaw_needs_more_evidence_where_there_is_depth(ict_model):
     ]
     with_scale = np.mean([read(cfg, 0.0, j) for j in noisy])
     without = np.mean([read(plain, 0.0, j) for j in noisy])
-    assert with_scale < 0.85 * without  # 0.015 against 0.020
+    assert with_scale < 0.9 * without  # 0.016 against 0.018 (0.015 / 0.020 at w3d_expr 1)
     assert read(cfg, 0.0, noisy[0], depth=False) == read(plain, 0.0, noisy[0], depth=False)
     scaled, unscaled = read(cfg, 0.3, 0.0), read(plain, 0.3, 0.0)
     assert scaled > 0.7 * unscaled > 0.1
