@@ -340,7 +340,7 @@ def alpha_e_weights(names: tuple[str, ...], cfg: RefineConfig) -> np.ndarray:
     """(N_e,) the data-fidelity weight on each expression weight (read-only, cached)."""
     a = np.full(len(names), cfg.alpha_e, np.float64)
     if cfg.alpha_e_performance >= 0:
-        a[[i for i, n in enumerate(names) if n in fm.PERFORMANCE_WEIGHTS]] = cfg.alpha_e_performance
+        a[_name_mask(names, fm.PERFORMANCE_WEIGHTS)] = cfg.alpha_e_performance
     a[_name_mask(names, fm.BROW_WEIGHTS)] = cfg.alpha_e_brow
     a.flags.writeable = False
     return a
