@@ -299,13 +299,17 @@ def _performance_recordings(cfg: Config, out: Path, quick: bool, split: str = "t
 
 def bench_expressions(
     cfg: Config, model, reg, paths: list[Path], progress: bool = True
-) -> tuple[dict, dict, dict]:
+) -> tuple[dict, dict, dict, dict]:
     """``ours`` on the performance recordings ``paths``: (per distance
     :func:`pipeline.bench_expr.expression_table`, per distance the moved-weight MAE of ours and
     of always answering neutral, per distance :func:`pipeline.bench_real.points_readout` of the
     face mesh's 68 points on every ``MESH_POINTS_EVERY``-th frame against the true landmarks:
     how much of the renders' smile and jaw the face mesh sees, beside faces-68's real
-    photographs)."""
+    photographs; per distance the expression table and MAE of ``ours`` tracked from the
+    render's true 68 landmarks in place of the face mesh's, which parts an expression error
+    into the landmarks' share and the refinement's).
+
+    The last is a diagnostic, not a method: no recording of a user's has true landmarks."""
     from tqdm import tqdm
 
     from pipeline.bench_expr import expression_table
@@ -322,6 +326,7 @@ def bench_expressions(
             f"{gt.meta['distance_m']:g}",
             {"tracked": [], "true": [], "mae": [], "neutral": [], "mesh": [], "cams": []},
         )
+        x = a.setdefault("exact", {"tracked": [], "true": [], "mae": []})
         for i in range(0, len(rec), MESH_POINTS_EVERY) if mesh_source else ():
             m = mesh_source.mesh(rec[i].color, gt.landmarks_2d[i])
             if m is not None:
@@ -329,15 +334,12 @@ def bench_expressions(
                     (mesh_to_68(m.points, cfg.tracker.mesh_offsets), gt.landmarks_2d[i])
                 )
                 a["cams"].append(rec[i].camera)
-        res, _ = _track_method("ours", rec, gt, model, reg, cfg)
         active = moved_weights(gt.e)
-        for i, r in enumerate(res):
-            a["neutral"].append(expression_errors(np.zeros_like(gt.e[i]), gt.e[i], active)[1])
-            if r is None:
-                continue
-            a["tracked"].append(np.asarray(r[3], np.float64))
-            a["true"].append(np.asarray(gt.e[i], np.float64))
-            a["mae"].append(expression_errors(r[3], gt.e[i], active)[1])
+        a["neutral"] += [expression_errors(np.zeros_like(g), g, active)[1] for g in gt.e]
+        _add_expressions(a, _track_method("ours", rec, gt, model, reg, cfg)[0], gt.e, active)
+        if mesh_source:
+            res, _ = _track_method("ours", rec, gt, model, reg, cfg, exact=True)
+            _add_expressions(x, res, gt.e, active)
     table = {d: expression_table(a["tracked"], a["true"], names) for d, a in acc.items()}
     mae = {
         d: {
@@ -351,7 +353,26 @@ def bench_expressions(
         for d, a in acc.items()
         if a["mesh"]
     }
-    return table, mae, mesh
+    exact = {
+        d: {
+            **expression_table(x["tracked"], x["true"], names),
+            "mae": float(np.mean(x["mae"])) if x["mae"] else float("nan"),
+        }
+        for d, x in ((d, a["exact"]) for d, a in acc.items())
+        if x["true"]
+    }
+    return table, mae, mesh, exact
+
+
+def _add_expressions(acc: dict, res: list, e_true: np.ndarray, active: np.ndarray) -> None:
+    """Append a recording's tracked weights (``res``: per-frame (landmarks, R, T, e) or None),
+    their true ones and their moved-weight errors to ``acc``'s "tracked", "true" and "mae"."""
+    for i, r in enumerate(res):
+        if r is None:
+            continue
+        acc["tracked"].append(np.asarray(r[3], np.float64))
+        acc["true"].append(np.asarray(e_true[i], np.float64))
+        acc["mae"].append(expression_errors(r[3], e_true[i], active)[1])
 
 
 def _with_tracker(cfg: Config, **changes) -> Config:
@@ -381,20 +402,48 @@ def _smoothed(out: list, stamps: list, restarted: list, names, tc) -> list:
     return [o if o is None else (o[0], o[1], o[2], e) for o, e in zip(out, E, strict=True)]
 
 
-def _track_pass(rec, rig, c: Config, reg) -> tuple[list, list, list, dict, object]:
+def _exact_landmark_source(tc, truth: np.ndarray, reg):
+    """The tracker's face-mesh landmark source with ``truth`` (frames, 68, 2), a render's true
+    landmarks, in place of the 68 points the face mesh gives (the mesh still finds the face and
+    reports its presence); ``frame`` is set to the frame's index before each frame."""
+    from recon.mediapipe_landmarks import MediapipeSource
+
+    class ExactLandmarkSource(MediapipeSource):
+        frame = 0
+
+        def points_68(self, m) -> np.ndarray:
+            return np.array(truth[self.frame], np.float64)
+
+    if tc.landmarks not in ("mediapipe", "hybrid"):
+        raise ValueError(
+            f"exact landmarks replace the face mesh's, and tracker.landmarks={tc.landmarks} "
+            "has none: use mediapipe or hybrid"
+        )
+    return ExactLandmarkSource(tc, regressor=reg if tc.landmarks == "hybrid" else None)
+
+
+def _track_pass(
+    rec, rig, c: Config, reg, truth: np.ndarray | None = None
+) -> tuple[list, list, list, dict, object]:
     """One tracker pass over ``rec`` from ``rig`` with configuration ``c`` (fresh landmark
     tools, as ``facerecon run`` makes per pass): per-frame (landmarks, R, T, e, eye readings)
     or None, the frame times, the restart flags, the timings and the final
-    :class:`TrackState`."""
+    :class:`TrackState`. ``truth`` (frames, 68, 2): the render's true landmarks in place of the
+    face mesh's (:func:`_exact_landmark_source`)."""
     from recon.mediapipe_landmarks import landmark_tools
     from recon.tracker import TRACKED, TrackState, track_frame
 
-    source, evidence = landmark_tools(c.tracker, reg)
+    if truth is None:
+        source, evidence = landmark_tools(c.tracker, reg)
+    else:
+        source, evidence = _exact_landmark_source(c.tracker, truth, reg), None
     state = TrackState(rig)
     out, stamps, restarted = [], [], []
     times = {"regress": [], "refine": [], "identity": [], "track": []}
     for i in range(len(rec)):
         fr = rec[i]
+        if truth is not None:
+            source.frame = i
         t0 = time.perf_counter()
         state, res = track_frame(
             state, fr.color, fr.depth_m, fr.camera, reg, c, i, source, evidence
@@ -415,13 +464,16 @@ def _track_pass(rec, rig, c: Config, reg) -> tuple[list, list, list, dict, objec
     return out, stamps, restarted, times, state
 
 
-def _track_method(method: str, rec, gt, model, reg, cfg: Config) -> tuple[list, dict]:
+def _track_method(
+    method: str, rec, gt, model, reg, cfg: Config, exact: bool = False
+) -> tuple[list, dict]:
     """Run one method over a recording: per-frame (landmarks, R, T, e) or None; timings.
 
     The tracker's methods run as ``facerecon run`` does: with ``tracker.second_pass`` (and the
     identity adapting), a first pass whose final identity, fixed, tracks the recording again
     from its first frame; the second pass is returned, with the first pass's identity-step
-    timings (the second has none) and the second's others."""
+    timings (the second has none) and the second's others. ``exact`` (the tracker's methods
+    only): the render's true 68 landmarks (``gt.landmarks_2d``) in place of the face mesh's."""
     from recon.fitting import SubjectRig
     from recon.mediapipe_landmarks import landmark_tools
     from recon.refine import prepare_cloud, refine
@@ -432,16 +484,19 @@ def _track_method(method: str, rec, gt, model, reg, cfg: Config) -> tuple[list, 
         from pipeline.run import subject_rig, tracks_twice, with_identity_fixed
 
         c = method_config(method, cfg)
+        truth = np.asarray(gt.landmarks_2d, np.float64) if exact else None
         rig = SubjectRig(model)
         first = None
         if tracks_twice(c):
-            _, _, _, first, end = _track_pass(rec, rig, c, reg)
+            _, _, _, first, end = _track_pass(rec, rig, c, reg, truth)
             rig = subject_rig(model, end.rig.w_id)
             c = with_identity_fixed(c)
-        out, stamps, restarted, times, _ = _track_pass(rec, rig, c, reg)
+        out, stamps, restarted, times, _ = _track_pass(rec, rig, c, reg, truth)
         if first is not None:
             times["identity"] = first["identity"]
         return _smoothed(out, stamps, restarted, model.expression_names, c.tracker), times
+    if exact:
+        raise ValueError(f"exact landmarks are for the tracker's methods, not {method!r}")
     if method == "regressor":
         from recon.tracker import _gray, regress
 
@@ -606,7 +661,7 @@ def bench_tracking(
                 }
             bar.update()
     bar.close()
-    expressions, perf_mae, mesh_points = bench_expressions(
+    expressions, perf_mae, mesh_points, exact = bench_expressions(
         cfg, model, reg, _performance_recordings(cfg, out, quick, split), progress
     )
     table: dict = {}
@@ -641,6 +696,7 @@ def bench_tracking(
         "expressions": expressions,
         "expr_mae_active_performance": perf_mae,
         "expr_mesh_points": mesh_points,
+        "expr_exact_landmarks": exact,
         "recordings": len(paths),
         "split": split,
         "frames_per_recording": len(open_recording(paths[0])),
@@ -734,6 +790,7 @@ def _md_tracking(r: dict) -> str:
                 f"ratio (faces-68 in `bench real`: the same on real photographs): {vals}.",
                 "",
             ]
+        lines += _md_exact(r.get("expr_exact_landmarks", {}), mae)
     per = r.get("per_subject_ours")
     if per:
         lines += ["### Per recording (ours): median rotation (deg) / translation (mm) error", ""]
@@ -753,6 +810,39 @@ def _md_tracking(r: dict) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+EXACT_CHANNELS = ("jawOpen", "mouthSmile_L", "browInnerUp_L", "eyeBlink_L")
+"""The channels whose correlation / bias :func:`_md_exact` lists."""
+
+
+def _md_exact(exact: dict, mae: dict) -> list[str]:
+    """Markdown: the performance recordings tracked from the true landmarks beside ours."""
+    if not exact:
+        return []
+    lines = [
+        "The same recordings tracked from the render's true 68 landmarks in place of the face "
+        "mesh's (a diagnostic: what the refinement reads from exact landmarks; the gap to the "
+        "rows above is the landmarks' share of the error):",
+        "",
+        "| distance | median corr | max abs bias | max false activity | moved-weight MAE | "
+        + " | ".join(f"{c} corr / bias" for c in EXACT_CHANNELS)
+        + " |",
+        "| --- |" + " --- |" * (4 + len(EXACT_CHANNELS)),
+    ]
+    for d, r in exact.items():
+        ch = r["channels"]
+        ours = mae.get(d, {}).get("ours", float("nan"))
+        lines.append(
+            f"| {d} m | {r['median_corr']:.2f} | {r['max_abs_bias']:.3f} | "
+            f"{r['max_false_activity']:.3f} | {r['mae']:.3f} (ours {ours:.3f}) | "
+            + " | ".join(
+                f"{ch[c]['corr']:.2f} / {ch[c]['bias']:+.3f}" if c in ch else "-"
+                for c in EXACT_CHANNELS
+            )
+            + " |"
+        )
+    return lines + [""]
 
 
 def _suites() -> dict:

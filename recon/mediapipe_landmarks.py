@@ -226,6 +226,11 @@ class MediapipeSource:
                     best = r
         return best
 
+    def points_68(self, m) -> np.ndarray:
+        """(68, 2) float64: the 68 landmarks of a face mesh (:func:`mesh_to_68`) that the
+        source fits and hands the refinement."""
+        return mesh_to_68(m.points, self.tc.mesh_offsets)
+
     def __call__(self, color, depth_m, rig, cam, last_p, last_l=None):
         from recon.fitting import FaceParams
         from recon.landmark_fit import fit_landmarks
@@ -235,7 +240,7 @@ class MediapipeSource:
         m = self.mesh(color, last_l)
         if m is None:
             return None
-        l68 = mesh_to_68(m.points, self.tc.mesh_offsets)
+        l68 = self.points_68(m)
         if last_p is not None:  # a track: P* stays near the last pose (see mesh_fit_iters_tracking)
             if self.regressor is not None:
                 p = self.regressor.predict(

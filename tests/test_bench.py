@@ -41,6 +41,8 @@ def test_every_tracking_method_runs(proc_model, tiny_regressor, tmp_path):
             assert np.all((np.asarray(e) >= 0) & (np.asarray(e) <= 1))
     with pytest.raises(ValueError, match="unknown"):
         _track_method("nope", rec, gt, proc_model, reg, cfg)
+    with pytest.raises(ValueError, match="tracker's methods"):
+        _track_method("regressor", rec, gt, proc_model, reg, cfg, exact=True)
 
 
 def test_the_bench_tracks_twice_as_facerecon_run_does(

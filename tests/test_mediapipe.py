@@ -75,3 +75,26 @@ def test_run_with_mediapipe_landmarks(ict100, ict_path, tmp_path, monkeypatch):
     for f in frames:
         if f["status"] == "tracked":
             assert len(f["eyes"]) == 4 and all(x is None or x >= 0 for x in f["eyes"]), f["eyes"]
+
+
+def test_the_bench_diagnostic_hands_the_true_landmarks_to_the_tracker(frames, ict_model):
+    """``bench tracking``'s exact-landmarks diagnostic: the face mesh still finds the face, the
+    68 points P* is fitted to and the refinement reads are the frame's given ones."""
+    from pipeline.bench import _exact_landmark_source
+    from recon.camera import PinholeCamera
+
+    cam = PinholeCamera.from_fov(640, 480, 525.0)
+    rig = SubjectRig(ict_model)
+    # Shifted 2 px so that they cannot be the face mesh's own.
+    truth = np.stack([f.landmarks_2d for f in frames]) + np.array([2.0, -1.0])
+    src = _exact_landmark_source(TrackerConfig(), truth, None)
+    for i in (2, 0):
+        src.frame = i
+        found = src(frames[i].color, frames[i].depth_m, rig, cam, None)
+        assert found is not None and found.presence > 0.9
+        np.testing.assert_array_equal(found.landmarks_68, truth[i])
+    assert MediapipeSource.points_68 is not type(src).points_68
+    with pytest.raises(ValueError, match="landmarks=regressor has none"):
+        _exact_landmark_source(TrackerConfig(landmarks="regressor"), truth, None)
+    found = src(np.zeros((480, 640, 3), np.uint8), None, rig, cam, None)
+    assert found is None  # no face found: no landmarks, true or not
