@@ -112,6 +112,7 @@ UNIT_INTERVAL = frozenset(
         "tracker.blink_floor",
         "tracker.blink_ceiling",
         "tracker.blink_reread_floor",
+        "tracker.mesh_carry_smile",
         "export.rrd_image_scale",
     ]
 )

@@ -277,10 +277,18 @@ class RefineConfig:
     activity at 1.5 m of ``mouthRight`` from 0.055 to 0.034 and of ``mouthLeft`` from 0.034 to
     0.019 (the largest left was the brows', which ``alpha_e_brow`` answers) and the
     moved-weight MAE from 0.0840 to 0.0835 (validation performances, 9 recordings)."""
-    e_l1_jaw_scale: float = 2.0
+    e_l1_jaw_scale: float = 4.0
     """Factor on ``e_l1`` for ``jawOpen`` where the frame has depth (1: ``e_l1``): the face mesh's
     jitter of the chin and the lower lip reads as the jaw's false activity between syllables,
-    the largest of any weight once the mouth's shapes had their own scale. Chosen on the
+    the largest of any weight once the mouth's shapes had their own scale. Re-chosen once the
+    expression step's depth weight rose to 2 (``w3d_expr``), on the validation performances (9
+    a distance, tracked twice), 2 -> 3 -> **4**: ``jawOpen`` correlation / bias / false
+    activity 0.921 / +0.015 / 0.032 -> 0.926 / +0.010 / 0.028 -> **0.931 / +0.003 / 0.022** at
+    1.5 m, 0.892 / +0.015 / 0.039 -> 0.902 / +0.007 / 0.032 -> **0.900 / -0.001 / 0.026** at
+    2.0 m, 0.832 / +0.026 / 0.059 -> **0.843 / +0.003 / 0.041** at 2.5 m (3 not run there);
+    median channel correlation 0.810 / 0.825 / 0.808 -> 0.808 / 0.823 / 0.801, moved-weight MAE
+    0.0853 / 0.0937 / 0.1046 -> 0.0847 / 0.0930 / 0.1038 (6 at 1.5 m: 0.936 / -0.007 / 0.014,
+    MAE 0.0847; not run farther). Before, with the depth weight at 1, on the
     validation performances (9 a distance, tracked twice), 1 -> 2, median channel correlation
     0.714 / 0.760 / 0.751 -> 0.716 / 0.759 / 0.748 at 1.5 / 2.0 / 2.5 m, largest false activity
     0.042 / 0.040 / 0.044 -> 0.042 / 0.041 / 0.037, moved-weight MAE 0.1006 / 0.1078 / 0.1158 ->
@@ -738,6 +746,25 @@ class TrackerConfig:
     / 2.5 m: carried over 1.64 / 1.67 / 1.54 / 1.40, 1.44 / 1.24 / 1.59 / 2.05, 2.3 / 2.4 / 2.8
     / 4.6; **neutral 1.23 / 1.36 / 1.27 / 1.19, 1.81 / 1.75 / 1.54 / 1.64, 1.9 / 2.1 / 2.2 /
     4.0**. A restart (no track) fits 5 steps from the detection."""
+    mesh_carry_smile: float = 0.8
+    """With a track, the mediapipe source's P* keeps this fraction of the last frame's smile
+    (``mouthSmile_L/R``, ``recon.face_model.SMILE_WEIGHTS``) instead of starting it neutral
+    (0: neutral, as every other weight; see ``mesh_fit_iters_tracking`` for why the others are
+    not carried). The refinement's pull towards P* (``refine.alpha_e_performance``) then holds a
+    held smile where it was instead of drawing it towards neutral every frame: a smile is held
+    for seconds, is the largest weight a performance moves, and little else reads as one (its
+    false activity was 0.02). Chosen on the validation performances (9 a distance, tracked
+    twice, with ``refine.e_l1_jaw_scale`` 4), median channel correlation / largest |bias| /
+    largest false activity / moved-weight MAE at 1.5 m; 2.0 m: 0: 0.808 / 0.133 / 0.044 /
+    0.0847; 0.823 / 0.159 / 0.035 / 0.0930; **0.8: 0.820 / 0.108 / 0.048 / 0.0796; 0.838 /
+    0.113 / 0.038 / 0.0873**; 1: 0.820 / 0.109 / 0.050 / 0.0787; 0.842 / 0.097 / 0.039 /
+    0.0854 (2.5 m, 0 -> 1: 0.801 / 0.153 / 0.051 / 0.1038 -> 0.809 / 0.096 / 0.069 / 0.0974).
+    The smile's bias at 1.5 m -0.133 -> -0.082 -> -0.069, its false activity 0.023 -> 0.040 ->
+    0.045; the brows' false activity rose with it, 0.043 -> 0.047 -> 0.050, and the pose at 2.0
+    m moved, RMSE / median rotation / translation 0.598 px / 1.39 deg / 1.96 mm -> 0.586 / 1.45
+    / 2.09 -> 0.582 / 1.50 / 2.21: 0.8 keeps the false activity under 0.05 with a margin.
+    Every weight carried (0.9, 1.5 m: the jaw's false activity 0.063, the brows' 0.065) drifts
+    as ``mesh_fit_iters_tracking`` found."""
     hybrid_max_nme_pct: float = 12.0
     """``landmarks`` "hybrid": with a track, the shape regressor's landmarks (one pass from the
     last frame's pose) drive E2D when they lie within this of the face mesh's (inner-51 NME

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from recon import face_model as fm
 from recon.face_mesh import LEFT_EYE_OUTER, RIGHT_EYE_OUTER, Roi
 
 MP_TO_68 = np.array([
@@ -249,8 +250,9 @@ class MediapipeSource:
                 l_reg = rig.landmarks_2d(p, cam)
                 if landmark_disagreement_pct(l_reg, l68) <= self.tc.hybrid_max_nme_pct:
                     return Sourced(p, l68, m.presence, "regressor")
-            # The expression starts (and is pulled back, alpha_e) from neutral each frame.
-            init = FaceParams(last_p.R, last_p.T, np.zeros_like(np.asarray(last_p.e)))
+            # The expression starts (and is pulled back, alpha_e) from neutral each frame, but
+            # for the smile's share that tc.mesh_carry_smile carries over.
+            init = FaceParams(last_p.R, last_p.T, carried_expression(rig, last_p.e, self.tc))
             res, _ = fit_landmarks(rig, l68, cam, init=init, iters=self.tc.mesh_fit_iters_tracking)
             return Sourced(res.params, l68, m.presence)
         res, _ = fit_landmarks(rig, l68, cam, iters=self.fit_iters)
@@ -265,6 +267,18 @@ class MediapipeSource:
         # neutral P* took faces-68's NME from 4.83 to 5.99 % at 40 px).
         neutral = FaceParams(p.R, p.T, np.zeros_like(np.asarray(p.e)))
         return Sourced(carrying(rig, neutral, l68, cam), l68, m.presence)
+
+
+def carried_expression(rig, e_last, tc) -> np.ndarray:
+    """The expression a tracked frame's P* starts from: neutral, but for the last frame's smile
+    weights times ``tc.mesh_carry_smile`` (``e_last``'s dtype and shape)."""
+    e_last = np.asarray(e_last)
+    e = np.zeros_like(e_last)
+    if tc.mesh_carry_smile > 0:
+        names = rig.model.expression_names
+        smile = np.array([n in fm.SMILE_WEIGHTS for n in names])
+        e[smile] = tc.mesh_carry_smile * e_last[smile]
+    return e
 
 
 INNER_68 = np.r_[27:36, 36:48, 48:60]

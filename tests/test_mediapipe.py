@@ -98,3 +98,31 @@ def test_the_bench_diagnostic_hands_the_true_landmarks_to_the_tracker(frames, ic
         _exact_landmark_source(TrackerConfig(landmarks="regressor"), truth, None)
     found = src(np.zeros((480, 640, 3), np.uint8), None, rig, cam, None)
     assert found is None  # no face found: no landmarks, true or not
+
+
+def test_a_track_carries_the_smile_into_p_star(frames, ict_model):
+    """With a track, P* starts from the last frame's pose, neutral but for the last frame's
+    smile times ``tracker.mesh_carry_smile`` (mesh_fit_iters_tracking 0: P* is that start)."""
+    import dataclasses
+
+    from recon.camera import PinholeCamera
+    from recon.fitting import FaceParams
+
+    cam = PinholeCamera.from_fov(640, 480, 525.0)
+    rig = SubjectRig(ict_model)
+    names = list(ict_model.expression_names)
+    f = frames[0]
+    e = np.zeros(len(names), np.float32)
+    for n, v in (("mouthSmile_L", 0.6), ("mouthSmile_R", 0.4), ("jawOpen", 0.5), ("eyeBlink_L", 1)):
+        e[names.index(n)] = v
+    last = FaceParams(f.R, f.T, e)
+    smile = [names.index("mouthSmile_L"), names.index("mouthSmile_R")]
+    for carry, want in ((1.0, [0.6, 0.4]), (0.5, [0.3, 0.2]), (0.0, [0.0, 0.0])):
+        tc = dataclasses.replace(TrackerConfig(), mesh_carry_smile=carry)
+        found = MediapipeSource(tc)(f.color, f.depth_m, rig, cam, last)
+        assert found is not None
+        got = np.asarray(found.params.e)
+        np.testing.assert_allclose(got[smile], want, atol=1e-6)
+        assert np.abs(np.delete(got, smile)).max() == 0.0
+        np.testing.assert_allclose(found.params.R, f.R)
+    assert 0 < TrackerConfig().mesh_carry_smile <= 1
