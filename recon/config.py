@@ -762,7 +762,8 @@ class TrackerConfig:
     The smile's bias at 1.5 m -0.133 -> -0.082 -> -0.069, its false activity 0.023 -> 0.040 ->
     0.045; the brows' false activity rose with it, 0.043 -> 0.047 -> 0.050, and the pose at 2.0
     m moved, RMSE / median rotation / translation 0.598 px / 1.39 deg / 1.96 mm -> 0.586 / 1.45
-    / 2.09 -> 0.582 / 1.50 / 2.21: 0.8 keeps the false activity under 0.05 with a margin.
+    / 2.09 -> 0.582 / 1.50 / 2.21: 0.8 for the false activity's margin under 0.05 (a small one:
+    on the test split the brows' read 0.053 at 1.5 m with it, see the README's known limits).
     Every weight carried (0.9, 1.5 m: the jaw's false activity 0.063, the brows' 0.065) drifts
     as ``mesh_fit_iters_tracking`` found."""
     hybrid_max_nme_pct: float = 12.0

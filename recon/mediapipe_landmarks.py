@@ -185,9 +185,10 @@ class MediapipeSource:
     track, the model fitted to the 68 points (eq. 7) and moved along the ray to the measured
     depth (:func:`snap_to_depth`), with a neutral expression where there is depth (a colour
     photograph keeps the fit's); with a track, the last frame's refined pose with a neutral
-    expression (``TrackerConfig.mesh_fit_iters_tracking``), its D carrying the mesh's
-    landmarks. Returns a :class:`Sourced` (P* with D, the 68 mesh landmarks, and the face
-    presence) or None when no face is found.
+    expression (``TrackerConfig.mesh_fit_iters_tracking``) but for the share of the last
+    frame's smile that ``TrackerConfig.mesh_carry_smile`` keeps (:func:`carried_expression`),
+    its D carrying the mesh's landmarks. Returns a :class:`Sourced` (P* with D, the 68 mesh
+    landmarks, and the face presence) or None when no face is found.
     """
 
     def __init__(self, tc, fit_iters: int = 5, regressor=None):
