@@ -22,6 +22,7 @@ assigns it); the parsed arrays are cached as ``.npz`` keyed by the source files.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
@@ -107,6 +108,16 @@ SMILE_WEIGHTS = ("mouthSmile_L", "mouthSmile_R")
 FROWN_WEIGHTS = ("browDown_L", "browDown_R")
 """The frown, among the brows: the face mesh hardly follows it, and little reads it falsely
 (``refine.e_l1_brow_down_scale``)."""
+
+
+@functools.lru_cache(maxsize=64)
+def name_mask(names: tuple[str, ...], group: tuple[str, ...]) -> np.ndarray:
+    """(N_e,) bool: which of the expression ``names`` are in ``group`` (read-only, cached)."""
+    m = np.array([n in group for n in names])
+    m.flags.writeable = False
+    return m
+
+
 MOUTH_SHAPE_WEIGHTS = ("mouthFunnel", "mouthPucker", "mouthLeft", "mouthRight")
 """The mouth's shapes short of opening it: lips rounded and pushed out, the mouth drawn to a
 side. Their landmark motion is small (the face mesh reports a pucker's at 0.42 of the true

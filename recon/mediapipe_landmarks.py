@@ -276,8 +276,7 @@ def carried_expression(rig, e_last, tc) -> np.ndarray:
     e_last = np.asarray(e_last)
     e = np.zeros_like(e_last)
     if tc.mesh_carry_smile > 0:
-        names = rig.model.expression_names
-        smile = np.array([n in fm.SMILE_WEIGHTS for n in names])
+        smile = fm.name_mask(tuple(rig.model.expression_names), fm.SMILE_WEIGHTS)
         e[smile] = tc.mesh_carry_smile * e_last[smile]
     return e
 

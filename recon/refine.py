@@ -340,18 +340,10 @@ def alpha_e_weights(names: tuple[str, ...], cfg: RefineConfig) -> np.ndarray:
     """(N_e,) the data-fidelity weight on each expression weight (read-only, cached)."""
     a = np.full(len(names), cfg.alpha_e, np.float64)
     if cfg.alpha_e_performance >= 0:
-        a[_name_mask(names, fm.PERFORMANCE_WEIGHTS)] = cfg.alpha_e_performance
-    a[_name_mask(names, fm.BROW_WEIGHTS)] = cfg.alpha_e_brow
+        a[fm.name_mask(names, fm.PERFORMANCE_WEIGHTS)] = cfg.alpha_e_performance
+    a[fm.name_mask(names, fm.BROW_WEIGHTS)] = cfg.alpha_e_brow
     a.flags.writeable = False
     return a
-
-
-@functools.lru_cache(maxsize=32)
-def _name_mask(names: tuple[str, ...], group: tuple[str, ...]) -> np.ndarray:
-    """(N_e,) bool: which of ``names`` are in ``group`` (read-only, cached)."""
-    m = np.array([n in group for n in names])
-    m.flags.writeable = False
-    return m
 
 
 def l1_scales(
@@ -367,12 +359,12 @@ def l1_scales(
     s = np.ones(len(names))
     ref = cfg.e_l1_brow_ref_m
     if ref > 0 and z_m > ref:
-        s[_name_mask(names, fm.BROW_WEIGHTS)] = (ref / z_m) ** 2
+        s[fm.name_mask(names, fm.BROW_WEIGHTS)] = (ref / z_m) ** 2
     if with_depth:
-        s[_name_mask(names, fm.MOUTH_SHAPE_WEIGHTS)] = cfg.e_l1_mouth_scale
-        s[_name_mask(names, ("jawOpen",))] = cfg.e_l1_jaw_scale
-        s[_name_mask(names, fm.FROWN_WEIGHTS)] *= cfg.e_l1_brow_down_scale
-    s[_name_mask(names, fm.SMILE_WEIGHTS)] *= cfg.e_l1_smile_scale
+        s[fm.name_mask(names, fm.MOUTH_SHAPE_WEIGHTS)] = cfg.e_l1_mouth_scale
+        s[fm.name_mask(names, ("jawOpen",))] = cfg.e_l1_jaw_scale
+        s[fm.name_mask(names, fm.FROWN_WEIGHTS)] *= cfg.e_l1_brow_down_scale
+    s[fm.name_mask(names, fm.SMILE_WEIGHTS)] *= cfg.e_l1_smile_scale
     return s
 
 

@@ -259,8 +259,9 @@ def test_the_chin_landmarks_do_not_open_the_jaw_where_there_is_depth(ict_model):
             still_read(RefineConfig(e_chin_weight=weight), e, slice(6, 11), jitter, depth)[jaw]
         )
 
-    # 0.086 against 0.036 (over 0.1 against under 0.03 with the e step's depth weight at 1 and
-    # the performance weights' pull at 0.3)
+    # 0.078 against 0.029 (0.086 / 0.036 with the jaw's sparse-prior scale at 2; over 0.1
+    # against under 0.03 with the e step's depth weight at 1 and the performance weights' pull
+    # at 0.3)
     assert jaw_read(shut, low, 1.0) > max(0.06, 2 * jaw_read(shut, low, 0.0))
     assert jaw_read(shut, low, 0.0) < 0.05
     opened = shut.copy()
@@ -446,7 +447,8 @@ def test_the_jaw_needs_more_evidence_where_there_is_depth(ict_model):
     ]
     with_scale = np.mean([read(cfg, 0.0, j) for j in noisy])
     without = np.mean([read(plain, 0.0, j) for j in noisy])
-    assert with_scale < 0.9 * without  # 0.016 against 0.018 (0.015 / 0.020 at w3d_expr 1)
+    # 0.010 against 0.018 at the scale of 4 (0.016 / 0.018 at 2; 0.015 / 0.020 at w3d_expr 1)
+    assert with_scale < 0.9 * without
     assert read(cfg, 0.0, noisy[0], depth=False) == read(plain, 0.0, noisy[0], depth=False)
     scaled, unscaled = read(cfg, 0.3, 0.0), read(plain, 0.3, 0.0)
     assert scaled > 0.7 * unscaled > 0.1
