@@ -729,6 +729,38 @@ class TrackerConfig:
     ``track.json`` keeps the reading made while tracking."""
     blink_reread_floor: float = 0.3
     """``blink_floor`` of :attr:`blink_reread`."""
+    read_brows: bool = True
+    """With :attr:`read_blinks`, read each brow's height from the image as well
+    (:mod:`recon.brows`: where the brow's dark band lies against the fitted face's brow
+    landmarks at rest), and, once the track is finished, each brow's raise from it: it replaces
+    the refined ``browInnerUp_X`` and ``browOuterUp_X`` (both set to it; the frown,
+    ``browDown_X``, stays as refined: a unit frown moves the brow's landmarks down by a
+    quarter of a unit raise's move, within the height's wobble). Chosen on the validation
+    performances (9 a distance, seeds 250-258) at 1.5 / 2.0 m, median channel correlation /
+    largest |bias| / largest false activity / moved-weight MAE: off 0.820 / 0.108 / 0.048 /
+    0.0796, 0.838 / 0.113 / 0.038 / 0.0873; **on 0.887 / 0.108 / 0.040 / 0.0672, 0.882 / 0.113 /
+    0.038 / 0.0741** (``browInnerUp_L`` correlation 0.81 / 0.84 -> 0.96 / 0.95, its false
+    activity 0.048 / 0.028 -> 0.013 / 0.013; the largest |bias| is the frown's and the smile's,
+    the largest false activity the smile's); the frown read from the height as well: 0.887 /
+    0.082 / 0.124 / 0.0615, 0.882 / 0.113 / 0.155 / 0.0708 (the frown's false activity 0.12 /
+    0.15)."""
+    brow_span: float = 0.25
+    """How far up and down from the brow's rest landmarks :mod:`recon.brows` looks for its dark
+    band, eye distances."""
+    brow_window: int = 151
+    """Frames around a frame (centred, within its run of tracked frames) whose median brow
+    height is the brow's at rest. Validation performances (150 frames each), moved-weight MAE at
+    1.5 / 2.0 m: 91: 0.0709 / 0.0778; **151: 0.0672 / 0.0741**; 301 (the whole recording):
+    0.0673 / 0.0748."""
+    brow_min_frames: int = 30
+    """No brow reading for a frame with fewer heights around it."""
+    brow_floor: float = 0.15
+    """A raise read under this is 0 (the height's frame-to-frame wobble). Validation
+    performances, ``browInnerUp_L`` false activity / moved-weight MAE at 1.5 / 2.0 m: 0.05:
+    0.027 / 0.026, 0.0629 / 0.0722 (the frown read as well); 0.1: 0.019 / 0.018, 0.0675 /
+    0.0746; **0.15: 0.013 / 0.013, 0.0672 / 0.0741**; 0.2: 0.008 / 0.008, 0.0670 / 0.0740. A
+    floor of twice the track's own wobble (its median absolute deviation) in place of it: 0.006 /
+    0.006, 0.0672 / 0.0755."""
     mesh_fit_iters_tracking: int = 0
     """With a track, the mediapipe source's P* is the last frame's refined (R, T) with a neutral
     expression, moved by this many Gauss-Newton steps of eq. 7 towards the mesh's landmarks (its

@@ -164,7 +164,7 @@ def reread_blinks(
     nan4 = (np.nan,) * 4  # a frame without readings: none of its own, none for the others
     for run in tracked_runs(ok, restarted):
         readings = np.array(
-            [[np.nan if x is None else x for x in (eyes[i] or nan4)] for i in run], float
+            [[np.nan if x is None else x for x in (eyes[i] or nan4)[:4]] for i in run], float
         )
         for j, i in enumerate(run):
             lo, hi = max(0, j - half), min(len(run), j + half + 1)
@@ -172,6 +172,48 @@ def reread_blinks(
             ws = blink_weights(
                 readings[j], around, tc.blink_min_frames, tc.blink_reread_floor, tc.blink_ceiling
             )
+            for c, w in zip(cols, ws, strict=True):
+                if w is not None:
+                    out[i][c] = w
+    return out
+
+
+def reread_brows(
+    statuses: Sequence[str],
+    restarted: Sequence[bool],
+    expressions: Sequence[np.ndarray | None],
+    readings: Sequence[Sequence[float] | None],
+    names: Sequence[str],
+    tc: TrackerConfig,
+) -> list[np.ndarray | None]:
+    """``expressions`` with each brow's raise (``browInnerUp_X`` and ``browOuterUp_X``, both)
+    read, once the track is finished, from each frame's brow readings (``readings``: per frame
+    the four eye readings followed by :func:`recon.brows.brow_readings`, or None) against the
+    median height of the ``tc.brow_window`` frames centred on it (the frame itself left out)
+    within its run of tracked frames (:func:`recon.brows.brow_weights`). A brow stays as
+    tracked where the frame has no height or its window fewer than ``tc.brow_min_frames``;
+    everything stays as it is with ``tc.read_brows`` off or without the brow weights in
+    ``names``."""
+    from recon.brows import N_READINGS, brow_weights
+
+    out = [None if e is None else np.array(e, np.float64) for e in expressions]
+    names = list(names)
+    sides = [(f"browInnerUp_{x}", f"browOuterUp_{x}") for x in "RL"]
+    if not tc.read_brows or not {n for s in sides for n in s} <= set(names):
+        return out
+    cols = [[names.index(n) for n in s] for s in sides]
+    half = tc.brow_window // 2
+    ok = [s if e is not None else "" for s, e in zip(statuses, out, strict=True)]
+    for run in tracked_runs(ok, restarted):
+        b = np.full((len(run), N_READINGS), np.nan)
+        for j, i in enumerate(run):
+            r = readings[i]
+            if r is not None and len(r) >= 4 + N_READINGS:
+                b[j] = [np.nan if x is None else x for x in r[4 : 4 + N_READINGS]]
+        for j, i in enumerate(run):
+            lo, hi = max(0, j - half), min(len(run), j + half + 1)
+            around = np.delete(b[lo:hi], j - lo, axis=0)
+            ws = brow_weights(b[j], around, tc.brow_min_frames, tc.brow_floor)
             for c, w in zip(cols, ws, strict=True):
                 if w is not None:
                     out[i][c] = w
@@ -191,4 +233,5 @@ def finish_expressions(
     read again (:func:`reread_blinks`), then every weight smoothed over time
     (:func:`smooth_track` with :func:`expression_sigmas`). Arguments as theirs."""
     E = reread_blinks(statuses, restarted, expressions, eyes, names, tc)
+    E = reread_brows(statuses, restarted, E, eyes, names, tc)
     return smooth_track(times_s, statuses, restarted, E, expression_sigmas(names, tc))

@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from recon import face_model as fm
 from recon.camera import PinholeCamera
 from recon.config import Config, IdentityConfig
 from recon.detect import detect_face, params_from_box
@@ -84,8 +85,8 @@ class TrackState:
         run_length: frames tracked since the track last (re)started, this one included.
         last_l: (68, 2) the last tracked frame's landmarks l (the landmark source's, pixels),
             where a source tracks its own region of interest from; None: no track.
-        eye_history: the track's last frames' eye readings (right and left contrast, right
-            and left texture: :func:`recon.eyes.eye_readings`), oldest first.
+        eye_history: the track's last frames' image readings (``FrameResult.eyes``: the
+            eye readings first), oldest first.
     """
 
     rig: SubjectRig
@@ -130,8 +131,10 @@ class FrameResult:
             (nan: not checked).
         confidence: presence x depth agreement (a factor not measured counts as 1; 0 when no
             face was found).
-        eyes: this frame's eye readings (:func:`recon.eyes.eye_readings`: right and left
-            contrast, right and left texture), or None when the blinks were not read.
+        eyes: this frame's image readings: its eye readings (:func:`recon.eyes.eye_readings`:
+            right and left contrast, right and left texture), then, with
+            ``tracker.read_brows``, its brow readings (:func:`recon.brows.brow_readings`);
+            or None when the blinks were not read.
     """
 
     status: str
@@ -252,7 +255,7 @@ def _refine_from(p_star, rig, depth_m, cam, cfg, prev, use_3d, rng, timing) -> F
 def _with_blinks(p, gray, rig, cam, state, tc):
     """The refined ``p`` with its ``eyeBlink_R/L`` set to the eyes' readings from the image
     (:mod:`recon.eyes`: where the fitted eyes lie when open, against the track's
-    ``eye_history``), and this frame's eye readings."""
+    ``eye_history``), and this frame's image readings (``FrameResult.eyes``)."""
     from recon.eyes import blink_weights, eye_readings
 
     names = list(rig.model.expression_names)
@@ -261,6 +264,8 @@ def _with_blinks(p, gray, rig, cam, state, tc):
     e_open = e.copy()
     e_open[[i for i in idx if i >= 0]] = 0.0
     now = eye_readings(gray, rig.landmarks_2d(FaceParams(p.R, p.T, e_open), cam, with_d=False))
+    if tc.read_brows:
+        now = (*now, *_brow_readings(e_open, p, gray, rig, cam, tc))
     ws = blink_weights(
         now, state.eye_history, tc.blink_min_frames, tc.blink_floor, tc.blink_ceiling
     )
@@ -268,6 +273,22 @@ def _with_blinks(p, gray, rig, cam, state, tc):
         if w is not None and i >= 0:
             e[i] = w
     return FaceParams(p.R, p.T, e.astype(np.asarray(p.e).dtype), p.D), now
+
+
+def _brow_readings(e, p, gray, rig, cam, tc) -> tuple[float, ...]:
+    """This frame's :func:`recon.brows.brow_readings`, from the fitted face at (p.R, p.T) with
+    expression ``e``'s brows at rest and with both brows raised."""
+    from recon.brows import brow_readings
+
+    names = tuple(rig.model.expression_names)
+    brows = fm.name_mask(names, fm.BROW_WEIGHTS)
+    raise_ = brows & ~fm.name_mask(names, fm.FROWN_WEIGHTS)
+    rest = np.where(brows, 0.0, e)
+    E = np.stack([rest, np.where(raise_, 1.0, rest)]).astype(np.float32)
+    R = np.repeat(np.asarray(p.R, np.float64)[None], 2, 0)
+    T = np.repeat(np.asarray(p.T, np.float64)[None], 2, 0)
+    L = rig.landmarks_2d_batch(R, T, E, None, cam)
+    return brow_readings(gray, L[0], L[1], span=tc.brow_span)
 
 
 def _regress_refine(

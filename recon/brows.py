@@ -1,0 +1,124 @@
+"""The brows' height read from the image: where the dark band of each brow lies, not where the
+face mesh puts its brow points.
+
+The face mesh follows a rendered brow raise at a fraction of its size and a frown hardly at all,
+and its brow points sit a little above or below the brows by an amount that differs from face to
+face (on the benchmark's validation performances the brows read 0.01-0.10 at rest, recording by
+recording). The brow itself is plain to see: a band darker than the skin above the eye, which
+moves with the brow. So, per brow:
+
+- :func:`brow_readings`: along the face's up axis (perpendicular to the line of the outer eye
+  corners), through the fitted face's five brow landmarks where they lie at rest (the brow
+  weights at 0), the mean grey profile over ``+-span`` eye distances; the centre of its dark
+  run around the darkest sample is the brow's height, against the rest landmarks, in eye
+  distances (+: up). With it, from the same fit, how far one unit of the raise (``browInnerUp``
+  and ``browOuterUp`` together) moves those landmarks;
+- :func:`brow_weights`: a frame's height against the track's own at rest (the median over the
+  frames around it: brows are at rest most of the time, and the median takes the face's own
+  offset of the band from the landmarks out), over the unit raise's move, is the raise; raises
+  under ``floor`` (in weight units) read as 0.
+
+Not the frown: a unit ``browDown`` moves the brow landmarks down by a quarter of a unit raise's
+move (0.03 against 0.10-0.12 eye distances), within the height's wobble, and read this way it
+rose at rest (false activity 0.12-0.15 on the validation performances); it stays as refined.
+
+Tracked (the validation performances, 9 recordings a distance, seeds 250-258), ``browInnerUp_L``
+correlation with the truth 0.81 / 0.84 -> 0.96 / 0.95 at 1.5 / 2.0 m, its false activity 0.048 /
+0.028 -> 0.013 / 0.013, the raise read at 0.75 / 0.73 of its size instead of 0.41 / 0.33 (slope
+of tracked on true); the moved-weight MAE of all performance weights 0.0796 / 0.0873 -> 0.0672 /
+0.0741 (``recon.config.TrackerConfig.read_brows``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from recon.eyes import _sample
+
+RIGHT_BROW = np.arange(17, 22)
+"""iBUG landmarks of the subject's right brow (image left)."""
+LEFT_BROW = np.arange(22, 27)
+"""The subject's left brow."""
+
+N_READINGS = 4
+"""Values :func:`brow_readings` gives: the right and left height, then their unit raise's
+move."""
+
+
+def _axes(l68: np.ndarray) -> tuple[np.ndarray, float]:
+    """The face's up axis in the image (unit, perpendicular to the outer eye corners' line)
+    and the eye corners' distance (pixels)."""
+    d = l68[45] - l68[36]
+    scale = float(np.linalg.norm(d))
+    ux = d / max(scale, 1e-9)
+    return np.array([ux[1], -ux[0]]), scale
+
+
+def brow_height(gray: np.ndarray, rest: np.ndarray, up: np.ndarray, scale: float, span: float):
+    """Where the brow's dark band lies along ``up`` (eye distances) on the mean grey profile
+    through the brow's rest landmarks ``rest`` (5, 2): the centre (weighted by darkness) of
+    the run of samples around the darkest one that lie below half-way from it to the
+    profile's median; and its contrast (the median over the darkest, minus 1); (nan, nan)
+    when the profile leaves the image."""
+    ts = np.linspace(-span, span, 41)
+    pts = rest[:, None, :] + scale * ts[None, :, None] * up[None, None, :]
+    prof = _sample(gray, pts.reshape(-1, 2)).reshape(len(rest), len(ts))
+    if not np.all(np.isfinite(prof)):
+        return float("nan"), float("nan")
+    p = prof.mean(0)
+    k = int(np.argmin(p))
+    med = float(np.median(p))
+    thr = 0.5 * (p[k] + med)
+    lo, hi = k, k  # the dark run around the darkest point: below half-way to the median
+    while lo > 0 and p[lo - 1] < thr:
+        lo -= 1
+    while hi < len(p) - 1 and p[hi + 1] < thr:
+        hi += 1
+    w = thr - p[lo : hi + 1]
+    h = float(ts[lo : hi + 1] @ w / w.sum()) if w.sum() > 0 else float(ts[k])
+    return h, float(med / max(p[k], 1.0) - 1.0)
+
+
+def brow_readings(
+    gray: np.ndarray,
+    rest: np.ndarray,
+    raised: np.ndarray,
+    span: float = 0.25,
+    min_scale_px: float = 12.0,
+    min_contrast: float = 0.05,
+) -> tuple[float, ...]:
+    """A frame's brow readings (:data:`N_READINGS`): the right and left brow's height
+    (:func:`brow_height`, eye distances, +: up), then how far each brow's landmarks move up for
+    a unit raise, from the fitted face's 68 landmarks with the brow weights at 0 (``rest``) and
+    with both raises at 1 (``raised``). A height is nan where the eyes are under
+    ``min_scale_px`` apart or the profile's darkest point is not ``min_contrast`` darker than
+    its median (no brow to see: hair, glasses' rims, shadow)."""
+    up, scale = _axes(rest)
+    out = []
+    for idx in (RIGHT_BROW, LEFT_BROW):
+        if scale < min_scale_px:
+            out.append(float("nan"))
+            continue
+        h, c = brow_height(gray, rest[idx], up, scale, span)
+        out.append(h if np.isfinite(c) and c >= min_contrast else float("nan"))
+    for idx in (RIGHT_BROW, LEFT_BROW):
+        out.append(float(np.mean((raised[idx] - rest[idx]) @ up)) / max(scale, 1e-9))
+    return tuple(out)
+
+
+def brow_weights(now, around, min_frames: int, floor: float) -> tuple:
+    """(right, left) raise weights from a frame's :func:`brow_readings` ``now`` against those
+    of the frames around it (``around``): the height over the median of theirs, over the unit
+    raise's move, clipped to [0, 1] (a brow below its rest: 0); under ``floor``: 0. None for a
+    brow without a height now or with fewer than ``min_frames`` heights around."""
+    out = []
+    for side in (0, 1):
+        h = now[side]
+        hs = [a[side] for a in around if len(a) > side and np.isfinite(a[side])]
+        if not np.isfinite(h) or len(hs) < min_frames:
+            out.append(None)
+            continue
+        d, g = h - float(np.median(hs)), now[2 + side]
+        w = float(np.clip(d / g, 0.0, 1.0)) if g > 1e-6 else 0.0
+        out.append(w if w >= floor else 0.0)
+    return out[0], out[1]
