@@ -739,12 +739,12 @@ class TrackerConfig:
     performances (9 a distance, seeds 250-258) at 1.5 / 2.0 m, median channel correlation /
     largest |bias| / largest false activity / moved-weight MAE: off 0.820 / 0.108 / 0.048 /
     0.0796, 0.838 / 0.113 / 0.038 / 0.0873; **on 0.887 / 0.108 / 0.040 / 0.0672, 0.882 / 0.113 /
-    0.038 / 0.0741**, and at 2.5 m 0.806 / 0.110 / 0.065 / 0.0987 -> 0.834 / 0.110 / 0.065 / 0.0837
-    (``browInnerUp_L`` correlation 0.81 / 0.84 / 0.81 -> 0.96 / 0.95 / 0.92, its false activity
-    0.048 / 0.028 / 0.037 -> 0.013 / 0.013 / 0.025; the largest |bias| is the frown's and the smile's,
-    the largest false activity the smile's); the frown read from the height as well: 0.887 /
-    0.082 / 0.124 / 0.0615, 0.882 / 0.113 / 0.155 / 0.0708 (the frown's false activity 0.12 /
-    0.15)."""
+    0.038 / 0.0741**, and at 2.5 m 0.806 / 0.110 / 0.065 / 0.0987 -> 0.834 / 0.110 / 0.065 /
+    0.0837 (``browInnerUp_L`` correlation 0.81 / 0.84 / 0.81 -> 0.96 / 0.95 / 0.92, its false
+    activity 0.048 / 0.028 / 0.037 -> 0.013 / 0.013 / 0.025; the largest |bias| is the frown's and
+    the smile's, the largest false activity the smile's); the frown read from the height as
+    well: 0.887 / 0.082 / 0.124 / 0.0615, 0.882 / 0.113 / 0.155 / 0.0708 (the frown's false
+    activity 0.12 / 0.15)."""
     brow_span: float = 0.25
     """How far up and down from the brow's rest landmarks :mod:`recon.brows` looks for its dark
     band, eye distances."""
