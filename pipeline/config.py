@@ -79,6 +79,8 @@ POSITIVE = frozenset(
         "tracker.restart_passes",
         "tracker.lost_rmse_px",
         "tracker.min_face_px",
+        "tracker.brow_span",
+        "tracker.brow_window",
         "depth_filter.sigma_space_px",
         "depth_filter.sigma_color",
         "depth_filter.sigma_depth_m",
@@ -113,6 +115,8 @@ UNIT_INTERVAL = frozenset(
         "tracker.blink_ceiling",
         "tracker.blink_reread_floor",
         "tracker.mesh_carry_smile",
+        "tracker.brow_floor",
+        "tracker.brow_rest_quantile",
         "export.rrd_image_scale",
     ]
 )

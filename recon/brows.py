@@ -13,10 +13,10 @@ moves with the brow. So, per brow:
   run around the darkest sample is the brow's height, against the rest landmarks, in eye
   distances (+: up). With it, from the same fit, how far one unit of the raise (``browInnerUp``
   and ``browOuterUp`` together) moves those landmarks;
-- :func:`brow_weights`: a frame's height against the track's own at rest (the median over the
-  frames around it: brows are at rest most of the time, and the median takes the face's own
-  offset of the band from the landmarks out), over the unit raise's move, is the raise; raises
-  under ``floor`` (in weight units) read as 0.
+- :func:`brow_weights`: a frame's height against the track's own at rest (the lower quartile
+  of the heights of the frames around it: brows are at rest much of the time, and it takes the
+  face's own offset of the band from the landmarks out), over the unit raise's move, is the
+  raise; raises under ``floor`` (in weight units) read as 0.
 
 Not the frown: a unit ``browDown`` moves the brow landmarks down by a quarter of a unit raise's
 move (0.03 against 0.10-0.12 eye distances), within the height's wobble, and read this way it
@@ -106,11 +106,12 @@ def brow_readings(
     return tuple(out)
 
 
-def brow_weights(now, around, min_frames: int, floor: float) -> tuple:
+def brow_weights(now, around, min_frames: int, floor: float, rest_q: float = 0.25) -> tuple:
     """(right, left) raise weights from a frame's :func:`brow_readings` ``now`` against those
-    of the frames around it (``around``): the height over the median of theirs, over the unit
-    raise's move, clipped to [0, 1] (a brow below its rest: 0); under ``floor``: 0. None for a
-    brow without a height now or with fewer than ``min_frames`` heights around."""
+    of the frames around it (``around``): the height over the ``rest_q`` quantile of theirs
+    (the brow at rest), over the unit raise's move, clipped to [0, 1] (a brow below its rest:
+    0); under ``floor``: 0. None for a brow without a height now or with fewer than
+    ``min_frames`` heights around."""
     out = []
     for side in (0, 1):
         h = now[side]
@@ -118,7 +119,7 @@ def brow_weights(now, around, min_frames: int, floor: float) -> tuple:
         if not np.isfinite(h) or len(hs) < min_frames:
             out.append(None)
             continue
-        d, g = h - float(np.median(hs)), now[2 + side]
+        d, g = h - float(np.quantile(hs, rest_q)), now[2 + side]
         w = float(np.clip(d / g, 0.0, 1.0)) if g > 1e-6 else 0.0
         out.append(w if w >= floor else 0.0)
     return out[0], out[1]

@@ -736,33 +736,45 @@ class TrackerConfig:
     the refined ``browInnerUp_X`` and ``browOuterUp_X`` (both set to it; the frown,
     ``browDown_X``, stays as refined: a unit frown moves the brow's landmarks down by a
     quarter of a unit raise's move, within the height's wobble). Chosen on the validation
-    performances (9 a distance, seeds 250-258) at 1.5 / 2.0 m, median channel correlation /
-    largest |bias| / largest false activity / moved-weight MAE: off 0.820 / 0.108 / 0.048 /
-    0.0796, 0.838 / 0.113 / 0.038 / 0.0873; **on 0.887 / 0.108 / 0.040 / 0.0672, 0.882 / 0.113 /
-    0.038 / 0.0741**, and at 2.5 m 0.806 / 0.110 / 0.065 / 0.0987 -> 0.834 / 0.110 / 0.065 /
-    0.0837 (``browInnerUp_L`` correlation 0.81 / 0.84 / 0.81 -> 0.96 / 0.95 / 0.92, its false
-    activity 0.048 / 0.028 / 0.037 -> 0.013 / 0.013 / 0.025; the largest |bias| is the frown's and
-    the smile's, the largest false activity the smile's); the frown read from the height as
-    well: 0.887 / 0.082 / 0.124 / 0.0615, 0.882 / 0.113 / 0.155 / 0.0708 (the frown's false
-    activity 0.12 / 0.15)."""
+    performances (9 a distance, seeds 250-258) and the Surrey Face Model validation subjects (8
+    x 60 frames, seeds 320-327). Performances at 1.5 / 2.0 / 2.5 m, median channel correlation
+    / largest |bias| / largest false activity / moved-weight MAE: off 0.820 / 0.108 / 0.048 /
+    0.0796, 0.838 / 0.113 / 0.038 / 0.0873, 0.806 / 0.110 / 0.065 / 0.0987; on, against the
+    median height of the window and a floor of 0.15: 0.887 / 0.108 / 0.040 / 0.0672, 0.882 /
+    0.113 / 0.038 / 0.0741, 0.834 / 0.110 / 0.065 / 0.0837 (``browInnerUp_L`` correlation 0.81 /
+    0.84 / 0.81 -> 0.96 / 0.95 / 0.92, its false activity 0.048 / 0.028 / 0.037 -> 0.013 /
+    0.013 / 0.025; the largest |bias| is the frown's and the smile's, the largest false
+    activity the smile's); **against the window's lower quartile and a floor of 0.25**
+    (:attr:`brow_rest_quantile`, :attr:`brow_floor`): MAE 0.0655 / 0.0728 at 1.5 / 2.0 m, the
+    brows' false activity 0.011-0.017. The SFM subjects hold their expression for most of a
+    60-frame recording, where the median is a raised brow's: ``surprise`` -> brows up 0.692 /
+    0.692 at 2.0 / 2.5 m off, 0.640 / 0.640 against the median, **0.691 / 0.729** against the
+    window's lower quartile. The frown read from the height as well (median, 0.15): 0.887 /
+    0.082 / 0.124 / 0.0615, 0.882 / 0.113 / 0.155 / 0.0708 at 1.5 / 2.0 m (its false activity
+    0.12 / 0.15)."""
     brow_span: float = 0.25
     """How far up and down from the brow's rest landmarks :mod:`recon.brows` looks for its dark
     band, eye distances."""
     brow_window: int = 151
-    """Frames around a frame (centred, within its run of tracked frames) whose median brow
-    height is the brow's at rest. Validation performances (150 frames each), moved-weight MAE at
-    1.5 / 2.0 m: 91: 0.0709 / 0.0778; **151: 0.0672 / 0.0741**; 301 (the whole recording):
-    0.0673 / 0.0748. The cost: brows held raised for more than half of the window are taken
-    for the rest, and read 0 (a face that keeps its brows up through a 5 s stretch)."""
+    """Frames around a frame (centred, within its run of tracked frames) whose heights give the
+    brow's at rest (:attr:`brow_rest_quantile`). Validation performances (150 frames each,
+    the median as the rest), moved-weight MAE at 1.5 / 2.0 m: 91: 0.0709 / 0.0778; **151:
+    0.0672 / 0.0741**; 301 (the whole recording): 0.0673 / 0.0748."""
     brow_min_frames: int = 30
     """No brow reading for a frame with fewer heights around it."""
-    brow_floor: float = 0.15
+    brow_rest_quantile: float = 0.25
+    """The quantile of the window's heights taken as the brow at rest (see :attr:`read_brows`).
+    Validation performances with a floor of 0.25, moved-weight MAE / ``browInnerUp_L`` false
+    activity at 1.5 / 2.0 m: 0.2: 0.0655 / 0.0730, 0.017 / 0.021; **0.25: 0.0655 / 0.0728,
+    0.014 / 0.016**; 0.3: 0.0657 / 0.0726, 0.011 / 0.012 (SFM ``surprise`` -> brows up 0.645 /
+    0.701 at 2.0 / 2.5 m, against 0.691 / 0.729 at 0.25). The cost: brows held raised for more
+    than three quarters of the window are taken for the rest, and read 0."""
+    brow_floor: float = 0.25
     """A raise read under this is 0 (the height's frame-to-frame wobble). Validation
-    performances, ``browInnerUp_L`` false activity / moved-weight MAE at 1.5 / 2.0 m: 0.05:
-    0.027 / 0.026, 0.0629 / 0.0722 (the frown read as well); 0.1: 0.019 / 0.018, 0.0675 /
-    0.0746; **0.15: 0.013 / 0.013, 0.0672 / 0.0741**; 0.2: 0.008 / 0.008, 0.0670 / 0.0740. A
-    floor of twice the track's own wobble (its median absolute deviation) in place of it: 0.006 /
-    0.006, 0.0672 / 0.0755."""
+    performances, against the window's lower quartile, moved-weight MAE / ``browInnerUp_L``
+    false activity at 1.5 / 2.0 m: 0.2: 0.0668 / 0.0741, 0.027 / 0.027; **0.25: 0.0655 /
+    0.0728, 0.014 / 0.016**; 0.3: 0.0652 / 0.0723, 0.007 / 0.010 (the raise's bias -0.016 /
+    -0.014 against -0.007 / -0.007; SFM as 0.25)."""
     mesh_fit_iters_tracking: int = 0
     """With a track, the mediapipe source's P* is the last frame's refined (R, T) with a neutral
     expression, moved by this many Gauss-Newton steps of eq. 7 towards the mesh's landmarks (its

@@ -189,11 +189,11 @@ def reread_brows(
     """``expressions`` with each brow's raise (``browInnerUp_X`` and ``browOuterUp_X``, both)
     read, once the track is finished, from each frame's brow readings (``readings``: per frame
     the four eye readings followed by :func:`recon.brows.brow_readings`, or None) against the
-    median height of the ``tc.brow_window`` frames centred on it (the frame itself left out)
-    within its run of tracked frames (:func:`recon.brows.brow_weights`). A brow stays as
-    tracked where the frame has no height or its window fewer than ``tc.brow_min_frames``;
-    everything stays as it is with ``tc.read_brows`` off or without the brow weights in
-    ``names``."""
+    ``tc.brow_rest_quantile`` quantile of the heights of the ``tc.brow_window`` frames centred
+    on it (the frame itself left out) within its run of tracked frames
+    (:func:`recon.brows.brow_weights`). A brow stays as tracked where the frame has no height or
+    its window fewer than ``tc.brow_min_frames``; everything stays as it is with
+    ``tc.read_brows`` off or without the brow weights in ``names``."""
     from recon.brows import N_READINGS, brow_weights
 
     out = [None if e is None else np.array(e, np.float64) for e in expressions]
@@ -213,7 +213,9 @@ def reread_brows(
         for j, i in enumerate(run):
             lo, hi = max(0, j - half), min(len(run), j + half + 1)
             around = np.delete(b[lo:hi], j - lo, axis=0)
-            ws = brow_weights(b[j], around, tc.brow_min_frames, tc.brow_floor)
+            ws = brow_weights(
+                b[j], around, tc.brow_min_frames, tc.brow_floor, tc.brow_rest_quantile
+            )
             for c, w in zip(cols, ws, strict=True):
                 if w is not None:
                     out[i][c] = w

@@ -59,6 +59,10 @@ def test_brow_weights_against_the_tracks_rest():
     # The rest is the median of the frames around, so a face's own offset cancels.
     shifted = [(0.03, 0.03, 0.15, 0.15)] * 30 + [(0.2, 0.2, 0.15, 0.15)] * 10
     assert brow_weights((0.105, 0.03, 0.15, 0.15), shifted, 30, 0.1) == (pytest.approx(0.5), 0.0)
+    # The rest is the window's lower quartile: brows raised in 25 of 40 frames around are
+    # still read against the 15 at rest.
+    held = [(0.0, 0.0, 0.15, 0.15)] * 15 + [(0.075, 0.075, 0.15, 0.15)] * 25
+    assert brow_weights(now, held, 30, 0.1) == (pytest.approx(0.5), 0.0)
     # Too few frames around, or no height now: no reading.
     assert brow_weights(now, rest[:29], 30, 0.1) == (None, None)
     nan = float("nan")

@@ -10,7 +10,7 @@ from pipeline.config import load_config
 from pipeline.io import RecordingWriter, load_ground_truth
 from pipeline.synthesize import write_synthetic_recording
 from recon.camera import PinholeCamera
-from recon.smoothing import expression_sigmas, reread_blinks, smooth_track
+from recon.smoothing import expression_sigmas, reread_blinks, reread_brows, smooth_track
 
 
 @pytest.fixture(autouse=True)
@@ -58,15 +58,19 @@ def test_run_writes_a_complete_track(recording, tmp_path, tiny_regressor_file):
             assert np.asarray(f["landmarks_2d"]).shape == (68, 2)
             assert all(0 <= x <= 1 for x in f["e"])
     assert sum(f["status"] == "tracked" for f in track["frames"]) >= 4
-    # e: the frames' own fits (e_raw), their blinks read again from the eye readings (none on
-    # this model), smoothed over time within the runs of tracked frames.
+    # e: the frames' own fits (e_raw), their blinks and brows' raises read again from the image
+    # readings (none on this model), smoothed over time within the runs of tracked frames.
     fr = track["frames"]
     st, rs = [f["status"] for f in fr], [f["restarted"] for f in fr]
     raw = [np.asarray(f["e_raw"]) if "e_raw" in f else None for f in fr]
     tc = _cfg().tracker
     want = smooth_track(
         [f["time_s"] for f in fr], st, rs,
-        reread_blinks(st, rs, raw, [f.get("eyes") for f in fr], track["expressions"], tc),
+        reread_brows(
+            st, rs,
+            reread_blinks(st, rs, raw, [f.get("eyes") for f in fr], track["expressions"], tc),
+            [f.get("eyes") for f in fr], track["expressions"], tc,
+        ),
         expression_sigmas(track["expressions"], tc),
     )  # fmt: skip
     for f, w in zip(fr, want, strict=True):
