@@ -729,8 +729,16 @@ class TrackerConfig:
     ``track.json`` keeps the reading made while tracking."""
     blink_reread_floor: float = 0.3
     """``blink_floor`` of :attr:`blink_reread`."""
-    read_brows: bool = True
-    """With :attr:`read_blinks`, read each brow's height from the image as well
+    read_brows: bool = False
+    """Off by default: on ``bench real``'s three Surrey Face Model test subjects it took
+    ``surprise`` -> brows up from 0.67 / 0.71 / 0.67 to 0.56 / 0.48 / 0.08 at 1.5 / 2.0 / 2.5 m
+    (0.64 / 0.66 / 0.24 with the median as the rest), against the 0.6 target, where the 8 SFM
+    validation subjects read as well as without it; until that is understood, the benchmark's
+    ICT gains below (test split: moved-weight MAE 0.087 / 0.089 / 0.095 / 0.105 -> 0.066 /
+    0.067 / 0.073 / 0.081 at 1.5 / 1.75 / 2.0 / 2.5 m, the brows' false activity at 1.5 m 0.053
+    -> 0.012) are opt-in (``--set tracker.read_brows=true``).
+
+    With :attr:`read_blinks`, read each brow's height from the image as well
     (:mod:`recon.brows`: where the brow's dark band lies against the fitted face's brow
     landmarks at rest), and, once the track is finished, each brow's raise from it: it replaces
     the refined ``browInnerUp_X`` and ``browOuterUp_X`` (both set to it; the frown,

@@ -80,7 +80,7 @@ def test_reread_brows_sets_only_the_raises():
     brows = [(0.0, 0.0, 0.15, 0.15)] * n
     brows[30] = (0.075, 0.15, 0.15, 0.15)
     readings = [(*eyes4, *b) for b in brows]
-    tc = TrackerConfig()
+    tc = TrackerConfig(read_brows=True)
     out = reread_brows(["tracked"] * n, [False] * n, e, readings, names, tc)
     np.testing.assert_allclose(out[30], [0.3, 0.5, 0.5, 0.1, 1.0, 1.0, 0.1])
     np.testing.assert_allclose(out[10], [0.3, 0, 0, 0.1, 0, 0, 0.1])  # at rest: 0
@@ -131,6 +131,7 @@ def test_the_tracker_reads_a_rendered_brow_raise(ict_model):
     raised, rest = np.flatnonzero(true > 0.5), np.flatnonzero(true == 0)
     assert raised.min() > 47 and raised.max() < 78 and len(rest) > 50  # the recording
     cfg = Config()
+    cfg = dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, read_brows=True))
     source, evidence = landmark_tools(cfg.tracker)
     state, results = TrackState(SubjectRig(ict_model)), []
     for i, f in enumerate(it):
