@@ -116,6 +116,7 @@ UNIT_INTERVAL = frozenset(
         "tracker.blink_reread_floor",
         "tracker.mesh_carry_smile",
         "tracker.brow_floor",
+        "tracker.brow_fit_gate",
         "tracker.brow_rest_quantile",
         "export.rrd_image_scale",
     ]

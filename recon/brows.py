@@ -9,14 +9,21 @@ moves with the brow. So, per brow:
 
 - :func:`brow_readings`: along the face's up axis (perpendicular to the line of the outer eye
   corners), through the fitted face's five brow landmarks where they lie at rest (the brow
-  weights at 0), the mean grey profile over ``+-span`` eye distances; the centre of its dark
-  run around the darkest sample is the brow's height, against the rest landmarks, in eye
-  distances (+: up). With it, from the same fit, how far one unit of the raise (``browInnerUp``
-  and ``browOuterUp`` together) moves those landmarks;
+  weights at 0), the mean grey profile over ``+-span`` eye distances; the centre of its band
+  (:func:`brow_height`: the samples deepest below the skin on both sides of them) is the
+  brow's height, against the rest landmarks, in eye distances (+: up). With it, from the same
+  fit, how far one unit of the raise (``browInnerUp`` and ``browOuterUp`` together) moves
+  those landmarks;
 - :func:`brow_weights`: a frame's height against the track's own at rest (the lower quartile
   of the heights of the frames around it: brows are at rest much of the time, and it takes the
   face's own offset of the band from the landmarks out), over the unit raise's move, is the
-  raise; raises under ``floor`` (in weight units) read as 0.
+  raise; raises under ``floor`` (in weight units) read as 0;
+- :func:`recon.smoothing.reread_brows` keeps such a raise only where the refinement sees a
+  raise too (``recon.config.TrackerConfig.brow_fit_gate``): the image errs where the band is
+  not the brow, or where the height reads low for much of the window (on Surrey Face Model
+  subjects holding ``disgust``, 0.12-0.2 eye distances under the fitted rest landmarks, which
+  the fit of an expression outside its model's space shifts): the rest is then a low one, and
+  a brow at rest reads raised. The fit errs where the face mesh's brow points sit off the brow.
 
 Not the frown: a unit ``browDown`` moves the brow landmarks down by a quarter of a unit raise's
 move (0.03 against 0.10-0.12 eye distances), within the height's wobble, and read this way it
@@ -56,27 +63,35 @@ def _axes(l68: np.ndarray) -> tuple[np.ndarray, float]:
 
 def brow_height(gray: np.ndarray, rest: np.ndarray, up: np.ndarray, scale: float, span: float):
     """Where the brow's dark band lies along ``up`` (eye distances) on the mean grey profile
-    through the brow's rest landmarks ``rest`` (5, 2): the centre (weighted by darkness) of
-    the run of samples around the darkest one that lie below half-way from it to the
-    profile's median; and its contrast (the median over the darkest, minus 1); (nan, nan)
-    when the profile leaves the image."""
+    through the brow's rest landmarks ``rest`` (5, 2), and its contrast; (nan, nan) when the
+    profile leaves the image.
+
+    A band is darker than the skin on both sides of it: of the profile's inner samples, the
+    one deepest below the lower of the brightest samples above and below it (its depth over
+    its own grey is the contrast; a profile that only darkens towards one end, the eye below
+    or hair above coming into the span, has none). The height is the centre, weighted by
+    darkness, of the run of samples around it that lie below half its depth."""
     ts = np.linspace(-span, span, 41)
     pts = rest[:, None, :] + scale * ts[None, :, None] * up[None, None, :]
     prof = _sample(gray, pts.reshape(-1, 2)).reshape(len(rest), len(ts))
     if not np.all(np.isfinite(prof)):
         return float("nan"), float("nan")
     p = prof.mean(0)
-    k = int(np.argmin(p))
-    med = float(np.median(p))
-    thr = 0.5 * (p[k] + med)
-    lo, hi = k, k  # the dark run around the darkest point: below half-way to the median
-    while lo > 0 and p[lo - 1] < thr:
+    below = np.maximum.accumulate(p)[:-2]  # the brightest sample below each inner one
+    above = np.maximum.accumulate(p[::-1])[::-1][2:]  # and above it
+    depth = np.minimum(below, above) - p[1:-1]
+    k = int(np.argmax(depth)) + 1
+    d = float(depth[k - 1])
+    if d <= 0:
+        return float("nan"), 0.0
+    thr = p[k] + 0.5 * d
+    lo, hi = k, k  # the run around the deepest sample below half its depth
+    while p[lo - 1] < thr:
         lo -= 1
-    while hi < len(p) - 1 and p[hi + 1] < thr:
+    while p[hi + 1] < thr:
         hi += 1
     w = thr - p[lo : hi + 1]
-    h = float(ts[lo : hi + 1] @ w / w.sum()) if w.sum() > 0 else float(ts[k])
-    return h, float(med / max(p[k], 1.0) - 1.0)
+    return float(ts[lo : hi + 1] @ w / w.sum()), d / max(float(p[k]), 1.0)
 
 
 def brow_readings(
@@ -91,8 +106,7 @@ def brow_readings(
     (:func:`brow_height`, eye distances, +: up), then how far each brow's landmarks move up for
     a unit raise, from the fitted face's 68 landmarks with the brow weights at 0 (``rest``) and
     with both raises at 1 (``raised``). A height is nan where the eyes are under
-    ``min_scale_px`` apart or the profile's darkest point is not ``min_contrast`` darker than
-    its median (no brow to see: hair, glasses' rims, shadow)."""
+    ``min_scale_px`` apart or the profile has no band ``min_contrast`` deep (no brow to see)."""
     up, scale = _axes(rest)
     out = []
     for idx in (RIGHT_BROW, LEFT_BROW):

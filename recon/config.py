@@ -729,14 +729,14 @@ class TrackerConfig:
     ``track.json`` keeps the reading made while tracking."""
     blink_reread_floor: float = 0.3
     """``blink_floor`` of :attr:`blink_reread`."""
-    read_brows: bool = False
-    """Off by default: on ``bench real``'s three Surrey Face Model test subjects it took
-    ``surprise`` -> brows up from 0.67 / 0.71 / 0.67 to 0.56 / 0.48 / 0.08 at 1.5 / 2.0 / 2.5 m
-    (0.64 / 0.66 / 0.24 with the median as the rest), against the 0.6 target, where the 8 SFM
-    validation subjects read as well as without it; until that is understood, the benchmark's
-    ICT gains below (test split: moved-weight MAE 0.087 / 0.089 / 0.095 / 0.105 -> 0.066 /
-    0.067 / 0.073 / 0.081 at 1.5 / 1.75 / 2.0 / 2.5 m, the brows' false activity at 1.5 m 0.053
-    -> 0.012) are opt-in (``--set tracker.read_brows=true``).
+    read_brows: bool = True
+    """On by default since the reader finds the brow's band as the samples darker than the
+    skin on both sides (:func:`recon.brows.brow_height`; the darkest sample had been the eye or
+    hair coming into the span on some faces) and keeps a raise only where the refinement sees
+    one too (:attr:`brow_fit_gate`). Before both, on ``bench real``'s three Surrey Face Model
+    test subjects, it took ``surprise`` -> brows up from 0.67 / 0.71 / 0.67 to 0.56 / 0.48 /
+    0.08 at 1.5 / 2.0 / 2.5 m; 20 more SFM validation subjects (seeds 328-347) showed it at
+    2.5 m (seeds 338-347: 0.65 -> 0.31), and why (:mod:`recon.brows`).
 
     With :attr:`read_blinks`, read each brow's height from the image as well
     (:mod:`recon.brows`: where the brow's dark band lies against the fitted face's brow
@@ -777,6 +777,22 @@ class TrackerConfig:
     0.014 / 0.016**; 0.3: 0.0657 / 0.0726, 0.011 / 0.012 (SFM ``surprise`` -> brows up 0.645 /
     0.701 at 2.0 / 2.5 m, against 0.691 / 0.729 at 0.25). The cost: brows held raised for more
     than three quarters of the window are taken for the rest, and read 0."""
+    brow_fit_gate: float = 0.005
+    """A brow's raise read from the image stands only where the refinement (the fit to the
+    landmarks and the depth) sees a raise of at least this too (the mean of the brow's
+    ``browInnerUp_X`` and ``browOuterUp_X``); elsewhere the raise is 0. The image and the fit
+    err in different ways (a dark band that is not the brow, a lowered brow taken for the rest;
+    the face mesh's face-dependent brow offset), and agree where a brow really rises.
+    The refinement's sparse prior leaves a brow it sees no raise in at 0, so a small gate is
+    "the fit sees any raise". Validation, the Surrey Face Model subjects' ``surprise`` -> brows
+    up at 1.5 / 2.0 m (14 subjects, seeds 320-333) and 2.5 m (28, seeds 320-347), the lowest
+    of their groups of three in brackets: without the reader 0.639 (0.64) / 0.631 (0.62) /
+    0.569 (0.16); the reader without a gate 0.751 (0.33) / 0.745 (0.51) / 0.517 (0.35);
+    **0.005: 0.723 (0.61) / 0.745 (0.66) / 0.633 (0.49)**; 0.01: 0.701 / 0.727 / 0.636; 0.02:
+    0.681 / 0.709 / 0.639; 0.05: 0.661 (0.44) / 0.701 (0.56) / 0.637 (0.38); the reader
+    capped at twice the refined raise instead: 0.648 / 0.658 / 0.639. The performances'
+    moved-weight MAE at 1.5 / 2.0 m: without the reader 0.0796 / 0.0873, without a gate 0.0655
+    / 0.0728, **0.005: 0.0659 / 0.0735**, 0.05: 0.0658 / 0.0738, capped: 0.0677 / 0.0777."""
     brow_floor: float = 0.25
     """A raise read under this is 0 (the height's frame-to-frame wobble). Validation
     performances, against the window's lower quartile, moved-weight MAE / ``browInnerUp_L``

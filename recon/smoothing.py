@@ -131,6 +131,25 @@ def smooth_track(
     return [S[i] if ok[i] else None for i in range(n)]
 
 
+def _windows(
+    statuses: Sequence[str],
+    restarted: Sequence[bool],
+    expressions: Sequence[np.ndarray | None],
+    rows: Sequence[Sequence[float]],
+    window: int,
+):
+    """For each frame with weights in a run of tracked frames (:func:`tracked_runs`): its index,
+    its readings ``rows[i]`` and those of the ``window`` frames centred on it within the run
+    (the frame itself left out), as float arrays."""
+    half = window // 2
+    ok = [s if e is not None else "" for s, e in zip(statuses, expressions, strict=True)]
+    for run in tracked_runs(ok, restarted):
+        b = np.array([rows[i] for i in run], float)
+        for j, i in enumerate(run):
+            lo, hi = max(0, j - half), min(len(run), j + half + 1)
+            yield i, b[j], np.delete(b[lo:hi], j - lo, axis=0)
+
+
 def reread_blinks(
     statuses: Sequence[str],
     restarted: Sequence[bool],
@@ -159,22 +178,15 @@ def reread_blinks(
             f"expressions and {len(eyes)} eye readings: one of each per frame"
         )
     cols = (names.index("eyeBlink_R"), names.index("eyeBlink_L"))
-    half = tc.blink_window // 2
-    ok = [s if e is not None else "" for s, e in zip(statuses, out, strict=True)]
     nan4 = (np.nan,) * 4  # a frame without readings: none of its own, none for the others
-    for run in tracked_runs(ok, restarted):
-        readings = np.array(
-            [[np.nan if x is None else x for x in (eyes[i] or nan4)[:4]] for i in run], float
+    rows = [[np.nan if x is None else x for x in (r or nan4)[:4]] for r in eyes]
+    for i, now, around in _windows(statuses, restarted, out, rows, tc.blink_window):
+        ws = blink_weights(
+            now, around, tc.blink_min_frames, tc.blink_reread_floor, tc.blink_ceiling
         )
-        for j, i in enumerate(run):
-            lo, hi = max(0, j - half), min(len(run), j + half + 1)
-            around = np.delete(readings[lo:hi], j - lo, axis=0)
-            ws = blink_weights(
-                readings[j], around, tc.blink_min_frames, tc.blink_reread_floor, tc.blink_ceiling
-            )
-            for c, w in zip(cols, ws, strict=True):
-                if w is not None:
-                    out[i][c] = w
+        for c, w in zip(cols, ws, strict=True):
+            if w is not None:
+                out[i][c] = w
     return out
 
 
@@ -191,9 +203,11 @@ def reread_brows(
     the four eye readings followed by :func:`recon.brows.brow_readings`, or None) against the
     ``tc.brow_rest_quantile`` quantile of the heights of the ``tc.brow_window`` frames centred
     on it (the frame itself left out) within its run of tracked frames
-    (:func:`recon.brows.brow_weights`). A brow stays as tracked where the frame has no height or
-    its window fewer than ``tc.brow_min_frames``; everything stays as it is with
-    ``tc.read_brows`` off or without the brow weights in ``names``."""
+    (:func:`recon.brows.brow_weights`), where the refined raise (the mean of the brow's two
+    weights in ``expressions``) is at least ``tc.brow_fit_gate``, and 0 where it is not. A
+    brow stays as tracked where the frame has no height or its window fewer than
+    ``tc.brow_min_frames``; everything stays as it is with ``tc.read_brows`` off or without the
+    brow weights in ``names``."""
     from recon.brows import N_READINGS, brow_weights
 
     out = [None if e is None else np.array(e, np.float64) for e in expressions]
@@ -202,23 +216,17 @@ def reread_brows(
     if not tc.read_brows or not {n for s in sides for n in s} <= set(names):
         return out
     cols = [[names.index(n) for n in s] for s in sides]
-    half = tc.brow_window // 2
-    ok = [s if e is not None else "" for s, e in zip(statuses, out, strict=True)]
-    for run in tracked_runs(ok, restarted):
-        b = np.full((len(run), N_READINGS), np.nan)
-        for j, i in enumerate(run):
-            r = readings[i]
-            if r is not None and len(r) >= 4 + N_READINGS:
-                b[j] = [np.nan if x is None else x for x in r[4 : 4 + N_READINGS]]
-        for j, i in enumerate(run):
-            lo, hi = max(0, j - half), min(len(run), j + half + 1)
-            around = np.delete(b[lo:hi], j - lo, axis=0)
-            ws = brow_weights(
-                b[j], around, tc.brow_min_frames, tc.brow_floor, tc.brow_rest_quantile
-            )
-            for c, w in zip(cols, ws, strict=True):
-                if w is not None:
-                    out[i][c] = w
+    rows = [
+        [np.nan if x is None else x for x in r[4 : 4 + N_READINGS]]
+        if r is not None and len(r) >= 4 + N_READINGS
+        else [np.nan] * N_READINGS
+        for r in readings
+    ]
+    for i, now, around in _windows(statuses, restarted, out, rows, tc.brow_window):
+        ws = brow_weights(now, around, tc.brow_min_frames, tc.brow_floor, tc.brow_rest_quantile)
+        for c, w in zip(cols, ws, strict=True):
+            if w is not None:  # a raise only where the fit sees one too
+                out[i][c] = w if float(np.mean(expressions[i][c])) >= tc.brow_fit_gate else 0.0
     return out
 
 

@@ -35,6 +35,13 @@ def test_the_brow_band_is_found_where_it_lies():
     assert len(r) == N_READINGS and np.isnan(r[0]) and np.isnan(r[1])
     # Off the image: no height either.
     assert np.isnan(brow_height(img, lm[RIGHT_BROW] + 1000, up, 40.0, 0.25)[0])
+    # Something darker than the brow coming into the span from below (the eye) is no band:
+    # the brow is still found; without the brow, nothing is.
+    img, lm = _face(46)
+    img[57:70] = 20
+    assert brow_height(img, lm[RIGHT_BROW], up, 40.0, 0.25)[0] == pytest.approx(0.1, abs=0.01)
+    img[40:57] = 150
+    assert np.isnan(brow_readings(img, lm, lm)[0])
 
 
 def test_brow_readings_give_the_unit_moves():
@@ -84,6 +91,14 @@ def test_reread_brows_sets_only_the_raises():
     out = reread_brows(["tracked"] * n, [False] * n, e, readings, names, tc)
     np.testing.assert_allclose(out[30], [0.3, 0.5, 0.5, 0.1, 1.0, 1.0, 0.1])
     np.testing.assert_allclose(out[10], [0.3, 0, 0, 0.1, 0, 0, 0.1])  # at rest: 0
+    # A raise the fit does not see (its mean under brow_fit_gate) is no raise.
+    seen = [x.copy() for x in e]
+    seen[30][[1, 2]] = (0.008, 0.0)  # the right brow's refined raise 0.004
+    got = reread_brows(["tracked"] * n, [False] * n, seen, readings, names, tc)
+    np.testing.assert_allclose(got[30], [0.3, 0, 0, 0.1, 1.0, 1.0, 0.1])
+    seen[30][[1, 2]] = (0.01, 0.0)  # 0.005
+    got = reread_brows(["tracked"] * n, [False] * n, seen, readings, names, tc)
+    np.testing.assert_allclose(got[30], out[30])
     # Older tracks (eye readings only), readings off, or no brow weights: as tracked.
     same = reread_brows(["tracked"] * n, [False] * n, e, [eyes4] * n, names, tc)
     np.testing.assert_array_equal(np.array(same), np.array(e))
