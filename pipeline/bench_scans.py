@@ -311,37 +311,54 @@ def _track_recordings(
     return run_methods(cfg, reg, run_one, frames, progress)
 
 
+BROWS_UP = ("browInnerUp_L", "browInnerUp_R", "browOuterUp_L", "browOuterUp_R")
+"""The tracked weights of a brow raise."""
 SFM_EXPRESSION_READS = {
     "happiness -> smile": ("happiness", ("mouthSmile_L", "mouthSmile_R")),
     "surprise -> jawOpen": ("surprise", ("jawOpen",)),
-    "surprise -> brows up": (
-        "surprise",
-        ("browInnerUp_L", "browInnerUp_R", "browOuterUp_L", "browOuterUp_R"),
-    ),
+    "surprise -> brows up": ("surprise", BROWS_UP),
 }
 """What an SFM expression should drive: (its name, the tracked weights whose mean it should
 move), scored as the correlation over the tracked frames of a distance."""
 
 
+BROW_RISE_READ = "brow rise -> brows up"
+"""The label of the read against how far the subject's brow landmarks truly rise: every SFM
+expression moves the brows (``fear`` raises them by a third of ``surprise``'s rise, ``disgust``
+lowers them), which ``surprise -> brows up`` counts as errors."""
+
+
 def expression_reads(
-    names: list[str], gts: list, per_rec: list[list[TrackedFrame]]
+    names: list[str],
+    gts: list,
+    per_rec: list[list[TrackedFrame]],
+    brow_rise_mm: dict[str, float] | None = None,
 ) -> dict[str, float]:
     """Correlation of each :data:`SFM_EXPRESSION_READS` pair over the tracked frames of the
-    recordings ``gts`` (their ``meta["expression_names"]`` say which true weight is which)."""
+    recordings ``gts`` (their ``meta["expression_names"]`` say which true weight is which);
+    with ``brow_rise_mm`` (each true expression's rise of the brow landmarks at weight 1, mm),
+    also :data:`BROW_RISE_READ`: the true weights' rise against the mean tracked raise."""
     from recon.tracker import TRACKED
 
+    reads = dict(SFM_EXPRESSION_READS)
+    if brow_rise_mm is not None:
+        reads[BROW_RISE_READ] = (brow_rise_mm, BROWS_UP)
     out = {}
-    for label, (true_name, tracked_names) in SFM_EXPRESSION_READS.items():
+    for label, (truth, tracked_names) in reads.items():
         xs, ys = [], []
         for gt, frames in zip(gts, per_rec, strict=True):
             tn = list(gt.meta.get("expression_names", []))
-            if true_name not in tn or not all(n in names for n in tracked_names):
+            rise = isinstance(truth, dict)
+            if not all(n in names for n in tracked_names) or (
+                not tn or (truth not in tn if not rise else not set(tn) <= set(truth))
+            ):
                 continue
             k = [names.index(n) for n in tracked_names]
+            w = np.array([truth[n] for n in tn]) if rise else None
             for i, f in enumerate(frames):
                 if f.e is not None and f.status == TRACKED:
                     xs.append(float(np.mean(f.e[k])))
-                    ys.append(float(gt.e[i][tn.index(true_name)]))
+                    ys.append(float(gt.e[i] @ w) if rise else float(gt.e[i][tn.index(truth)]))
         x, y = np.asarray(xs), np.asarray(ys)
         ok = len(x) > 2 and x.std() > 1e-9 and y.std() > 1e-9
         out[label] = float(np.corrcoef(x, y)[0, 1]) if ok else float("nan")
@@ -352,9 +369,10 @@ def scan_metrics(
     paths: list[Path],
     tracks: dict[str, list[list[TrackedFrame]]],
     expression_names: list[str] | None = None,
+    brow_rise_mm: dict[str, float] | None = None,
 ) -> dict:
     """``{"<distance>": {"<method>": metrics}}`` (module docstring) from the tracks of
-    :func:`_track_recordings` on ``paths``."""
+    :func:`_track_recordings` on ``paths`` (``brow_rise_mm``: :func:`expression_reads`')."""
     from recon.tracker import TRACKED
 
     gts = [load_ground_truth(p) for p in paths]
@@ -414,7 +432,10 @@ def scan_metrics(
             for dist in acc:
                 sel = [k for k, gt in enumerate(gts) if f"{gt.meta['distance_m']:g}" == dist]
                 reads[dist] = expression_reads(
-                    expression_names, [gts[k] for k in sel], [per_rec[k] for k in sel]
+                    expression_names,
+                    [gts[k] for k in sel],
+                    [per_rec[k] for k in sel],
+                    brow_rise_mm,
                 )
         for dist, a in acc.items():
             r = np.asarray(a["rmse"], np.float64)
@@ -444,10 +465,21 @@ def scan_metrics(
 def _bench_scans(kind: str, cfg, model, reg, out: Path, quick: bool, progress: bool) -> dict:
     paths = scan_recordings(kind, cfg, model, out, quick, progress)
     tracks = _track_recordings(paths, cfg, model, reg, progress)
+    rise = sfm_brow_rise_mm(load_sfm(data_dir() / kind)) if kind == "sfm" else None
     return {
         "recordings": len(paths),
         "frames_per_recording": len(open_recording(paths[0])),
-        "distances": scan_metrics(paths, tracks, list(model.expression_names)),
+        "distances": scan_metrics(paths, tracks, list(model.expression_names), rise),
+    }
+
+
+def sfm_brow_rise_mm(sfm: SfmFiles) -> dict[str, float]:
+    """Each SFM expression's rise of the 10 iBUG brow landmarks at weight 1 (their mean move
+    along the model's up axis, mm)."""
+    brows = sfm.ibug_vertex[17:27]
+    return {
+        n: float(d[brows, 1].mean())
+        for n, d in zip(sfm.expression_names, sfm.expression_deltas_mm, strict=True)
     }
 
 

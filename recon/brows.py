@@ -30,10 +30,9 @@ move (0.03 against 0.10-0.12 eye distances), within the height's wobble, and rea
 rose at rest (false activity 0.12-0.15 on the validation performances); it stays as refined.
 
 Tracked (the validation performances, 9 recordings a distance, seeds 250-258), ``browInnerUp_L``
-correlation with the truth 0.81 / 0.84 -> 0.96 / 0.95 at 1.5 / 2.0 m, its false activity 0.048 /
-0.028 -> 0.013 / 0.013, the raise read at 0.75 / 0.73 of its size instead of 0.41 / 0.33 (slope
-of tracked on true); the moved-weight MAE of all performance weights 0.0796 / 0.0873 -> 0.0672 /
-0.0741 (``recon.config.TrackerConfig.read_brows``).
+correlation with the truth 0.81 / 0.84 -> 0.96 / 0.94 at 1.5 / 2.0 m, its false activity 0.048 /
+0.028 -> 0.013 / 0.015; the moved-weight MAE of all performance weights 0.0796 / 0.0873 ->
+0.0659 / 0.0735 (``recon.config.TrackerConfig.read_brows`` and ``brow_fit_gate``).
 """
 
 from __future__ import annotations

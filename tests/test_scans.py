@@ -339,6 +339,16 @@ def test_expression_reads_correlate_the_driven_weights():
     assert np.isnan(r["surprise -> brows up"])  # the brows never move
     none = bench_scans.expression_reads(names, [SimpleNamespace(meta={}, e=gt.e)], [frames])
     assert all(np.isnan(v) for v in none.values())  # a scan without expressions
+    # Against the brow landmarks' true rise: every expression's own share of it counts.
+    rise = {"happiness": 1.0, "surprise": 5.0}
+    for i, f in enumerate(frames):
+        f.e[3:7] = 0.02 * (happy[i] + 5.0 * surprise[i])
+    r = bench_scans.expression_reads(names, [gt], [frames], rise)
+    assert r[bench_scans.BROW_RISE_READ] == pytest.approx(1.0)
+    assert r["surprise -> brows up"] < 0.99  # happiness moves the brows too
+    assert bench_scans.BROW_RISE_READ not in bench_scans.expression_reads(names, [gt], [frames])
+    partial = bench_scans.expression_reads(names, [gt], [frames], {"surprise": 5.0})
+    assert np.isnan(partial[bench_scans.BROW_RISE_READ])  # a rise for every true weight
 
 
 def test_faces68_expression_readout_against_the_annotation(ict_model, rng):
