@@ -71,10 +71,14 @@ def test_run_with_mediapipe_landmarks(ict100, ict_path, tmp_path, monkeypatch):
     s = run_recording(tmp_path / "r", tmp_path / "o", cfg, progress=False)
     frames = json.loads((tmp_path / "o" / "track.json").read_text())["frames"]
     assert len(frames) == 3 and s.tracked >= 2
-    # Each tracked frame keeps its four eye readings, which the blinks' re-read works from.
+    # Each tracked frame keeps its four eye readings, which the blinks' re-read works from,
+    # then its four brow readings (two heights, either sign; two unit raises' moves, up).
     for f in frames:
         if f["status"] == "tracked":
-            assert len(f["eyes"]) == 4 and all(x is None or x >= 0 for x in f["eyes"]), f["eyes"]
+            eyes, brows = f["eyes"][:4], f["eyes"][4:]
+            assert len(f["eyes"]) == 8 and all(x is None or x >= 0 for x in eyes), f["eyes"]
+            assert all(x is None or abs(x) < 0.3 for x in brows[:2]), brows
+            assert all(x is not None and 0.05 < x < 0.3 for x in brows[2:]), brows
 
 
 def test_the_bench_diagnostic_hands_the_true_landmarks_to_the_tracker(frames, ict_model):
