@@ -348,17 +348,17 @@ def expression_reads(
         xs, ys = [], []
         for gt, frames in zip(gts, per_rec, strict=True):
             tn = list(gt.meta.get("expression_names", []))
-            rise = isinstance(truth, dict)
-            if not all(n in names for n in tracked_names) or (
-                not tn or (truth not in tn if not rise else not set(tn) <= set(truth))
-            ):
+            if isinstance(truth, dict):  # a share for every true weight, or no read
+                w = [truth[n] for n in tn] if tn and set(tn) <= set(truth) else None
+            else:  # one true weight
+                w = [float(n == truth) for n in tn] if truth in tn else None
+            if w is None or not all(n in names for n in tracked_names):
                 continue
             k = [names.index(n) for n in tracked_names]
-            w = np.array([truth[n] for n in tn]) if rise else None
             for i, f in enumerate(frames):
                 if f.e is not None and f.status == TRACKED:
                     xs.append(float(np.mean(f.e[k])))
-                    ys.append(float(gt.e[i] @ w) if rise else float(gt.e[i][tn.index(truth)]))
+                    ys.append(float(np.dot(gt.e[i], w)))
         x, y = np.asarray(xs), np.asarray(ys)
         ok = len(x) > 2 and x.std() > 1e-9 and y.std() > 1e-9
         out[label] = float(np.corrcoef(x, y)[0, 1]) if ok else float("nan")

@@ -730,16 +730,16 @@ class TrackerConfig:
     blink_reread_floor: float = 0.3
     """``blink_floor`` of :attr:`blink_reread`."""
     read_brows: bool = True
-    """On by default since the reader finds the brow's band as the samples darker than the
-    skin on both sides (:func:`recon.brows.brow_height`; the darkest sample had been the eye or
-    hair coming into the span on some faces) and keeps a raise only where the refinement sees
-    one too (:attr:`brow_fit_gate`). Before both, on ``bench real``'s three Surrey Face Model
-    test subjects, it took ``surprise`` -> brows up from 0.67 / 0.71 / 0.67 to 0.56 / 0.48 /
-    0.08 at 1.5 / 2.0 / 2.5 m; 20 more SFM validation subjects (seeds 328-347) showed it at
+    """On by default since the reader finds the brow's band as the samples darker than the skin on
+    both sides (:func:`recon.brows.brow_height`; the darkest sample had been the eye or the
+    forehead's shading coming into the span on some faces) and keeps a raise only where the
+    refinement sees one too (:attr:`brow_fit_gate`). Before both, on ``bench real``'s three Surrey
+    Face Model test subjects, it took ``surprise`` -> brows up from 0.67 / 0.71 / 0.67 to 0.56 /
+    0.48 / 0.08 at 1.5 / 2.0 / 2.5 m; 20 more SFM validation subjects (seeds 328-347) showed it at
     2.5 m (seeds 338-347: 0.65 -> 0.31), and why (:mod:`recon.brows`). With both (chosen on
-    validation, :attr:`brow_fit_gate`), the test subjects read 0.40 / 0.64 / 0.56 (0.49 / 0.71
-    / 0.69 against their brow landmarks' true rise): still under 0.6 at 1.5 and 2.5 m, where
-    14-28 validation subjects read 0.723 / 0.745 / 0.633 against 0.639 / 0.631 / 0.569 off.
+    validation, :attr:`brow_fit_gate`), the test subjects read 0.40 / 0.64 / 0.56 (0.49 / 0.71 /
+    0.69 against their brow landmarks' true rise): still under 0.6 at 1.5 and 2.5 m, where 14-28
+    validation subjects read 0.723 / 0.745 / 0.633 against 0.639 / 0.631 / 0.569 off.
 
     With :attr:`read_blinks`, read each brow's height from the image as well
     (:mod:`recon.brows`: where the brow's dark band lies against the fitted face's brow
