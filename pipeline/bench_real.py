@@ -20,7 +20,7 @@ working directory; never copied into the project):
   james, rigid) and Surrey Face Model subjects (random shapes, its 6 expressions animated, a
   painted albedo), put into the face model's frame by a rigid Procrustes of their landmarks
   and rendered under the synthetic benchmark's motion and Kinect noise protocol at 1.5, 2.0
-  and 2.5 m (james: 2 motion seeds, sfm: 3 subjects, 60 frames each; cached under
+  and 2.5 m (james: 2 motion seeds, sfm: 9 subjects, 60 frames each; cached under
   ``OUT/data/real-james-*`` and ``real-sfm-*``). Each recording is tracked frame by frame from
   a fresh state with depth. Reported per distance: ``rmse_px`` (over visible defined
   landmarks, frames not lost), ``lost_pct``, ``nme_pct``, ``wrong_tracked``, ``rot_err_deg``

@@ -4,7 +4,7 @@ model, rendered under the synthetic benchmark's protocol (:mod:`recon.scan_rende
 - ``james``: menpo3d's textured scan of a real person (``james/``), rigid, its own texture;
   2 motion seeds x 60 frames per distance (``quick``: 1 x 30).
 - ``sfm``: Surrey Face Model subjects (``sfm/``): random shapes, the 6 expression blendshapes
-  animated, a painted albedo; 3 subjects x 60 frames per distance (``quick``: 1 x 30). iBUG
+  animated, a painted albedo; 9 subjects x 60 frames per distance (``quick``: 1 x 30). iBUG
   points 61 and 65 (the inner mouth corners, 0-based 60 and 64) are not defined on the SFM and
   are left out of every metric; its jaw points are placed on the outline contour
   (:func:`recon.scans.sfm_jaw_vertices`) and slide onto the silhouette.
@@ -62,8 +62,12 @@ SCAN_DISTANCES_M = (1.5, 2.0, 2.5)
 JAMES_SEEDS = (300, 301)
 """Motion (and scene) seeds of the james recordings: apart from the synthetic splits (100-104,
 200-204) and the regressor's training seeds (1000 on)."""
-SFM_SEEDS = (310, 311, 312)
-"""Seeds of the SFM subjects (shape, colours, motion, scene)."""
+SFM_SEEDS = tuple(range(310, 319))
+"""Seeds of the SFM subjects (shape, colours, motion, scene): 9 subjects, apart from the SFM
+validation subjects (320 on). Until 2026-12-24 the first 3 only: on 3 subjects the expression
+reads were no measurement (``surprise`` -> brows up read 0.14-0.77 at 1.5 m across small
+changes of the tracker, and triples of validation subjects tracked with one setting spread
+0.44-0.90)."""
 SCAN_FRAMES = 60
 QUICK_FRAMES = 30
 
