@@ -737,9 +737,11 @@ class TrackerConfig:
     Face Model test subjects, it took ``surprise`` -> brows up from 0.67 / 0.71 / 0.67 to 0.56 /
     0.48 / 0.08 at 1.5 / 2.0 / 2.5 m; 20 more SFM validation subjects (seeds 328-347) showed it at
     2.5 m (seeds 338-347: 0.65 -> 0.31), and why (:mod:`recon.brows`). With both (chosen on
-    validation, :attr:`brow_fit_gate`), the test subjects read 0.40 / 0.64 / 0.56 (0.49 / 0.71 /
-    0.69 against their brow landmarks' true rise): still under 0.6 at 1.5 and 2.5 m, where 14-28
-    validation subjects read 0.723 / 0.745 / 0.633 against 0.639 / 0.631 / 0.569 off.
+    validation, :attr:`brow_fit_gate`), those three test subjects read 0.40 / 0.64 / 0.56 (0.49 /
+    0.71 / 0.69 against their brow landmarks' true rise), and the nine ``bench real`` scores since
+    (``pipeline.bench_scans.SFM_SEEDS``) 0.65 / 0.68 / 0.57 (0.67 / 0.68 / 0.60): under 0.6 at
+    2.5 m, where 14-28 validation subjects read 0.723 / 0.745 / 0.633 against 0.639 / 0.631 /
+    0.569 off.
 
     With :attr:`read_blinks`, read each brow's height from the image as well
     (:mod:`recon.brows`: where the brow's dark band lies against the fitted face's brow
