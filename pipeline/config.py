@@ -118,6 +118,7 @@ UNIT_INTERVAL = frozenset(
         "tracker.brow_floor",
         "tracker.brow_fit_gate",
         "tracker.brow_rest_quantile",
+        "tracker.frown_rest_quantile",
         "export.rrd_image_scale",
     ]
 )

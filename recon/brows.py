@@ -25,9 +25,12 @@ moves with the brow. So, per brow:
   the fit of an expression outside its model's space shifts): the rest is then a low one, and
   a brow at rest reads raised. The fit errs where the face mesh's brow points sit off the brow.
 
-Not the frown: a unit ``browDown`` moves the brow landmarks down by a quarter of a unit raise's
-move (0.03 against 0.10-0.12 eye distances), within the height's wobble, and read this way it
-rose at rest (false activity 0.12-0.15 on the validation performances); it stays as refined.
+The frown the same way, downwards (:func:`frown_weights`): a frame's height under the track's
+own median (``recon.config.TrackerConfig.frown_rest_quantile``) over the unit frown's move (a
+unit ``browDown`` moves the brow landmarks down by about a quarter of a unit raise's move, 0.03
+against 0.10-0.12 eye distances, so the height's wobble weighs four times as much), kept only
+where the refinement sees a frown too (``browDown_X`` of at least ``brow_fit_gate``): read
+without that gate it rose at rest (false activity 0.12-0.15 on the validation performances).
 
 Tracked (the validation performances, 9 recordings a distance, seeds 250-258), ``browInnerUp_L``
 correlation with the truth 0.81 / 0.84 -> 0.96 / 0.94 at 1.5 / 2.0 m, its false activity 0.048 /
@@ -46,9 +49,9 @@ RIGHT_BROW = np.arange(17, 22)
 LEFT_BROW = np.arange(22, 27)
 """The subject's left brow."""
 
-N_READINGS = 4
-"""Values :func:`brow_readings` gives: the right and left height, then their unit raise's
-move."""
+N_READINGS = 6
+"""Values :func:`brow_readings` gives: the right and left height, their unit raise's move,
+then their unit frown's move."""
 
 
 def _axes(l68: np.ndarray) -> tuple[np.ndarray, float]:
@@ -97,15 +100,17 @@ def brow_readings(
     gray: np.ndarray,
     rest: np.ndarray,
     raised: np.ndarray,
+    frowned: np.ndarray,
     span: float = 0.25,
     min_scale_px: float = 12.0,
     min_contrast: float = 0.05,
 ) -> tuple[float, ...]:
     """A frame's brow readings (:data:`N_READINGS`): the right and left brow's height
-    (:func:`brow_height`, eye distances, +: up), then how far each brow's landmarks move up for
-    a unit raise, from the fitted face's 68 landmarks with the brow weights at 0 (``rest``) and
-    with both raises at 1 (``raised``). A height is nan where the eyes are under
-    ``min_scale_px`` apart or the profile has no band ``min_contrast`` deep (no brow to see)."""
+    (:func:`brow_height`, eye distances, +: up), how far each brow's landmarks move up for a
+    unit raise, and how far down for a unit frown, from the fitted face's 68 landmarks with the
+    brow weights at 0 (``rest``), with both raises at 1 (``raised``) and with the frown at 1
+    (``frowned``). A height is nan where the eyes are under ``min_scale_px`` apart or the
+    profile has no band ``min_contrast`` deep (no brow to see)."""
     up, scale = _axes(rest)
     out = []
     for idx in (RIGHT_BROW, LEFT_BROW):
@@ -116,6 +121,8 @@ def brow_readings(
         out.append(h if np.isfinite(c) and c >= min_contrast else float("nan"))
     for idx in (RIGHT_BROW, LEFT_BROW):
         out.append(float(np.mean((raised[idx] - rest[idx]) @ up)) / max(scale, 1e-9))
+    for idx in (RIGHT_BROW, LEFT_BROW):
+        out.append(float(np.mean((rest[idx] - frowned[idx]) @ up)) / max(scale, 1e-9))
     return tuple(out)
 
 
@@ -125,6 +132,18 @@ def brow_weights(now, around, min_frames: int, floor: float, rest_q: float = 0.2
     (the brow at rest), over the unit raise's move, clipped to [0, 1] (a brow below its rest:
     0); under ``floor``: 0. None for a brow without a height now or with fewer than
     ``min_frames`` heights around."""
+    return _weights(now, around, min_frames, floor, rest_q, down=False)
+
+
+def frown_weights(now, around, min_frames: int, floor: float, rest_q: float = 0.5) -> tuple:
+    """(right, left) frown weights, as :func:`brow_weights` downwards: the ``rest_q`` quantile
+    of the heights around less the height now, over the unit frown's move, clipped to [0, 1]
+    (a brow above its rest: 0); under ``floor``: 0; None where :func:`brow_weights` gives
+    None."""
+    return _weights(now, around, min_frames, floor, rest_q, down=True)
+
+
+def _weights(now, around, min_frames: int, floor: float, rest_q: float, down: bool) -> tuple:
     out = []
     for side in (0, 1):
         h = now[side]
@@ -132,7 +151,8 @@ def brow_weights(now, around, min_frames: int, floor: float, rest_q: float = 0.2
         if not np.isfinite(h) or len(hs) < min_frames:
             out.append(None)
             continue
-        d, g = h - float(np.quantile(hs, rest_q)), now[2 + side]
-        w = float(np.clip(d / g, 0.0, 1.0)) if g > 1e-6 else 0.0
+        d = h - float(np.quantile(hs, rest_q))
+        g = now[(4 if down else 2) + side]
+        w = float(np.clip((-d if down else d) / g, 0.0, 1.0)) if g > 1e-6 else 0.0
         out.append(w if w >= floor else 0.0)
     return out[0], out[1]

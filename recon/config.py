@@ -798,6 +798,30 @@ class TrackerConfig:
     capped at twice the refined raise instead: 0.648 / 0.658 / 0.639. The performances'
     moved-weight MAE at 1.5 / 2.0 m: without the reader 0.0796 / 0.0873, without a gate 0.0655
     / 0.0728, **0.005: 0.0659 / 0.0735**, 0.05: 0.0658 / 0.0738, capped: 0.0677 / 0.0777."""
+    read_frowns: bool = True
+    """With :attr:`read_brows`, read each brow's frown (``browDown_X``) from its height too
+    (:func:`recon.brows.frown_weights`): the window's :attr:`frown_rest_quantile` of the heights
+    less the frame's, over the unit frown's move, under :attr:`brow_floor` 0, and kept only
+    where the refined ``browDown_X`` is at least :attr:`brow_fit_gate` (elsewhere it stays as
+    refined). The face mesh hardly follows a frown: refined alone it read at half its size
+    (bias -0.11 / -0.10 at 1.5 / 2.0 m). Chosen on the validation performances (9 a distance,
+    seeds 250-258; the captured readings of the default's tracks re-read), moved-weight MAE /
+    ``browDown_L`` correlation / bias / largest false activity of either frown at 1.5 / 2.0 m:
+    off: 0.0659 / 0.0735, 0.56 / 0.66, -0.108 / -0.096, 0.001 / 0.008; read without the gate
+    (median, floor 0.25): 0.0592 / 0.0693, but false activity 0.107 / 0.147; **gated, median,
+    floor 0.25: 0.0636 / 0.0705, 0.64 / 0.69, -0.082 / -0.062, 0.009 / 0.038**; the gate at
+    0.01: 0.0639 / 0.0711; the rest at the 0.4 quantile: 0.0644 / 0.0716, at 0.6: 0.0632 /
+    0.0700 with false activity 0.018 / 0.065, at 0.75: 0.0626 / 0.0692 with 0.026 / 0.085;
+    floor 0.15: 0.0635 / 0.0704, 0.35: 0.0639 / 0.0710; at 2.5 m (gated, median, 0.25) 0.0829 ->
+    0.0807, the frowns' false activity 0.016 -> 0.048 / 0.058 (the smile's 0.065 the largest
+    either way). Tracked so (each frame's own unit frown): MAE **0.0636 / 0.0707**, largest
+    |bias| 0.108 -> 0.082 at 1.5 m (now the smile's), ``browDown_L`` 0.56 / 0.66 -> 0.60 / 0.65,
+    bias -0.079 / -0.061; ``browDown_R`` 0.55 / 0.64 -> 0.49 / 0.47, bias -0.080 / -0.051, false
+    activity 0.010 / 0.039; pose and every other weight as off."""
+    frown_rest_quantile: float = 0.5
+    """The quantile of the window's heights taken as the brow at rest for the frown (see
+    :attr:`read_frowns`): a frown lowers the brow from its rest, so the rest is taken higher
+    than the raise's (:attr:`brow_rest_quantile`)."""
     brow_floor: float = 0.25
     """A raise read under this is 0 (the height's frame-to-frame wobble). Validation
     performances, against the window's lower quartile, moved-weight MAE / ``browInnerUp_L``

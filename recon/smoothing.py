@@ -204,11 +204,14 @@ def reread_brows(
     ``tc.brow_rest_quantile`` quantile of the heights of the ``tc.brow_window`` frames centred
     on it (the frame itself left out) within its run of tracked frames
     (:func:`recon.brows.brow_weights`), where the refined raise (the mean of the brow's two
-    weights in ``expressions``) is at least ``tc.brow_fit_gate``, and 0 where it is not. A
-    brow stays as tracked where the frame has no height or its window fewer than
-    ``tc.brow_min_frames``; everything stays as it is with ``tc.read_brows`` off or without the
-    brow weights in ``names``."""
-    from recon.brows import N_READINGS, brow_weights
+    weights in ``expressions``) is at least ``tc.brow_fit_gate``, and 0 where it is not. With
+    ``tc.read_frowns``, each brow's frown (``browDown_X``) likewise from the same window's
+    ``tc.frown_rest_quantile`` quantile (:func:`recon.brows.frown_weights`), where the refined
+    frown is at least ``tc.brow_fit_gate`` (elsewhere it stays as refined). A brow stays as
+    tracked where the frame has no height or its window fewer than ``tc.brow_min_frames``;
+    everything stays as it is with ``tc.read_brows`` off or without the brow weights in
+    ``names``."""
+    from recon.brows import N_READINGS, brow_weights, frown_weights
 
     out = [None if e is None else np.array(e, np.float64) for e in expressions]
     names = list(names)
@@ -216,6 +219,8 @@ def reread_brows(
     if not tc.read_brows or not {n for s in sides for n in s} <= set(names):
         return out
     cols = [[names.index(n) for n in s] for s in sides]
+    downs = [names.index(f"browDown_{x}") if f"browDown_{x}" in names else -1 for x in "RL"]
+    read_frowns = tc.read_frowns and min(downs) >= 0
     rows = [
         [np.nan if x is None else x for x in r[4 : 4 + N_READINGS]]
         if r is not None and len(r) >= 4 + N_READINGS
@@ -227,6 +232,12 @@ def reread_brows(
         for c, w in zip(cols, ws, strict=True):
             if w is not None:  # a raise only where the fit sees one too
                 out[i][c] = w if float(np.mean(expressions[i][c])) >= tc.brow_fit_gate else 0.0
+        if not read_frowns:
+            continue
+        fs = frown_weights(now, around, tc.brow_min_frames, tc.brow_floor, tc.frown_rest_quantile)
+        for d, w in zip(downs, fs, strict=True):
+            if w is not None and float(expressions[i][d]) >= tc.brow_fit_gate:
+                out[i][d] = w  # a frown only where the fit sees one too
     return out
 
 

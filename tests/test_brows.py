@@ -4,7 +4,15 @@ import cv2
 import numpy as np
 import pytest
 
-from recon.brows import LEFT_BROW, N_READINGS, RIGHT_BROW, brow_height, brow_readings, brow_weights
+from recon.brows import (
+    LEFT_BROW,
+    N_READINGS,
+    RIGHT_BROW,
+    brow_height,
+    brow_readings,
+    brow_weights,
+    frown_weights,
+)
 from recon.config import TrackerConfig
 from recon.smoothing import reread_brows
 
@@ -31,7 +39,7 @@ def test_the_brow_band_is_found_where_it_lies():
         assert c > 1.0  # 150 over 60
     # No band to see: no height.
     flat = np.full((140, 200), 150, np.uint8)
-    r = brow_readings(flat, lm, lm)
+    r = brow_readings(flat, lm, lm, lm)
     assert len(r) == N_READINGS and np.isnan(r[0]) and np.isnan(r[1])
     # Off the image: no height either.
     assert np.isnan(brow_height(img, lm[RIGHT_BROW] + 1000, up, 40.0, 0.25)[0])
@@ -41,20 +49,24 @@ def test_the_brow_band_is_found_where_it_lies():
     img[57:70] = 20
     assert brow_height(img, lm[RIGHT_BROW], up, 40.0, 0.25)[0] == pytest.approx(0.1, abs=0.01)
     img[40:57] = 150
-    assert np.isnan(brow_readings(img, lm, lm)[0])
+    assert np.isnan(brow_readings(img, lm, lm, lm)[0])
 
 
 def test_brow_readings_give_the_unit_moves():
     img, lm = _face(46)
     raised = lm.copy()
     raised[17:27, 1] -= 6.0  # a unit raise lifts the brow landmarks by 6 px
-    hr, hl, ur, ul = brow_readings(img, lm, raised)
+    frowned = lm.copy()
+    frowned[17:22, 1] += 1.5  # a unit frown lowers them by 1.5 px (the right), 2 px (the left)
+    frowned[22:27, 1] += 2.0
+    hr, hl, ur, ul, dr, dl = brow_readings(img, lm, raised, frowned)
     assert hr == pytest.approx(0.1, abs=0.01) and hl == pytest.approx(0.1, abs=0.01)
     assert ur == pytest.approx(6 / 40) and ul == pytest.approx(6 / 40)
+    assert dr == pytest.approx(1.5 / 40) and dl == pytest.approx(2 / 40)
     # Eyes too close together to read.
     small = lm.copy()
     small[45] = small[36] + (8, 0)
-    assert np.isnan(brow_readings(img, small, raised)[0])
+    assert np.isnan(brow_readings(img, small, raised, frowned)[0])
 
 
 def test_brow_weights_against_the_tracks_rest():
@@ -76,7 +88,27 @@ def test_brow_weights_against_the_tracks_rest():
     assert brow_weights((nan, 0.0, 0.15, 0.15), rest, 30, 0.1) == (None, 0.0)
 
 
-def test_reread_brows_sets_only_the_raises():
+def test_frown_weights_against_the_tracks_rest():
+    # Heights R, L; unit raise's moves; unit frown's moves (a quarter of the raise's).
+    rest = [(0.0, 0.0, 0.16, 0.16, 0.04, 0.04)] * 40
+    now = (-0.02, 0.03, 0.16, 0.16, 0.04, 0.04)  # the right brow half a unit frown down
+    assert frown_weights(now, rest, 30, 0.1) == (pytest.approx(0.5), 0.0)  # the left is up
+    # Under the floor: 0; beyond a unit: 1.
+    assert frown_weights((-0.002, -0.06, 0.16, 0.16, 0.04, 0.04), rest, 30, 0.1) == (0.0, 1.0)
+    # The rest is the window's median: a face's own offset cancels, and brows raised in 15 of
+    # 40 frames around do not move it.
+    held = [(0.03, 0.03, 0.16, 0.16, 0.04, 0.04)] * 25 + [(0.2, 0.2, 0.16, 0.16, 0.04, 0.04)] * 15
+    assert frown_weights((0.01, 0.03, 0.16, 0.16, 0.04, 0.04), held, 30, 0.1) == (
+        pytest.approx(0.5),
+        0.0,
+    )
+    # Too few frames around, or no height now: no reading.
+    assert frown_weights(now, rest[:29], 30, 0.1) == (None, None)
+    nan = float("nan")
+    assert frown_weights((nan, 0.0, 0.16, 0.16, 0.04, 0.04), rest, 30, 0.1) == (None, 0.0)
+
+
+def test_reread_brows_sets_the_raises_and_the_frowns_the_fit_sees():
     names = [
         "jawOpen", "browInnerUp_R", "browOuterUp_R", "browDown_R",
         "browInnerUp_L", "browOuterUp_L", "browDown_L",
@@ -84,18 +116,31 @@ def test_reread_brows_sets_only_the_raises():
     n = 60
     e = [np.array([0.3, 0.2, 0.2, 0.1, 0.2, 0.2, 0.1]) for _ in range(n)]
     eyes4 = (0.5, 0.5, 0.3, 0.3)
-    brows = [(0.0, 0.0, 0.15, 0.15)] * n
-    brows[30] = (0.075, 0.15, 0.15, 0.15)
+    brows = [(0.0, 0.0, 0.15, 0.15, 0.04, 0.04)] * n
+    brows[30] = (0.075, 0.15, 0.15, 0.15, 0.04, 0.04)
+    brows[40] = (-0.02, -0.06, 0.15, 0.15, 0.04, 0.04)  # both frowning: half a unit, beyond one
     readings = [(*eyes4, *b) for b in brows]
     tc = TrackerConfig(read_brows=True)
+    assert tc.read_frowns
     out = reread_brows(["tracked"] * n, [False] * n, e, readings, names, tc)
-    np.testing.assert_allclose(out[30], [0.3, 0.5, 0.5, 0.1, 1.0, 1.0, 0.1])
-    np.testing.assert_allclose(out[10], [0.3, 0, 0, 0.1, 0, 0, 0.1])  # at rest: 0
+    np.testing.assert_allclose(out[30], [0.3, 0.5, 0.5, 0, 1.0, 1.0, 0])
+    np.testing.assert_allclose(out[40], [0.3, 0, 0, 0.5, 0, 0, 1.0])
+    np.testing.assert_allclose(out[10], [0.3, 0, 0, 0, 0, 0, 0])  # at rest: 0
+    # A frown the fit does not see (under brow_fit_gate) stays as refined.
+    unseen = [x.copy() for x in e]
+    unseen[40][3] = 0.004
+    got = reread_brows(["tracked"] * n, [False] * n, unseen, readings, names, tc)
+    np.testing.assert_allclose(got[40], [0.3, 0, 0, 0.004, 0, 0, 1.0])
+    # Frowns not read: as refined.
+    no_frowns = dataclasses.replace(tc, read_frowns=False)
+    got = reread_brows(["tracked"] * n, [False] * n, e, readings, names, no_frowns)
+    np.testing.assert_allclose(got[30], [0.3, 0.5, 0.5, 0.1, 1.0, 1.0, 0.1])
+    np.testing.assert_allclose(got[10], [0.3, 0, 0, 0.1, 0, 0, 0.1])
     # A raise the fit does not see (its mean under brow_fit_gate) is no raise.
     seen = [x.copy() for x in e]
     seen[30][[1, 2]] = (0.008, 0.0)  # the right brow's refined raise 0.004
     got = reread_brows(["tracked"] * n, [False] * n, seen, readings, names, tc)
-    np.testing.assert_allclose(got[30], [0.3, 0, 0, 0.1, 1.0, 1.0, 0.1])
+    np.testing.assert_allclose(got[30], [0.3, 0, 0, 0, 1.0, 1.0, 0])
     seen[30][[1, 2]] = (0.01, 0.0)  # 0.005
     got = reread_brows(["tracked"] * n, [False] * n, seen, readings, names, tc)
     np.testing.assert_allclose(got[30], out[30])
@@ -121,8 +166,8 @@ def test_reread_brows_sets_only_the_raises():
 
 def test_the_tracker_reads_a_rendered_brow_raise(ict_model):
     """ICT render at 1.5 m with a performance (seed 11 raises both brows in frames 47-78, to
-    0.72): once tracked, the brows' raise read from their height follows the true one, reads 0
-    at rest, and the frown stays as refined."""
+    0.72, and frowns nowhere): once tracked, the brows' raise read from their height follows
+    the true one, reads 0 at rest, and the frown read from it stays near 0."""
     from recon import synth
     from recon.config import Config, SynthConfig
     from recon.fitting import SubjectRig
@@ -153,7 +198,7 @@ def test_the_tracker_reads_a_rendered_brow_raise(ict_model):
         state, res = track_frame(state, f.color, f.depth_m, scene.camera, None, cfg, i, source,
                                  evidence)  # fmt: skip
         assert res.status == TRACKED
-        assert res.eyes is not None and len(res.eyes) == 8
+        assert res.eyes is not None and len(res.eyes) == 4 + N_READINGS
         results.append(res)
     raw = [np.asarray(r.params.e, np.float64) for r in results]
     n = len(results)
@@ -168,8 +213,10 @@ def test_the_tracker_reads_a_rendered_brow_raise(ict_model):
     assert np.abs(g[raised] - true[raised]).mean() < np.abs(r[raised] - true[raised]).mean() - 0.1
     assert g[rest].mean() < 0.03 and g[rest].max() < 0.3, g[rest]
     assert np.corrcoef(g, true)[0, 1] > 0.85
+    assert (traj.e[:, down] == 0).all()  # no frown in this performance
+    assert np.array(got)[:, down].mean() < 0.03 and np.array(got)[:, down].max() < 0.3
     for a, r in zip(got, raw, strict=True):
-        np.testing.assert_array_equal(a[down], r[down])
-        others = [j for j in range(len(names)) if j not in up and "browOuterUp" not in names[j]]
+        others = [j for j in range(len(names)) if j not in up + down]
+        others = [j for j in others if "browOuterUp" not in names[j]]
         others = [j for j in others if "browInnerUp" not in names[j]]
         np.testing.assert_array_equal(a[others], r[others])
