@@ -817,7 +817,9 @@ class TrackerConfig:
     either way). Tracked so (each frame's own unit frown): MAE **0.0636 / 0.0707**, largest
     |bias| 0.108 -> 0.082 at 1.5 m (now the smile's), ``browDown_L`` 0.56 / 0.66 -> 0.60 / 0.65,
     bias -0.079 / -0.061; ``browDown_R`` 0.55 / 0.64 -> 0.49 / 0.47, bias -0.080 / -0.051, false
-    activity 0.010 / 0.039; pose and every other weight as off."""
+    activity 0.010 / 0.039; pose and every other weight as off. The test split (``bench
+    tracking``, README's "Known limits") read the frown at its size too, but noisier from 2.0 m
+    (its correlation 0.54 -> 0.39-0.45, false activity up to 0.049, 0.075 at 2.5 m)."""
     frown_rest_quantile: float = 0.5
     """The quantile of the window's heights taken as the brow at rest for the frown (see
     :attr:`read_frowns`): a frown lowers the brow from its rest, so the rest is taken higher
