@@ -37,7 +37,7 @@ correlation with the truth 0.81 / 0.84 -> 0.96 / 0.94 at 1.5 / 2.0 m, its false 
 0.028 -> 0.013 / 0.015; the moved-weight MAE of all performance weights 0.0796 / 0.0873 ->
 0.0659 / 0.0735 (``recon.config.TrackerConfig.read_brows`` and ``brow_fit_gate``), and 0.0636 /
 0.0707 with the frown read too (``read_frowns``), which then reads at about its size but
-noisily beyond 1.75 m (a unit frown moves the brow by about 1 px at 1.5 m and 0.6 px at 2.5 m).
+noisily beyond 1.75 m (a unit frown moves the mean face's brow 0.9 px at 1.5 m, 0.5 px at 2.5 m).
 """
 
 from __future__ import annotations

@@ -219,8 +219,8 @@ def reread_brows(
     if not tc.read_brows or not {n for s in sides for n in s} <= set(names):
         return out
     cols = [[names.index(n) for n in s] for s in sides]
-    downs = [names.index(f"browDown_{x}") if f"browDown_{x}" in names else -1 for x in "RL"]
-    read_frowns = tc.read_frowns and min(downs) >= 0
+    read_frowns = tc.read_frowns and {f"browDown_{x}" for x in "RL"} <= set(names)
+    downs = [names.index(f"browDown_{x}") for x in "RL"] if read_frowns else []
     rows = [
         [np.nan if x is None else x for x in r[4 : 4 + N_READINGS]]
         if r is not None and len(r) >= 4 + N_READINGS
