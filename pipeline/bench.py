@@ -315,7 +315,7 @@ def bench_expressions(
     from pipeline.bench_expr import expression_table
     from pipeline.bench_real import points_readout
     from pipeline.io import load_ground_truth, open_recording
-    from recon.mediapipe_landmarks import MediapipeSource, mesh_to_68
+    from recon.mediapipe_landmarks import MediapipeSource
 
     names = list(model.expression_names)
     acc: dict = {}
@@ -330,9 +330,7 @@ def bench_expressions(
         for i in range(0, len(rec), MESH_POINTS_EVERY) if mesh_source else ():
             m = mesh_source.mesh(rec[i].color, gt.landmarks_2d[i])
             if m is not None:
-                a["mesh"].append(
-                    (mesh_to_68(m.points, cfg.tracker.mesh_offsets), gt.landmarks_2d[i])
-                )
+                a["mesh"].append((mesh_source.points_68(m), gt.landmarks_2d[i]))
                 a["cams"].append(rec[i].camera)
         active = moved_weights(gt.e)
         a["neutral"] += [expression_errors(np.zeros_like(g), g, active)[1] for g in gt.e]

@@ -11,7 +11,10 @@ interest, as mediapipe's own tracking graph does, not behind mediapipe's detecto
 detection (its box grown by ``roi_scale`` and turned so the eyes lie level) or from the last
 frame's mesh. The network returns the 468 points and a face-presence logit; its sigmoid is the
 frame's image evidence (:attr:`MeshResult.presence`), which the tracker uses to tell a face from
-a head seen from behind, a hand, or noise.
+a head seen from behind, a hand, or noise. The attention model
+(``face_landmark_with_attention.tflite``, :class:`AttentionMesh`) reads the same region again,
+its lips and eyes re-read by sub-networks on finer crops; it needs mediapipe's own operations,
+so it runs through mediapipe's ``FaceLandmarkCpu`` graph fed the ROI.
 
 Convention: pixel coordinates with pixel centres at integers (mediapipe's normalised
 coordinates put them at (i + 0.5) / size); ROI angles in radians, positive clockwise in the
@@ -21,6 +24,7 @@ image (y down).
 from __future__ import annotations
 
 import os
+import threading
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -157,6 +161,99 @@ class FaceMeshNet:
         z = p[:, 2] * roi.size / n
         presence = float(1.0 / (1.0 + np.exp(-np.clip(logit, -50, 50))))
         return MeshResult(np.column_stack([xy, z]), presence, roi)
+
+
+_ATTENTION_GRAPH = """
+input_stream: "image"
+input_stream: "roi"
+output_stream: "landmarks"
+input_side_packet: "with_attention"
+node {
+  calculator: "FaceLandmarkCpu"
+  input_stream: "IMAGE:image"
+  input_stream: "ROI:roi"
+  input_side_packet: "WITH_ATTENTION:with_attention"
+  output_stream: "LANDMARKS:landmarks"
+}
+"""
+
+
+class AttentionMesh:
+    """mediapipe's face mesh with attention (``face_landmark_with_attention.tflite``: the same
+    468 points, with the lips' and eyes' contours re-read by sub-networks on crops of their own,
+    and the irises) on a rotated square ROI.
+
+    The model uses mediapipe's own custom operations, which LiteRT lacks, so it runs through
+    mediapipe's ``FaceLandmarkCpu`` graph (the subgraph its face mesh solution runs), fed the
+    ROI directly as :class:`FaceMeshNet` is. That graph drops a face whose presence is under
+    0.5 and reports no presence; :class:`FaceMeshNet`'s pass on the same ROI gives it. Each
+    graph holds ~20 MB and threads that closing it does not give back, and it keeps nothing
+    from one frame to the next: use one per process, :func:`shared_attention_mesh`.
+    """
+
+    def __init__(self):
+        import mediapipe as mp
+        from google.protobuf import text_format
+        from mediapipe.framework import calculator_pb2
+        from mediapipe.python import packet_creator, packet_getter
+        from mediapipe.python._framework_bindings import calculator_graph, resource_util
+
+        resource_util.set_resource_dir(os.path.dirname(_mediapipe_dir()))
+        config = text_format.Parse(_ATTENTION_GRAPH, calculator_pb2.CalculatorGraphConfig())
+        self._graph = calculator_graph.CalculatorGraph(graph_config=config)
+        self._out: list = []
+        self._graph.observe_output_stream(
+            "landmarks", lambda _, p: self._out.append(packet_getter.get_proto(p))
+        )
+        self._graph.start_run({"with_attention": packet_creator.create_bool(True)})
+        self._make_image = lambda rgb: packet_creator.create_image_frame(
+            image_format=mp.ImageFormat.SRGB, data=rgb
+        )
+        self._make_proto = packet_creator.create_proto
+        self._t = 0
+        self._lock = threading.Lock()
+
+    def run(self, rgb: np.ndarray, roi: Roi) -> np.ndarray | None:
+        """(468, 3) points as :attr:`MeshResult.points` on ``roi``, or None where the graph
+        saw no face (presence under 0.5)."""
+        from mediapipe.framework.formats import rect_pb2
+
+        # Only the ROI's neighbourhood goes to the graph (it converts the whole image it gets).
+        H, W = rgb.shape[:2]
+        half = 0.75 * roi.size  # > the rotated square's half-diagonal (0.707)
+        x0, y0 = max(int(roi.cx - half), 0), max(int(roi.cy - half), 0)
+        x1, y1 = min(int(roi.cx + half) + 2, W), min(int(roi.cy + half) + 2, H)
+        if x1 - x0 < 8 or y1 - y0 < 8:
+            return None
+        sub = np.ascontiguousarray(rgb[y0:y1, x0:x1])
+        h, w = sub.shape[:2]
+        rect = rect_pb2.NormalizedRect(
+            x_center=(roi.cx - x0 + 0.5) / w,
+            y_center=(roi.cy - y0 + 0.5) / h,
+            width=roi.size / w,
+            height=roi.size / h,
+            rotation=roi.angle,
+        )
+        with self._lock:
+            self._t += 1
+            self._out.clear()
+            self._graph.add_packet_to_input_stream("image", self._make_image(sub).at(self._t))
+            self._graph.add_packet_to_input_stream("roi", self._make_proto(rect).at(self._t))
+            self._graph.wait_until_idle()
+            if not self._out:
+                return None
+            lm = self._out[-1].landmark
+        p = np.array([(q.x, q.y, q.z) for q in lm[:468]], np.float64)
+        return np.column_stack([p[:, 0] * w - 0.5 + x0, p[:, 1] * h - 0.5 + y0, p[:, 2] * w])
+
+    def close(self) -> None:
+        self._graph.close()
+
+
+@lru_cache(maxsize=1)
+def shared_attention_mesh() -> AttentionMesh:
+    """The process's one :class:`AttentionMesh`."""
+    return AttentionMesh()
 
 
 @lru_cache(maxsize=2)

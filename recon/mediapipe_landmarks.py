@@ -56,6 +56,29 @@ MP_68_OFFSET = np.array([
 frame (:func:`face_frame_axes`: x along the outer eye corners, y down the face, in units of
 their distance); from scripts/derive_mediapipe_offsets.py on faces-68's training split."""
 
+MP_68_OFFSET_ATTENTION = np.array([
+    [-0.0225, +0.0482], [-0.0117, +0.0887], [+0.0037, +0.1175], [-0.0199, +0.0581],
+    [-0.0092, +0.0426], [-0.0734, -0.0824], [-0.0130, +0.0062], [-0.0356, +0.0842],
+    [+0.0133, +0.0470], [+0.0836, +0.1025], [+0.0321, +0.0299], [+0.1121, -0.0515],
+    [+0.0351, +0.0314], [+0.0768, +0.0663], [+0.0786, +0.1883], [+0.0889, +0.1212],
+    [+0.0715, +0.0492], [+0.0364, +0.0997], [+0.0312, +0.0221], [+0.0579, +0.0229],
+    [+0.0549, +0.0266], [+0.0376, +0.0678], [+0.0095, +0.0534], [-0.0073, +0.0312],
+    [+0.0195, -0.0390], [+0.0507, -0.0224], [+0.0196, +0.0687], [+0.0256, -0.0504],
+    [+0.0224, +0.0085], [+0.0233, +0.0589], [+0.0329, +0.0166], [+0.0486, +0.0047],
+    [+0.0204, +0.0134], [+0.0254, +0.0328], [+0.0186, +0.0102], [+0.0103, +0.0232],
+    [+0.0422, +0.0412], [+0.0861, +0.0167], [+0.0954, +0.0356], [+0.0439, -0.0094],
+    [+0.0786, +0.0154], [+0.0712, +0.0283], [+0.0371, +0.0131], [+0.0578, +0.0223],
+    [-0.0106, +0.0257], [+0.0258, +0.0291], [+0.0130, +0.0327], [+0.0341, -0.0109],
+    [+0.0036, +0.0175], [+0.0452, +0.0083], [+0.0277, +0.0423], [+0.0272, +0.0340],
+    [+0.0187, +0.0245], [+0.0568, +0.0396], [+0.0160, +0.0217], [-0.0187, +0.0570],
+    [+0.0099, +0.0309], [+0.0231, +0.0300], [+0.0848, +0.0687], [+0.0345, +0.0575],
+    [+0.0391, +0.0209], [+0.0685, +0.0120], [+0.0200, +0.0217], [-0.0679, +0.0115],
+    [-0.0025, +0.0186], [-0.0632, +0.0309], [+0.0216, +0.0244], [+0.0481, +0.0302],
+])  # fmt: skip
+"""As :data:`MP_68_OFFSET` for the attention model's points (``tracker.mesh_attention``; its
+lips, eyes and the rest of its mesh sit a little aside of the plain model's); from
+``scripts/derive_mediapipe_offsets.py --attention`` on the same photographs."""
+
 
 def face_frame_axes(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """The face's own 2D frame from its mesh points (468, 2+): origin (the outer eye corners'
@@ -68,14 +91,16 @@ def face_frame_axes(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndar
     return (a + b) / 2, ux, np.array([-ux[1], ux[0]]), scale
 
 
-def mesh_to_68(points: np.ndarray, offsets: bool = True) -> np.ndarray:
+def mesh_to_68(points: np.ndarray, offsets: bool = True, attention: bool = False) -> np.ndarray:
     """(68, 2) iBUG landmarks from the face mesh's points: :data:`MP_TO_68`, moved by
-    :data:`MP_68_OFFSET` in the face's own frame when ``offsets``."""
+    :data:`MP_68_OFFSET` (:data:`MP_68_OFFSET_ATTENTION` for the attention model's points) in
+    the face's own frame when ``offsets``."""
     l68 = points[MP_TO_68, :2].astype(np.float64)
     if not offsets:
         return l68
+    off = MP_68_OFFSET_ATTENTION if attention else MP_68_OFFSET
     _, ux, uy, scale = face_frame_axes(points)
-    return l68 + scale * (MP_68_OFFSET[:, :1] * ux + MP_68_OFFSET[:, 1:] * uy)
+    return l68 + scale * (off[:, :1] * ux + off[:, 1:] * uy)
 
 
 INSTALL_HINT = (
@@ -196,13 +221,18 @@ class MediapipeSource:
 
         self.tc = tc
         self.net = FaceMeshNet()
+        self.attention = None
+        if tc.mesh_attention:
+            from recon.face_mesh import shared_attention_mesh
+
+            self.attention = shared_attention_mesh()
         self.detector = FaceDetector(tc.detect_min_score, tc.detect_window_px)
         self.fit_iters = fit_iters
         self.regressor = regressor
 
     def mesh(self, color: np.ndarray, last_l68: np.ndarray | None):
         """The best face mesh of a frame (:class:`recon.face_mesh.MeshResult`), or None."""
-        from recon.face_mesh import Roi, roi_from_detection, roi_from_points
+        from recon.face_mesh import MeshResult, Roi, roi_from_detection, roi_from_points
 
         s = self.tc.mesh_roi_scale
         if last_l68 is not None:
@@ -226,12 +256,18 @@ class MediapipeSource:
                 r = self.net.run(color, roi_from_points(r.points, s))
                 if r.presence > best.presence:
                     best = r
+        if best is not None and self.attention is not None:
+            # The same region read again by the attention model (its lips and eyes re-read at
+            # a finer scale); the plain pass gives the presence, which that graph does not.
+            pts = self.attention.run(color, best.roi)
+            if pts is not None:
+                best = MeshResult(pts, best.presence, best.roi)
         return best
 
     def points_68(self, m) -> np.ndarray:
         """(68, 2) float64: the 68 landmarks of a face mesh (:func:`mesh_to_68`) that the
         source fits and hands the refinement."""
-        return mesh_to_68(m.points, self.tc.mesh_offsets)
+        return mesh_to_68(m.points, self.tc.mesh_offsets, self.attention is not None)
 
     def __call__(self, color, depth_m, rig, cam, last_p, last_l=None):
         from recon.fitting import FaceParams

@@ -7,7 +7,9 @@ This measures, on the *training* split of dlib's annotated photographs only
 ``facerecon bench real`` frames them), each landmark's median offset from the mapped mesh point
 in the face's own frame (x along the mesh's outer eye corners, y perpendicular, in units of their
 distance), and prints the array. The benchmark reports the testing split apart.
-Run: .venv/bin/python scripts/derive_mediapipe_offsets.py [DATA_DIR]
+With ``--attention`` the points are the attention model's (``tracker.mesh_attention``), which
+re-reads the lips and eyes, and the array printed is ``MP_68_OFFSET_ATTENTION``.
+Run: .venv/bin/python scripts/derive_mediapipe_offsets.py [--attention] [DATA_DIR]
 """
 
 import dataclasses
@@ -22,8 +24,11 @@ from recon.mediapipe_landmarks import MP_TO_68, MediapipeSource, face_frame_axes
 
 
 def main() -> None:
-    folder = Path(sys.argv[1] if len(sys.argv) > 1 else "../shared/data") / "faces-68"
-    src = MediapipeSource(dataclasses.replace(TrackerConfig(), mesh_offsets=False))
+    args = [a for a in sys.argv[1:] if a != "--attention"]
+    attention = len(args) < len(sys.argv) - 1
+    folder = Path(args[0] if args else "../shared/data") / "faces-68"
+    tc = dataclasses.replace(TrackerConfig(), mesh_offsets=False, mesh_attention=attention)
+    src = MediapipeSource(tc)
     offs = []
     for face in load_faces68(folder):
         if face.split != "training":
@@ -39,7 +44,7 @@ def main() -> None:
             offs.append(np.stack([d @ ux, d @ uy], axis=1) / scale)
     med = np.median(np.asarray(offs), axis=0)
     print(f"# {len(offs)} frames")
-    print("MP_68_OFFSET = np.array([")
+    print(("MP_68_OFFSET_ATTENTION" if attention else "MP_68_OFFSET") + " = np.array([")
     for k in range(0, 68, 4):
         print("    " + " ".join(f"[{x:+.4f}, {y:+.4f}]," for x, y in med[k : k + 4]))
     print("])")

@@ -10,10 +10,11 @@ from recon import face_model as fm
 from recon import synth
 from recon.camera import PinholeCamera
 from recon.config import Config, SynthConfig, TrackerConfig
-from recon.face_mesh import FaceDetector, FaceMeshNet, Roi, roi_from_points
+from recon.face_mesh import FaceDetector, FaceMeshNet, Roi, roi_from_points, shared_attention_mesh
 from recon.fitting import SubjectRig
 from recon.mediapipe_landmarks import (
     MP_68_OFFSET,
+    MP_68_OFFSET_ATTENTION,
     MP_TO_68,
     MediapipeSource,
     landmark_disagreement_pct,
@@ -67,6 +68,52 @@ def test_mesh_on_a_rendered_face_and_on_noise(render, net):
     assert landmark_rmse(r.points[MP_TO_68, :2], lm, f.landmark_visible) < 4.0
     noise = np.random.default_rng(1).integers(0, 255, f.color.shape, dtype=np.uint8)
     assert net.run(noise, r.roi).presence < 0.5
+
+
+def test_the_attention_mesh_reads_the_same_region_as_the_plain_one(render, net):
+    """The attention model, run through mediapipe's own graph on the same ROI as the plain
+    network (level and turned by 0.3 rad, so both the crop's offset and its rotation are
+    checked), lands its points where the plain network's lie (the two models differ by ~1 px,
+    a wrong mapping by the ROI's size), its lips on the rendered ones, and finds no face in
+    noise."""
+    f = render[0]
+    lm = f.landmarks_2d
+    att = shared_attention_mesh()
+    r = net.run(f.color, roi_from_68(lm, 1.5))
+    roi = roi_from_points(r.points, 1.5)
+    lips = []
+    for turn in (0.0, 0.3):
+        ro = Roi(roi.cx, roi.cy, roi.size, roi.angle + turn)
+        plain = net.run(f.color, ro).points
+        pts = att.run(f.color, ro)
+        assert pts.shape == (468, 3)
+        gap = np.linalg.norm(pts[:, :2] - plain[:, :2], axis=1)
+        assert np.median(gap) < 1.5, np.median(gap)
+        assert np.linalg.norm(np.mean(pts[:, :2] - plain[:, :2], axis=0)) < 1.0
+        lips.append(landmark_rmse(mesh_to_68(pts, attention=True)[48:], lm[48:]))
+    assert max(lips) < 4.0
+    noise = np.random.default_rng(1).integers(0, 255, f.color.shape, dtype=np.uint8)
+    assert att.run(noise, roi) is None
+
+
+def test_the_source_reads_its_final_region_again_with_the_attention_model(render):
+    """By default (``tracker.mesh_attention``) the source's points are the attention model's
+    on the plain passes' final region, with the plain pass's presence, and its 68 landmarks
+    take that model's own offsets; off, the plain model's points are used."""
+    import dataclasses
+
+    f = render[0]
+    lm = f.landmarks_2d
+    on = MediapipeSource(TrackerConfig())
+    off = MediapipeSource(dataclasses.replace(TrackerConfig(), mesh_attention=False))
+    a, b = on.mesh(f.color, lm), off.mesh(f.color, lm)
+    assert a.roi == b.roi and a.presence == b.presence
+    np.testing.assert_allclose(a.points, shared_attention_mesh().run(f.color, a.roi), atol=1e-6)
+    assert np.median(np.linalg.norm(a.points[:, :2] - b.points[:, :2], axis=1)) > 0.05
+    np.testing.assert_allclose(on.points_68(a), mesh_to_68(a.points, attention=True))
+    np.testing.assert_allclose(off.points_68(b), mesh_to_68(b.points))
+    assert not np.allclose(MP_68_OFFSET_ATTENTION, MP_68_OFFSET)
+    assert landmark_rmse(on.points_68(a), lm, f.landmark_visible) < 3.0
 
 
 def test_offsets_turn_with_the_face():
