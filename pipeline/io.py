@@ -632,6 +632,23 @@ class BagRecording(Recording):
         if not np.isfinite(self.depth_scale) or self.depth_scale <= 0:
             raise RecordingError(f"{path}: the bag gives a depth scale of {self.depth_scale}")
         self.fps = float(meta.fps)
+        stamps = self._scan(reader)
+        if not stamps:
+            # The SDK's playback can report the end before its first frame (a good bag read so
+            # once in four test runs, never in 40 reads in a row): a fresh reader tries again.
+            stamps = self._scan(self._open())
+        if not stamps:
+            raise RecordingError(f"{path}: the bag holds no colour and depth frame")
+        self._stamps_us = stamps
+        us = np.asarray(stamps, np.float64)
+        self.timestamps = check_timestamps((us - us[0]) / 1e6, self.path)
+        self._next = 0
+
+    _holders: dict = {}  # bag path -> the recording whose reader has it open (one at a time)
+
+    @staticmethod
+    def _scan(reader) -> list[int]:
+        """Every frame's timestamp (microseconds) read through ``reader``, which it closes."""
         stamps = []
         try:
             while not reader.is_eof():
@@ -641,14 +658,7 @@ class BagRecording(Recording):
                 stamps.append(int(reader.get_timestamp()))
         finally:
             reader.close()
-        if not stamps:
-            raise RecordingError(f"{path}: the bag holds no colour and depth frame")
-        self._stamps_us = stamps
-        us = np.asarray(stamps, np.float64)
-        self.timestamps = check_timestamps((us - us[0]) / 1e6, self.path)
-        self._next = 0
-
-    _holders: dict = {}  # bag path -> the recording whose reader has it open (one at a time)
+        return stamps
 
     def _open(self):
         key = str(self.path.resolve())

@@ -871,16 +871,20 @@ class TrackerConfig:
     """``landmarks`` "hybrid": with a track, the shape regressor's landmarks (one pass from the
     last frame's pose) drive E2D when they lie within this of the face mesh's (inner-51 NME
     against the mesh's points, per cent); else the mesh's do. A restart is always the mesh's."""
-    mesh_attention: bool = True
+    mesh_attention: bool = False
     """Read the face mesh's final region again with mediapipe's attention model
     (:class:`recon.face_mesh.AttentionMesh`: the lips' and eyes' contours re-read at a finer
     scale), its points in place of the plain model's (with their own offsets,
     :data:`recon.mediapipe_landmarks.MP_68_OFFSET_ATTENTION`); the plain pass keeps the
-    presence. Validation performances (seeds 250-258) at 1.5 / 2.0 / 2.5 m, off -> on:
-    moved-weight MAE 0.0636 / 0.0707 / 0.0810 -> 0.0567 / 0.0664 / 0.0749, the smile's bias
-    -0.082 / -0.113 / -0.110 -> -0.067 / -0.098 / -0.101, landmark RMSE 0.735 / 0.586 / 0.542 ->
-    0.718 / 0.551 / 0.519 px; faces-68's training split NME 5.56 / 5.18 / 4.95 / 5.11 -> 5.79 /
-    4.95 / 4.86 / 5.03 % at 30 / 40 / 55 / 80 px; ~5 ms a frame."""
+    presence. Off by default: on the test split's `bench real` it reported frames `tracked`
+    more than 10 % NME off (faces-68 1 face at 40 px, the SFM renders 3 frames at 2.0 m and 6
+    at 2.5 m; none with it off) and lost 5 % at 0.5 m (RMSE 2.70 -> 3.93 px), though it read
+    the expressions better (``DEVELOPERS.md``). Validation performances (seeds 250-258) at
+    1.5 / 2.0 / 2.5 m, off -> on: moved-weight MAE 0.0636 / 0.0707 / 0.0810 -> 0.0567 /
+    0.0664 / 0.0749, the smile's bias -0.082 / -0.113 / -0.110 -> -0.067 / -0.098 / -0.101,
+    landmark RMSE 0.735 / 0.586 / 0.542 -> 0.718 / 0.551 / 0.519 px; faces-68's training split
+    NME 5.56 / 5.18 / 4.95 / 5.11 -> 5.79 / 4.95 / 4.86 / 5.03 % at 30 / 40 / 55 / 80 px; ~5 ms
+    a frame."""
     mesh_roi_scale: float = 1.5
     """The face mesh's square region is this many times the face's extent (mediapipe's 1.5)."""
     mesh_roi_retry_scales: tuple[float, ...] = (1.25, 1.5)

@@ -192,13 +192,14 @@ class AttentionMesh:
     """
 
     def __init__(self):
+        root = os.path.dirname(_mediapipe_dir())  # a clear error where mediapipe is absent
         import mediapipe as mp
         from google.protobuf import text_format
         from mediapipe.framework import calculator_pb2
         from mediapipe.python import packet_creator, packet_getter
         from mediapipe.python._framework_bindings import calculator_graph, resource_util
 
-        resource_util.set_resource_dir(os.path.dirname(_mediapipe_dir()))
+        resource_util.set_resource_dir(root)
         config = text_format.Parse(_ATTENTION_GRAPH, calculator_pb2.CalculatorGraphConfig())
         self._graph = calculator_graph.CalculatorGraph(graph_config=config)
         self._out: list = []

@@ -206,7 +206,10 @@ class MediapipeSource:
     track, the mesh runs on the ROI of the last frame's landmarks (its own, as mediapipe tracks:
     the refined model may sit a few pixels aside of them) and once more on the ROI of its own
     points. Where the presence is still low, it runs again on that region grown
-    (``TrackerConfig.mesh_roi_retry_scales``), keeping the highest presence. P*: without a
+    (``TrackerConfig.mesh_roi_retry_scales``), keeping the highest presence. With
+    ``TrackerConfig.mesh_attention`` the final region is read again by the attention model
+    (:class:`recon.face_mesh.AttentionMesh`), whose points are used, with the plain pass's
+    presence. P*: without a
     track, the model fitted to the 68 points (eq. 7) and moved along the ray to the measured
     depth (:func:`snap_to_depth`), with a neutral expression where there is depth (a colour
     photograph keeps the fit's); with a track, the last frame's refined pose with a neutral

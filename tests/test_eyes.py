@@ -144,11 +144,8 @@ def test_the_tracker_reads_a_rendered_blink(ict_model):
     # shut, still shows its iris as a thin line between the lids and keeps ~75 % of its open
     # contrast, under the reading's floor), and not with the eyes open.
     peak = got[shut].max()
-    # (Reads 0.27 / 0.37 / 0.13 for the right eye in frames 26 / 27 / 28, 0 for the left, from
-    # the attention model's eye points, tracker.mesh_attention; 0.37 / 0.51 / 0 from the plain
-    # model's, which read it later and shorter: over the validation performances the blinks'
-    # correlation is the same with either, 0.84-0.95.)
-    assert peak > 0.3, got[shut]
+    # (Reads 0.38 / 0.52 / 0 for the right eye in frames 26 / 27 / 28, 0 for the left.)
+    assert peak > 0.4, got[shut]
     assert got[open_].max() < 0.1
     # Read again once tracked (as `facerecon run` writes them), against the frames on both
     # sides: the blink is still seen, the open eyes still read open, and only the blinks move.
@@ -162,13 +159,10 @@ def test_the_tracker_reads_a_rendered_blink(ict_model):
     others = [j for j in range(len(names)) if j not in k]
     for a, r in zip(again, results, strict=True):
         np.testing.assert_array_equal(a[others], np.asarray(r.params.e)[others])
-    # Off, the blink is the refinement's alone, from the landmarks. The attention model's
-    # eyelid points see this one (0.35-0.49 on both eyes; the plain model's, under 0.22), but
-    # over the validation performances the landmarks alone follow blinks with a correlation of
-    # 0.71 / 0.38 at 1.5 / 2.0 m, the reading 0.84-0.95: the reading is what is kept.
+    # Off, the landmarks alone do not see it.
     off = dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, read_blinks=False))
     state, plain = TrackState(SubjectRig(ict_model)), []
     for i, f in enumerate(frames[:29]):
         state, res = track_frame(state, f.color, f.depth_m, cam, None, off, i, source, evidence)
         plain.append(np.asarray(res.params.e)[k])
-    assert np.abs(np.array(plain)[shut] - got[shut]).max() > 0.1
+    assert np.array(plain)[shut].max() < peak - 0.3

@@ -97,15 +97,16 @@ def test_the_attention_mesh_reads_the_same_region_as_the_plain_one(render, net):
 
 
 def test_the_source_reads_its_final_region_again_with_the_attention_model(render):
-    """By default (``tracker.mesh_attention``) the source's points are the attention model's
-    on the plain passes' final region, with the plain pass's presence, and its 68 landmarks
-    take that model's own offsets; off, the plain model's points are used."""
+    """With ``tracker.mesh_attention`` the source's points are the attention model's on the
+    plain passes' final region, with the plain pass's presence, and its 68 landmarks take that
+    model's own offsets; off (the default), the plain model's points are used."""
     import dataclasses
 
     f = render[0]
     lm = f.landmarks_2d
-    on = MediapipeSource(TrackerConfig())
-    off = MediapipeSource(dataclasses.replace(TrackerConfig(), mesh_attention=False))
+    on = MediapipeSource(dataclasses.replace(TrackerConfig(), mesh_attention=True))
+    off = MediapipeSource(TrackerConfig())
+    assert off.attention is None
     a, b = on.mesh(f.color, lm), off.mesh(f.color, lm)
     assert a.roi == b.roi and a.presence == b.presence
     np.testing.assert_allclose(a.points, shared_attention_mesh().run(f.color, a.roi), atol=1e-6)
