@@ -187,8 +187,9 @@ class AttentionMesh:
     mediapipe's ``FaceLandmarkCpu`` graph (the subgraph its face mesh solution runs), fed the
     ROI directly as :class:`FaceMeshNet` is. That graph drops a face whose presence is under
     0.5 and reports no presence; :class:`FaceMeshNet`'s pass on the same ROI gives it. Each
-    graph holds ~20 MB and threads that closing it does not give back, and it keeps nothing
-    from one frame to the next: use one per process, :func:`shared_attention_mesh`.
+    graph holds ~23 MB and threads, ~13 MB of which closing it does not give back (measured:
+    31 graphs made, 130 -> 832 MB; made and closed, 130 -> 525 MB), and it keeps nothing from
+    one frame to the next: use one per process, :func:`shared_attention_mesh`.
     """
 
     def __init__(self):
@@ -196,6 +197,7 @@ class AttentionMesh:
         import mediapipe as mp
         from google.protobuf import text_format
         from mediapipe.framework import calculator_pb2
+        from mediapipe.framework.formats import rect_pb2
         from mediapipe.python import packet_creator, packet_getter
         from mediapipe.python._framework_bindings import calculator_graph, resource_util
 
@@ -211,14 +213,13 @@ class AttentionMesh:
             image_format=mp.ImageFormat.SRGB, data=rgb
         )
         self._make_proto = packet_creator.create_proto
+        self._rect = rect_pb2.NormalizedRect
         self._t = 0
         self._lock = threading.Lock()
 
     def run(self, rgb: np.ndarray, roi: Roi) -> np.ndarray | None:
         """(468, 3) points as :attr:`MeshResult.points` on ``roi``, or None where the graph
         saw no face (presence under 0.5)."""
-        from mediapipe.framework.formats import rect_pb2
-
         # Only the ROI's neighbourhood goes to the graph (it converts the whole image it gets).
         H, W = rgb.shape[:2]
         half = 0.75 * roi.size  # > the rotated square's half-diagonal (0.707)
@@ -228,7 +229,7 @@ class AttentionMesh:
             return None
         sub = np.ascontiguousarray(rgb[y0:y1, x0:x1])
         h, w = sub.shape[:2]
-        rect = rect_pb2.NormalizedRect(
+        rect = self._rect(
             x_center=(roi.cx - x0 + 0.5) / w,
             y_center=(roi.cy - y0 + 0.5) / h,
             width=roi.size / w,
@@ -246,9 +247,6 @@ class AttentionMesh:
             lm = self._out[-1].landmark
         p = np.array([(q.x, q.y, q.z) for q in lm[:468]], np.float64)
         return np.column_stack([p[:, 0] * w - 0.5 + x0, p[:, 1] * h - 0.5 + y0, p[:, 2] * w])
-
-    def close(self) -> None:
-        self._graph.close()
 
 
 @lru_cache(maxsize=1)
