@@ -142,6 +142,7 @@ SIGNED = frozenset({"synth.seed", "regressor.seed"})
 CHOICES: dict[str, tuple[str, ...]] = {
     "tracker.landmarks": ("mediapipe", "regressor", "hybrid"),
     "tracker.evidence": ("mesh", "none"),
+    "tracker.mesh_attention_parts": ("all", "lips_eyes", "lips"),
     "identity.pairs": ("projective", "nearest"),
     "fusion.region": ("face", "head"),
     "synth.expression_motion": ("random", "performance"),

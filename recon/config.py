@@ -871,20 +871,28 @@ class TrackerConfig:
     """``landmarks`` "hybrid": with a track, the shape regressor's landmarks (one pass from the
     last frame's pose) drive E2D when they lie within this of the face mesh's (inner-51 NME
     against the mesh's points, per cent); else the mesh's do. A restart is always the mesh's."""
-    mesh_attention: bool = False
+    mesh_attention: bool = True
     """Read the face mesh's final region again with mediapipe's attention model
     (:class:`recon.face_mesh.AttentionMesh`: the lips' and eyes' contours re-read at a finer
-    scale), its points in place of the plain model's (with their own offsets,
-    :data:`recon.mediapipe_landmarks.MP_68_OFFSET_ATTENTION`); the plain pass keeps the
-    presence. Off by default: on the test split's `bench real` it reported frames `tracked`
-    more than 10 % NME off (faces-68 1 face at 40 px, the SFM renders 3 frames at 2.0 m and 6
-    at 2.5 m; none with it off) and lost 5 % at 0.5 m (RMSE 2.70 -> 3.93 px), though it read
-    the expressions better (``DEVELOPERS.md``). Validation performances (seeds 250-258) at
-    1.5 / 2.0 / 2.5 m, off -> on: moved-weight MAE 0.0636 / 0.0707 / 0.0810 -> 0.0567 /
-    0.0664 / 0.0749, the smile's bias -0.082 / -0.113 / -0.110 -> -0.067 / -0.098 / -0.101,
-    landmark RMSE 0.735 / 0.586 / 0.542 -> 0.718 / 0.551 / 0.519 px; faces-68's training split
-    NME 5.56 / 5.18 / 4.95 / 5.11 -> 5.79 / 4.95 / 4.86 / 5.03 % at 30 / 40 / 55 / 80 px; ~5 ms
-    a frame."""
+    scale) and take its landmarks for ``mesh_attention_parts`` (with their own offsets,
+    :data:`recon.mediapipe_landmarks.MP_68_OFFSET_ATTENTION`) where they lie within
+    ``mesh_attention_max_nme_pct`` of the plain model's; the plain pass keeps the presence and
+    the other landmarks. ~5 ms a frame. Validation performances (seeds 250-258) at 1.5 / 2.0 /
+    2.5 m, off -> on (lips and eyes, bound 6 %): moved-weight MAE 0.0636 / 0.0707 / 0.0810 ->
+    0.0592 / 0.0673 / 0.0759; every landmark from it (the test split's `bench real` then
+    reported frames `tracked` more than 10 % NME off, and the SFM's `surprise -> brows up`
+    fell): 0.0568 / 0.0664 at 1.5 / 2.0 m. faces-68's training split NME 5.56 / 5.18 / 4.95 /
+    5.11 -> 5.48 / 4.95 / 4.81 / 4.91 % at 30 / 40 / 55 / 80 px; close range (validation seeds
+    250-253) RMSE 2.20 / 1.69 -> 2.56 / 1.79 px at 0.5 / 0.6 m (``DEVELOPERS.md``)."""
+    mesh_attention_parts: str = "lips_eyes"
+    """With ``mesh_attention``: which of the 68 landmarks the attention model gives ("all",
+    "lips_eyes": 36-67, "lips": 48-67); the others stay the plain model's."""
+    mesh_attention_max_nme_pct: float = 6.0
+    """With ``mesh_attention``: the attention model's 68 are used only where they lie within
+    this of the plain model's on the same region (inner-51 NME, per cent); else the frame keeps
+    the plain model's. The two lie 3.0-3.4 % apart (median), 6.2-8.4 % at the 99th percentile
+    (validation renders at 2.0 / 2.5 m, ICT-FaceKit and SFM); the bound changed no validation
+    figure (every landmark from it: MAE 0.0567 / 0.0664 -> 0.0568 / 0.0664 at 1.5 / 2.0 m)."""
     mesh_roi_scale: float = 1.5
     """The face mesh's square region is this many times the face's extent (mediapipe's 1.5)."""
     mesh_roi_retry_scales: tuple[float, ...] = (1.25, 1.5)

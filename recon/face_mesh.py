@@ -121,11 +121,14 @@ class MeshResult:
             to frame pixels (mediapipe's, not metric).
         presence: the network's face-presence probability, 0-1.
         roi: the ROI it ran on.
+        attention: (468, 3) the attention model's points on the same ROI, where it was run
+            (``TrackerConfig.mesh_attention``), else None.
     """
 
     points: np.ndarray
     presence: float
     roi: Roi
+    attention: np.ndarray | None = None
 
 
 class FaceMeshNet:
@@ -161,6 +164,24 @@ class FaceMeshNet:
         z = p[:, 2] * roi.size / n
         presence = float(1.0 / (1.0 + np.exp(-np.clip(logit, -50, 50))))
         return MeshResult(np.column_stack([xy, z]), presence, roi)
+
+
+def roi_neighbourhood(rgb: np.ndarray, roi: Roi) -> tuple[np.ndarray, int, int] | None:
+    """The part of ``rgb`` round ``roi`` that holds its turned square, zero where it leaves the
+    frame (as :class:`FaceMeshNet`'s crop is), and its top-left corner in frame pixels; None
+    where it holds under 8 x 8 pixels of the frame."""
+    H, W = rgb.shape[:2]
+    half = 0.75 * roi.size  # > the rotated square's half-diagonal (0.707)
+    x0, y0 = int(np.floor(roi.cx - half)), int(np.floor(roi.cy - half))
+    x1, y1 = int(roi.cx + half) + 2, int(roi.cy + half) + 2
+    ix0, iy0, ix1, iy1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
+    if ix1 - ix0 < 8 or iy1 - iy0 < 8:
+        return None
+    if (ix0, iy0, ix1, iy1) == (x0, y0, x1, y1):
+        return np.ascontiguousarray(rgb[y0:y1, x0:x1]), x0, y0
+    sub = np.zeros((y1 - y0, x1 - x0) + rgb.shape[2:], rgb.dtype)
+    sub[iy0 - y0 : iy1 - y0, ix0 - x0 : ix1 - x0] = rgb[iy0:iy1, ix0:ix1]
+    return sub, x0, y0
 
 
 _ATTENTION_GRAPH = """
@@ -219,15 +240,14 @@ class AttentionMesh:
 
     def run(self, rgb: np.ndarray, roi: Roi) -> np.ndarray | None:
         """(468, 3) points as :attr:`MeshResult.points` on ``roi``, or None where the graph
-        saw no face (presence under 0.5)."""
-        # Only the ROI's neighbourhood goes to the graph (it converts the whole image it gets).
-        H, W = rgb.shape[:2]
-        half = 0.75 * roi.size  # > the rotated square's half-diagonal (0.707)
-        x0, y0 = max(int(roi.cx - half), 0), max(int(roi.cy - half), 0)
-        x1, y1 = min(int(roi.cx + half) + 2, W), min(int(roi.cy + half) + 2, H)
-        if x1 - x0 < 8 or y1 - y0 < 8:
+        saw no face (presence under 0.5) or the ROI is not a finite region of the image."""
+        if not np.isfinite([roi.cx, roi.cy, roi.size, roi.angle]).all() or roi.size <= 0:
             return None
-        sub = np.ascontiguousarray(rgb[y0:y1, x0:x1])
+        # Only the ROI's neighbourhood goes to the graph (it converts the whole image it gets).
+        cut = roi_neighbourhood(rgb, roi)
+        if cut is None:
+            return None
+        sub, x0, y0 = cut
         h, w = sub.shape[:2]
         rect = self._rect(
             x_center=(roi.cx - x0 + 0.5) / w,

@@ -91,6 +91,14 @@ def face_frame_axes(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndar
     return (a + b) / 2, ux, np.array([-ux[1], ux[0]]), scale
 
 
+ATTENTION_PARTS = {
+    "all": np.arange(68),
+    "lips_eyes": np.r_[36:68],
+    "lips": np.r_[48:68],
+}
+"""The 68 landmarks ``TrackerConfig.mesh_attention_parts`` takes from the attention model."""
+
+
 def mesh_to_68(points: np.ndarray, offsets: bool = True, attention: bool = False) -> np.ndarray:
     """(68, 2) iBUG landmarks from the face mesh's points: :data:`MP_TO_68`, moved by
     :data:`MP_68_OFFSET` (:data:`MP_68_OFFSET_ATTENTION` for the attention model's points) in
@@ -207,9 +215,10 @@ class MediapipeSource:
     the refined model may sit a few pixels aside of them) and once more on the ROI of its own
     points. Where the presence is still low, it runs again on that region grown
     (``TrackerConfig.mesh_roi_retry_scales``), keeping the highest presence. With
-    ``TrackerConfig.mesh_attention`` the final region is read again by the attention model
-    (:class:`recon.face_mesh.AttentionMesh`), whose points are used, with the plain pass's
-    presence. P*: without a
+    ``TrackerConfig.mesh_attention`` (on by default) the final region is read again by the
+    attention model (:class:`recon.face_mesh.AttentionMesh`), whose landmarks replace the plain
+    model's for ``TrackerConfig.mesh_attention_parts`` where the two agree
+    (:meth:`points_68`); the plain pass keeps the presence. P*: without a
     track, the model fitted to the 68 points (eq. 7) and moved along the ray to the measured
     depth (:func:`snap_to_depth`), with a neutral expression where there is depth (a colour
     photograph keeps the fit's); with a track, the last frame's refined pose with a neutral
@@ -264,13 +273,23 @@ class MediapipeSource:
             # a finer scale); the plain pass gives the presence, which that graph does not.
             pts = self.attention.run(color, best.roi)
             if pts is not None:
-                best = MeshResult(pts, best.presence, best.roi)
+                best = MeshResult(best.points, best.presence, best.roi, pts)
         return best
 
     def points_68(self, m) -> np.ndarray:
         """(68, 2) float64: the 68 landmarks of a face mesh (:func:`mesh_to_68`) that the
-        source fits and hands the refinement."""
-        return mesh_to_68(m.points, self.tc.mesh_offsets, self.attention is not None)
+        source fits and hands the refinement: the plain model's, with the attention model's
+        for ``TrackerConfig.mesh_attention_parts`` where it was run and its 68 lie within
+        ``TrackerConfig.mesh_attention_max_nme_pct`` of the plain model's."""
+        l68 = mesh_to_68(m.points, self.tc.mesh_offsets)
+        if m.attention is None:
+            return l68
+        a68 = mesh_to_68(m.attention, self.tc.mesh_offsets, attention=True)
+        if landmark_disagreement_pct(a68, l68) > self.tc.mesh_attention_max_nme_pct:
+            return l68
+        parts = ATTENTION_PARTS[self.tc.mesh_attention_parts]
+        l68[parts] = a68[parts]
+        return l68
 
     def __call__(self, color, depth_m, rig, cam, last_p, last_l=None):
         from recon.fitting import FaceParams

@@ -38,8 +38,11 @@ def main() -> None:
             m = src.mesh(rgb, None)
             if m is None or m.presence < 0.5:
                 continue
-            l68 = m.points[MP_TO_68, :2]
-            origin, ux, uy, scale = face_frame_axes(m.points)
+            pts = m.attention if attention else m.points
+            if pts is None:
+                continue
+            l68 = pts[MP_TO_68, :2]
+            origin, ux, uy, scale = face_frame_axes(pts)
             d = gt - l68
             offs.append(np.stack([d @ ux, d @ uy], axis=1) / scale)
     med = np.median(np.asarray(offs), axis=0)

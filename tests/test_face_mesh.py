@@ -10,7 +10,14 @@ from recon import face_model as fm
 from recon import synth
 from recon.camera import PinholeCamera
 from recon.config import Config, SynthConfig, TrackerConfig
-from recon.face_mesh import FaceDetector, FaceMeshNet, Roi, roi_from_points, shared_attention_mesh
+from recon.face_mesh import (
+    FaceDetector,
+    FaceMeshNet,
+    Roi,
+    roi_from_points,
+    roi_neighbourhood,
+    shared_attention_mesh,
+)
 from recon.fitting import SubjectRig
 from recon.mediapipe_landmarks import (
     MP_68_OFFSET,
@@ -97,24 +104,59 @@ def test_the_attention_mesh_reads_the_same_region_as_the_plain_one(render, net):
 
 
 def test_the_source_reads_its_final_region_again_with_the_attention_model(render):
-    """With ``tracker.mesh_attention`` the source's points are the attention model's on the
-    plain passes' final region, with the plain pass's presence, and its 68 landmarks take that
-    model's own offsets; off (the default), the plain model's points are used."""
+    """With ``tracker.mesh_attention`` the source also runs the attention model on the plain
+    passes' final region (the plain pass's points and presence kept), and its 68 landmarks take
+    that model's points with their own offsets for the configured parts, the plain model's
+    elsewhere, and the plain model's alone where the two disagree by more than the bound; off,
+    the plain model's points alone are used."""
     import dataclasses
 
     f = render[0]
     lm = f.landmarks_2d
-    on = MediapipeSource(dataclasses.replace(TrackerConfig(), mesh_attention=True))
-    off = MediapipeSource(TrackerConfig())
+    tc_on = dataclasses.replace(
+        TrackerConfig(),
+        mesh_attention=True,
+        mesh_attention_parts="all",
+        mesh_attention_max_nme_pct=100.0,
+    )
+    on = MediapipeSource(tc_on)
+    off = MediapipeSource(dataclasses.replace(TrackerConfig(), mesh_attention=False))
     assert off.attention is None
     a, b = on.mesh(f.color, lm), off.mesh(f.color, lm)
-    assert a.roi == b.roi and a.presence == b.presence
-    np.testing.assert_allclose(a.points, shared_attention_mesh().run(f.color, a.roi), atol=1e-6)
-    assert np.median(np.linalg.norm(a.points[:, :2] - b.points[:, :2], axis=1)) > 0.05
-    np.testing.assert_allclose(on.points_68(a), mesh_to_68(a.points, attention=True))
-    np.testing.assert_allclose(off.points_68(b), mesh_to_68(b.points))
+    assert a.roi == b.roi and a.presence == b.presence and b.attention is None
+    np.testing.assert_allclose(a.points, b.points)
+    np.testing.assert_allclose(a.attention, shared_attention_mesh().run(f.color, a.roi), atol=1e-6)
+    assert np.median(np.linalg.norm(a.attention[:, :2] - b.points[:, :2], axis=1)) > 0.05
+    plain, att = mesh_to_68(a.points), mesh_to_68(a.attention, attention=True)
+    np.testing.assert_allclose(off.points_68(b), plain)
+    np.testing.assert_allclose(on.points_68(a), att)
+    lips = MediapipeSource(dataclasses.replace(tc_on, mesh_attention_parts="lips"))
+    mixed = lips.points_68(a)
+    np.testing.assert_allclose(mixed[48:], att[48:])
+    np.testing.assert_allclose(mixed[:48], plain[:48])
+    apart = landmark_disagreement_pct(att, plain)
+    assert apart > 0
+    bound = dataclasses.replace(tc_on, mesh_attention_max_nme_pct=0.9 * apart)
+    np.testing.assert_allclose(MediapipeSource(bound).points_68(a), plain)
+    bound = dataclasses.replace(tc_on, mesh_attention_max_nme_pct=1.1 * apart)
+    np.testing.assert_allclose(MediapipeSource(bound).points_68(a), att)
     assert not np.allclose(MP_68_OFFSET_ATTENTION, MP_68_OFFSET)
     assert landmark_rmse(on.points_68(a), lm, f.landmark_visible) < 3.0
+
+
+def test_the_attention_models_region_is_zero_outside_the_frame():
+    """The attention graph gets the ROI's neighbourhood: the frame's pixels where it lies in
+    the frame, zeros where it leaves it (as the plain model's crop), with its corner."""
+    rgb = np.random.default_rng(4).integers(1, 255, (120, 160, 3), dtype=np.uint8)
+    sub, x0, y0 = roi_neighbourhood(rgb, Roi(80.0, 60.0, 40.0, 0.3))
+    assert (x0, y0) == (50, 30) and sub.shape == (62, 62, 3)
+    np.testing.assert_array_equal(sub, rgb[30:92, 50:112])
+    sub, x0, y0 = roi_neighbourhood(rgb, Roi(10.0, 100.0, 40.0, 0.0))
+    assert (x0, y0) == (-20, 70) and sub.shape == (62, 62, 3)
+    np.testing.assert_array_equal(sub[:50, 20:], rgb[70:120, 0:42])
+    assert not sub[50:].any() and not sub[:, :20].any()
+    assert roi_neighbourhood(rgb, Roi(-100.0, 60.0, 40.0, 0.0)) is None
+    assert shared_attention_mesh().run(rgb, Roi(float("nan"), 60.0, 40.0, 0.0)) is None
 
 
 def test_offsets_turn_with_the_face():
