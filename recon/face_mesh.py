@@ -169,7 +169,9 @@ class FaceMeshNet:
 def roi_neighbourhood(rgb: np.ndarray, roi: Roi) -> tuple[np.ndarray, int, int] | None:
     """The part of ``rgb`` round ``roi`` that holds its turned square, zero where it leaves the
     frame (as :class:`FaceMeshNet`'s crop is), and its top-left corner in frame pixels; None
-    where it holds under 8 x 8 pixels of the frame."""
+    where it holds under 8 x 8 pixels of the frame or is not finite."""
+    if not np.isfinite([roi.cx, roi.cy, roi.size, roi.angle]).all():
+        return None
     H, W = rgb.shape[:2]
     half = 0.75 * roi.size  # > the rotated square's half-diagonal (0.707)
     x0, y0 = int(np.floor(roi.cx - half)), int(np.floor(roi.cy - half))
@@ -241,8 +243,6 @@ class AttentionMesh:
     def run(self, rgb: np.ndarray, roi: Roi) -> np.ndarray | None:
         """(468, 3) points as :attr:`MeshResult.points` on ``roi``, or None where the graph
         saw no face (presence under 0.5) or the ROI is not a finite region of the image."""
-        if not np.isfinite([roi.cx, roi.cy, roi.size, roi.angle]).all() or roi.size <= 0:
-            return None
         # Only the ROI's neighbourhood goes to the graph (it converts the whole image it gets).
         cut = roi_neighbourhood(rgb, roi)
         if cut is None:

@@ -156,6 +156,7 @@ def test_the_attention_models_region_is_zero_outside_the_frame():
     np.testing.assert_array_equal(sub[:50, 20:], rgb[70:120, 0:42])
     assert not sub[50:].any() and not sub[:, :20].any()
     assert roi_neighbourhood(rgb, Roi(-100.0, 60.0, 40.0, 0.0)) is None
+    assert roi_neighbourhood(rgb, Roi(80.0, float("nan"), 40.0, 0.0)) is None
     assert shared_attention_mesh().run(rgb, Roi(float("nan"), 60.0, 40.0, 0.0)) is None
 
 
