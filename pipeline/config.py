@@ -120,6 +120,7 @@ UNIT_INTERVAL = frozenset(
         "tracker.brow_rest_quantile",
         "tracker.frown_rest_quantile",
         "export.rrd_image_scale",
+        "tracker.mesh_attention_blend",
     ]
 )
 """Fractions: 0..1."""
@@ -142,7 +143,7 @@ SIGNED = frozenset({"synth.seed", "regressor.seed"})
 CHOICES: dict[str, tuple[str, ...]] = {
     "tracker.landmarks": ("mediapipe", "regressor", "hybrid"),
     "tracker.evidence": ("mesh", "none"),
-    "tracker.mesh_attention_parts": ("all", "lips_eyes", "lips"),
+    "tracker.mesh_attention_parts": ("all", "lips_eyes", "lips", "none"),
     "identity.pairs": ("projective", "nearest"),
     "fusion.region": ("face", "head"),
     "synth.expression_motion": ("random", "performance"),

@@ -876,9 +876,11 @@ class TrackerConfig:
     (:class:`recon.face_mesh.AttentionMesh`: the lips' and eyes' contours re-read at a finer
     scale) and take its landmarks for ``mesh_attention_parts`` (with their own offsets,
     :data:`recon.mediapipe_landmarks.MP_68_OFFSET_ATTENTION`) where they lie within
-    ``mesh_attention_max_nme_pct`` of the plain model's; the plain pass keeps the presence and
-    the other landmarks. ~5 ms a frame. Validation performances (seeds 250-258) at 1.5 / 2.0 /
-    2.5 m, off -> on (lips and eyes, bound 6 %): moved-weight MAE 0.0636 / 0.0707 / 0.0810 ->
+    ``mesh_attention_max_nme_pct`` of the plain model's; the plain pass keeps the presence, and
+    the other landmarks are mixed from both (``mesh_attention_blend``). Faces whose region is
+    wider than ``mesh_attention_max_roi_px`` are not read again. ~5 ms a frame. Validation
+    performances (seeds 250-258) at 1.5 / 2.0 / 2.5 m, off -> on (lips and eyes, bound 6 %, the
+    other landmarks the plain model's): moved-weight MAE 0.0636 / 0.0707 / 0.0810 ->
     0.0592 / 0.0673 / 0.0759; every landmark from it (the test split's `bench real` then
     reported frames `tracked` more than 10 % NME off, and the SFM's `surprise -> brows up`
     fell): 0.0568 / 0.0664 at 1.5 / 2.0 m. faces-68's training split NME 5.56 / 5.18 / 4.95 /
@@ -893,6 +895,14 @@ class TrackerConfig:
     the plain model's. The two lie 3.0-3.4 % apart (median), 6.2-8.4 % at the 99th percentile
     (validation renders at 2.0 / 2.5 m, ICT-FaceKit and SFM); the bound changed no validation
     figure (every landmark from it: MAE 0.0567 / 0.0664 -> 0.0568 / 0.0664 at 1.5 / 2.0 m)."""
+    mesh_attention_max_roi_px: float = 200.0
+    """With ``mesh_attention``: the attention model reads only faces whose face mesh region
+    (``mesh_roi_scale`` x the face's extent) is at most this wide, pixels (0: any size); larger
+    faces keep the plain model's landmarks."""
+    mesh_attention_blend: float = 0.5
+    """With ``mesh_attention``: the attention model's share in the landmarks outside
+    ``mesh_attention_parts``, and in every landmark where the two models lie further apart than
+    ``mesh_attention_max_nme_pct`` (0: the plain model's; 0.5: the mean of the two)."""
     mesh_roi_scale: float = 1.5
     """The face mesh's square region is this many times the face's extent (mediapipe's 1.5)."""
     mesh_roi_retry_scales: tuple[float, ...] = (1.25, 1.5)
@@ -912,6 +922,10 @@ class TrackerConfig:
     detect_window_px: int = 240
     """The face detector also searches overlapping square windows of this side, pixels (0: the
     whole frame only), to find faces narrower than ~50 px in a 640 x 480 frame."""
+    detect_fine_window_px: int = 160
+    """Where neither the whole frame nor the ``detect_window_px`` windows hold a face, the
+    detector searches the frame again in windows of this side, pixels (0: not), for faces of
+    ~30 px (2.5 m and beyond)."""
     detect_max_candidates: int = 3
     """The face mesh checks at most this many detections when a track starts, keeping the one
     with the highest face presence."""

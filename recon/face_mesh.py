@@ -293,11 +293,15 @@ class FaceDetector:
         window_px: side of the square windows the frame is also searched in, pixels (0: the
             whole frame only). A 640 x 480 frame reaches the network at 192 px, a 40 px face at
             12 px; a 240 px window brings it to 32 px.
+        fine_window_px: where neither the frame nor those windows hold a face, the frame is
+            searched again in windows of this side (0: not): a 160 px window brings a 30 px
+            face to 36 px.
     """
 
-    def __init__(self, min_score: float = 0.5, window_px: int = 240):
+    def __init__(self, min_score: float = 0.5, window_px: int = 240, fine_window_px: int = 0):
         self.min_score = min_score
         self.window_px = window_px
+        self.fine_window_px = fine_window_px
 
     def _run(self, img: np.ndarray, x0: float, y0: float, s: float) -> list[Detection]:
         res = _detector(self.min_score).process(np.ascontiguousarray(img))
@@ -318,17 +322,25 @@ class FaceDetector:
 
     def detect(self, rgb: np.ndarray) -> list[Detection]:
         """Faces in the frame, best first (score, then size), overlapping ones merged."""
-        H, W = rgb.shape[:2]
-        found = self._run(rgb, 0.0, 0.0, 1.0)
-        n = self.window_px
-        if n > 0 and max(H, W) > n:
-            step = n // 2
-            for y in range(0, max(H - n, 0) + step, step):
-                for x in range(0, max(W - n, 0) + step, step):
-                    y0, x0 = min(y, max(H - n, 0)), min(x, max(W - n, 0))
-                    win = rgb[y0 : y0 + n, x0 : x0 + n]
-                    found += self._run(win, float(x0), float(y0), 1.0)
+        found = self._run(rgb, 0.0, 0.0, 1.0) + self._windows(rgb, self.window_px)
+        if not found:
+            found = self._windows(rgb, self.fine_window_px)
         return _merge(found)
+
+    def _windows(self, rgb: np.ndarray, n: int) -> list[Detection]:
+        """Detections in square windows of side ``n`` overlapping by half (none where ``n``
+        is 0 or the frame is no larger)."""
+        H, W = rgb.shape[:2]
+        found: list[Detection] = []
+        if n <= 0 or max(H, W) <= n:
+            return found
+        step = n // 2
+        for y in range(0, max(H - n, 0) + step, step):
+            for x in range(0, max(W - n, 0) + step, step):
+                y0, x0 = min(y, max(H - n, 0)), min(x, max(W - n, 0))
+                win = rgb[y0 : y0 + n, x0 : x0 + n]
+                found += self._run(win, float(x0), float(y0), 1.0)
+        return found
 
 
 def _iou(a, b) -> float:

@@ -95,6 +95,7 @@ ATTENTION_PARTS = {
     "all": np.arange(68),
     "lips_eyes": np.r_[36:68],
     "lips": np.r_[48:68],
+    "none": np.r_[0:0],
 }
 """The 68 landmarks ``TrackerConfig.mesh_attention_parts`` takes from the attention model."""
 
@@ -216,9 +217,10 @@ class MediapipeSource:
     points. Where the presence is still low, it runs again on that region grown
     (``TrackerConfig.mesh_roi_retry_scales``), keeping the highest presence. With
     ``TrackerConfig.mesh_attention`` (on by default) the final region is read again by the
-    attention model (:class:`recon.face_mesh.AttentionMesh`), whose landmarks replace the plain
-    model's for ``TrackerConfig.mesh_attention_parts`` where the two agree
-    (:meth:`points_68`); the plain pass keeps the presence. P*: without a
+    attention model (:class:`recon.face_mesh.AttentionMesh`; faces no wider than
+    ``TrackerConfig.mesh_attention_max_roi_px``), whose landmarks replace the plain model's for
+    ``TrackerConfig.mesh_attention_parts`` where the two agree and are mixed with them
+    elsewhere (:meth:`points_68`); the plain pass keeps the presence. P*: without a
     track, the model fitted to the 68 points (eq. 7) and moved along the ray to the measured
     depth (:func:`snap_to_depth`), with a neutral expression where there is depth (a colour
     photograph keeps the fit's); with a track, the last frame's refined pose with a neutral
@@ -238,7 +240,9 @@ class MediapipeSource:
             from recon.face_mesh import shared_attention_mesh
 
             self.attention = shared_attention_mesh()
-        self.detector = FaceDetector(tc.detect_min_score, tc.detect_window_px)
+        self.detector = FaceDetector(
+            tc.detect_min_score, tc.detect_window_px, tc.detect_fine_window_px
+        )
         self.fit_iters = fit_iters
         self.regressor = regressor
 
@@ -268,7 +272,14 @@ class MediapipeSource:
                 r = self.net.run(color, roi_from_points(r.points, s))
                 if r.presence > best.presence:
                     best = r
-        if best is not None and self.attention is not None:
+        if (
+            best is not None
+            and self.attention is not None
+            and (
+                self.tc.mesh_attention_max_roi_px <= 0
+                or best.roi.size <= self.tc.mesh_attention_max_roi_px
+            )
+        ):
             # The same region read again by the attention model (its lips and eyes re-read at
             # a finer scale); the plain pass gives the presence, which that graph does not.
             pts = self.attention.run(color, best.roi)
@@ -278,18 +289,23 @@ class MediapipeSource:
 
     def points_68(self, m) -> np.ndarray:
         """(68, 2) float64: the 68 landmarks of a face mesh (:func:`mesh_to_68`) that the
-        source fits and hands the refinement: the plain model's, with the attention model's
-        for ``TrackerConfig.mesh_attention_parts`` where it was run and its 68 lie within
-        ``TrackerConfig.mesh_attention_max_nme_pct`` of the plain model's."""
+        source fits and hands the refinement: where the attention model was run, its points
+        for ``TrackerConfig.mesh_attention_parts`` and the two models' mixed
+        (``TrackerConfig.mesh_attention_blend``, the attention model's share) for the others,
+        or mixed everywhere where its 68 lie further than
+        ``TrackerConfig.mesh_attention_max_nme_pct`` from the plain model's; else the plain
+        model's."""
         l68 = mesh_to_68(m.points, self.tc.mesh_offsets)
         if m.attention is None:
             return l68
         a68 = mesh_to_68(m.attention, self.tc.mesh_offsets, attention=True)
+        b = self.tc.mesh_attention_blend
+        mixed = (1.0 - b) * l68 + b * a68
         if landmark_disagreement_pct(a68, l68) > self.tc.mesh_attention_max_nme_pct:
-            return l68
+            return mixed
         parts = ATTENTION_PARTS[self.tc.mesh_attention_parts]
-        l68[parts] = a68[parts]
-        return l68
+        mixed[parts] = a68[parts]
+        return mixed
 
     def __call__(self, color, depth_m, rig, cam, last_p, last_l=None):
         from recon.fitting import FaceParams

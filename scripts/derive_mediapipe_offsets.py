@@ -27,7 +27,9 @@ def main() -> None:
     args = [a for a in sys.argv[1:] if a != "--attention"]
     attention = len(args) < len(sys.argv) - 1
     folder = Path(args[0] if args else "../shared/data") / "faces-68"
-    tc = dataclasses.replace(TrackerConfig(), mesh_offsets=False, mesh_attention=attention)
+    tc = dataclasses.replace(
+        TrackerConfig(), mesh_offsets=False, mesh_attention=attention, mesh_attention_max_roi_px=0
+    )
     src = MediapipeSource(tc)
     offs = []
     for face in load_faces68(folder):

@@ -77,6 +77,32 @@ def test_mesh_on_a_rendered_face_and_on_noise(render, net):
     assert net.run(noise, r.roi).presence < 0.5
 
 
+def test_the_detector_searches_finer_windows_only_where_it_found_nothing():
+    """Real photographs' faces scaled to 22 px wide: the ones the frame and its 240 px windows
+    miss are found in the 160 px windows; where a face was found, the finer search adds
+    nothing; a frame of noise holds no face either way."""
+    coarse, fine = FaceDetector(0.5, 240), FaceDetector(0.5, 240, 160)
+
+    def hit(dets, pts):
+        c = pts.mean(axis=0)
+        return any(d.box[0] <= c[0] <= d.box[2] and d.box[1] <= c[1] <= d.box[3] for d in dets)
+
+    missed = found = 0
+    for face in load_faces68(data_dir() / "faces-68"):
+        img, pts = face_frame(face, 22)
+        a = coarse.detect(img)
+        if hit(a, pts):
+            found += 1
+            if found <= 3:
+                assert [d.box for d in fine.detect(img)] == [d.box for d in a]
+        else:
+            missed += 1
+            assert hit(fine.detect(img), pts)
+    assert missed >= 1 and found >= 3
+    noise = np.random.default_rng(2).integers(0, 255, (480, 640, 3), dtype=np.uint8)
+    assert not fine.detect(noise)
+
+
 def test_the_attention_mesh_reads_the_same_region_as_the_plain_one(render, net):
     """The attention model, run through mediapipe's own graph on the same ROI as the plain
     network (level and turned by 0.3 rad, so both the crop's offset and its rotation are
@@ -107,8 +133,9 @@ def test_the_source_reads_its_final_region_again_with_the_attention_model(render
     """With ``tracker.mesh_attention`` the source also runs the attention model on the plain
     passes' final region (the plain pass's points and presence kept), and its 68 landmarks take
     that model's points with their own offsets for the configured parts, the plain model's
-    elsewhere, and the plain model's alone where the two disagree by more than the bound; off,
-    the plain model's points alone are used."""
+    elsewhere, and the plain model's alone where the two disagree by more than the bound (with
+    ``mesh_attention_blend``, the two models' points mixed in that share there and outside the
+    parts); off, the plain model's points alone are used."""
     import dataclasses
 
     f = render[0]
@@ -118,6 +145,7 @@ def test_the_source_reads_its_final_region_again_with_the_attention_model(render
         mesh_attention=True,
         mesh_attention_parts="all",
         mesh_attention_max_nme_pct=100.0,
+        mesh_attention_blend=0.0,
     )
     on = MediapipeSource(tc_on)
     off = MediapipeSource(dataclasses.replace(TrackerConfig(), mesh_attention=False))
@@ -140,6 +168,22 @@ def test_the_source_reads_its_final_region_again_with_the_attention_model(render
     np.testing.assert_allclose(MediapipeSource(bound).points_68(a), plain)
     bound = dataclasses.replace(tc_on, mesh_attention_max_nme_pct=1.1 * apart)
     np.testing.assert_allclose(MediapipeSource(bound).points_68(a), att)
+    # A blend: the attention model's share outside the parts, and everywhere past the bound.
+    lips_b = dataclasses.replace(tc_on, mesh_attention_parts="lips", mesh_attention_blend=0.25)
+    mixed = MediapipeSource(lips_b).points_68(a)
+    np.testing.assert_allclose(mixed[48:], att[48:])
+    np.testing.assert_allclose(mixed[:48], 0.75 * plain[:48] + 0.25 * att[:48])
+    past = dataclasses.replace(lips_b, mesh_attention_max_nme_pct=0.9 * apart)
+    np.testing.assert_allclose(MediapipeSource(past).points_68(a), 0.75 * plain + 0.25 * att)
+    mean = dataclasses.replace(tc_on, mesh_attention_parts="none", mesh_attention_blend=0.5)
+    np.testing.assert_allclose(MediapipeSource(mean).points_68(a), 0.5 * (plain + att))
+    # A face whose region is wider than mesh_attention_max_roi_px is not read again.
+    wide = dataclasses.replace(tc_on, mesh_attention_max_roi_px=0.99 * a.roi.size)
+    big = MediapipeSource(wide).mesh(f.color, lm)
+    assert big.attention is None and big.roi == a.roi
+    np.testing.assert_allclose(MediapipeSource(wide).points_68(big), plain)
+    near = dataclasses.replace(tc_on, mesh_attention_max_roi_px=1.01 * a.roi.size)
+    assert MediapipeSource(near).mesh(f.color, lm).attention is not None
     assert not np.allclose(MP_68_OFFSET_ATTENTION, MP_68_OFFSET)
     assert landmark_rmse(on.points_68(a), lm, f.landmark_visible) < 3.0
 
