@@ -898,11 +898,17 @@ class TrackerConfig:
     mesh_attention_max_roi_px: float = 200.0
     """With ``mesh_attention``: the attention model reads only faces whose face mesh region
     (``mesh_roi_scale`` x the face's extent) is at most this wide, pixels (0: any size); larger
-    faces keep the plain model's landmarks."""
+    faces keep the plain model's landmarks. The region is ~140 px / distance (m) for an adult
+    face at f = 525 px. Close range, validation seeds 250-253, RMSE at 0.5 / 0.6 m: plain 2.20
+    / 1.69 px, with the attention model 2.99 / 1.91 (blend 0.5), at 0.9 / 1.2 m 1.058 / 0.782
+    against plain 1.052 / 0.800: 200 px (~0.7 m) lies between (``DEVELOPERS.md``)."""
     mesh_attention_blend: float = 0.5
     """With ``mesh_attention``: the attention model's share in the landmarks outside
     ``mesh_attention_parts``, and in every landmark where the two models lie further apart than
-    ``mesh_attention_max_nme_pct`` (0: the plain model's; 0.5: the mean of the two)."""
+    ``mesh_attention_max_nme_pct`` (0: the plain model's; 0.5: the mean of the two). Validation
+    performances MAE at 1.5 / 2.0 / 2.5 m 0 -> 0.5: 0.0592 / 0.0673 / 0.0759 -> 0.0583 / 0.0664
+    / 0.0752; SFM validation subjects at 2.5 m (seeds 320-346) frames tracked over 10 % NME 5
+    -> 3, the mean's 68 nearer their truth than either model's (``DEVELOPERS.md``)."""
     mesh_roi_scale: float = 1.5
     """The face mesh's square region is this many times the face's extent (mediapipe's 1.5)."""
     mesh_roi_retry_scales: tuple[float, ...] = (1.25, 1.5)
@@ -925,7 +931,8 @@ class TrackerConfig:
     detect_fine_window_px: int = 160
     """Where neither the whole frame nor the ``detect_window_px`` windows hold a face, the
     detector searches the frame again in windows of this side, pixels (0: not), for faces of
-    ~30 px (2.5 m and beyond)."""
+    ~30 px (2.5 m and beyond). SFM validation subjects at 2.5 m (seeds 320-346, 1,620
+    frames): frames with no face found 55 -> 6 with 160 px windows."""
     detect_max_candidates: int = 3
     """The face mesh checks at most this many detections when a track starts, keeping the one
     with the highest face presence."""

@@ -135,10 +135,14 @@ def test_no_face_and_missing_depth(tmp_path, tiny_regressor_file):
     s = run_mod.run_recording(
         tmp_path / "wall", tmp_path / "o", _cfg(), str(tiny_regressor_file), progress=False
     )
-    assert s.no_face == 3 and s.tracked == 0
+    # Colour noise holds no face: the detector finds none, or the face mesh run on a chance
+    # candidate (the finer windows search noise frames too) reads no face there.
+    assert s.tracked == 0 and s.no_face + s.lost == 3 and s.no_face >= 1
     frames = json.loads((tmp_path / "o" / "track.json").read_text())["frames"]
     assert [f["has_depth"] for f in frames] == [True, False, True]
     assert all(f["message"] for f in frames)
+    for f in frames:
+        assert f["status"] == "no_face" or "face presence" in f["message"], f["message"]
 
 
 def _rrd_frames(path) -> dict:
