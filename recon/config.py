@@ -932,7 +932,7 @@ class TrackerConfig:
     """Where neither the whole frame nor the ``detect_window_px`` windows hold a face, the
     detector searches the frame again in windows of this side, pixels (0: not), for faces of
     ~30 px (2.5 m and beyond). SFM validation subjects at 2.5 m (seeds 320-346, 1,620
-    frames): frames with no face found 55 -> 6 with 160 px windows."""
+    frames): frames with no face found 50 -> 6 with 160 px windows."""
     detect_max_candidates: int = 3
     """The face mesh checks at most this many detections when a track starts, keeping the one
     with the highest face presence."""
