@@ -429,7 +429,7 @@ def _track_pass(
     :class:`TrackState`. ``truth`` (frames, 68, 2): the render's true landmarks in place of the
     face mesh's (:func:`_exact_landmark_source`)."""
     from recon.mediapipe_landmarks import landmark_tools
-    from recon.tracker import TRACKED, TrackState, track_frame
+    from recon.tracker import TRACKED, TrackState, track_frame, tracking_threads
 
     if truth is None:
         source, evidence = landmark_tools(c.tracker, reg)
@@ -438,27 +438,41 @@ def _track_pass(
     state = TrackState(rig)
     out, stamps, restarted = [], [], []
     times = {"regress": [], "refine": [], "identity": [], "track": []}
-    for i in range(len(rec)):
-        fr = rec[i]
-        if truth is not None:
-            source.frame = i
-        t0 = time.perf_counter()
-        state, res = track_frame(
-            state, fr.color, fr.depth_m, fr.camera, reg, c, i, source, evidence
-        )
-        stamps.append(fr.timestamp_s)
-        restarted.append(res.restarted)
-        dt = (time.perf_counter() - t0) * 1000
-        for k in ("regress", "refine", "identity"):
-            times[k].append(res.timing_ms.get(k, 0.0))
-        # Tracking with the identity fixed: every frame, less its identity step (which is
-        # 0 once the identity is done; counting only those frames left ~1 a recording).
-        times["track"].append(dt - res.timing_ms.get("identity", 0.0))
-        if res.status == TRACKED:
-            p = res.params
-            out.append((res.landmarks_2d, p.R, p.T, p.e, res.eyes))
-        else:
-            out.append(None)
+    with tracking_threads(c.tracker):
+        nxt = rec[0] if len(rec) else None
+        for i in range(len(rec)):
+            fr = nxt
+            nxt = rec[i + 1] if i + 1 < len(rec) else None  # read before the clock, as run's reader
+            if truth is not None:
+                source.frame = i
+            t0 = time.perf_counter()
+            state, res = track_frame(
+                state,
+                fr.color,
+                fr.depth_m,
+                fr.camera,
+                reg,
+                c,
+                i,
+                source,
+                evidence,
+                None if nxt is None else nxt.color,
+            )
+            stamps.append(fr.timestamp_s)
+            restarted.append(res.restarted)
+            dt = (time.perf_counter() - t0) * 1000
+            for k in ("regress", "refine", "identity"):
+                times[k].append(res.timing_ms.get(k, 0.0))
+            # Tracking with the identity fixed: every frame, less its identity step (which is
+            # 0 once the identity is done; counting only those frames left ~1 a recording).
+            times["track"].append(dt - res.timing_ms.get("identity", 0.0))
+            if res.status == TRACKED:
+                p = res.params
+                out.append((res.landmarks_2d, p.R, p.T, p.e, res.eyes))
+            else:
+                out.append(None)
+    if hasattr(source, "close"):
+        source.close()
     return out, stamps, restarted, times, state
 
 

@@ -259,6 +259,17 @@ def read_ahead(rec: Recording, indices: Iterable[int], ahead: int = 2) -> Iterat
                 f.cancel()
 
 
+def with_next(frames: Iterable[Frame]) -> Iterator[tuple[Frame, Frame | None]]:
+    """Each frame of ``frames`` with the one after it (None after the last), for a tracker
+    that starts on the next frame while it finishes this one."""
+    it = iter(frames)
+    cur = next(it, None)
+    while cur is not None:
+        nxt = next(it, None)
+        yield cur, nxt
+        cur = nxt
+
+
 def _file_key(*paths: Path) -> tuple:
     out = []
     for p in paths:

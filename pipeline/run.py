@@ -33,7 +33,7 @@ import numpy as np
 from tqdm import tqdm
 
 from pipeline.config import fingerprint_dict, save_config, validate
-from pipeline.io import content_signature, open_recording, read_ahead
+from pipeline.io import content_signature, open_recording, read_ahead, with_next
 from pipeline.train import ensure_regressor, regressor_key
 from recon import atomic
 from recon import face_model as fm
@@ -41,7 +41,7 @@ from recon.config import Config
 from recon.fitting import FaceParams, SubjectRig
 from recon.identity import IdentityEnergy
 from recon.smoothing import finish_expressions
-from recon.tracker import NO_FACE, TRACKED, TrackState, track_frame
+from recon.tracker import NO_FACE, TRACKED, TrackState, track_frame, tracking_threads
 
 log = logging.getLogger(__name__)
 
@@ -394,9 +394,9 @@ def run_recording(
 
     t0 = time.perf_counter()
     processed = 0
-    with partial.open("a") as f:
-        for fr in tqdm(
-            read_ahead(rec, range(len(recs), n)),
+    with partial.open("a") as f, tracking_threads(cfg.tracker):
+        for fr, nxt in tqdm(
+            with_next(read_ahead(rec, range(len(recs), n))),
             desc="track",
             unit="frame",
             disable=not progress,
@@ -415,6 +415,7 @@ def run_recording(
                 i,
                 source,
                 evidence,
+                None if nxt is None else nxt.color,
             )
             if not has_depth and res.status == TRACKED:
                 res = type(res)(
@@ -428,6 +429,8 @@ def run_recording(
             if observer is not None:
                 r_obs = {**r, "tracked_2d": _tracked_2d(res)}
                 _observe(observer, fr, r_obs, res, state.rig.B, state.rig.fit)
+    if hasattr(source, "close"):
+        source.close()  # its read-ahead thread (an interrupted run's ends with the process)
     seconds = time.perf_counter() - t0
 
     counts = {s: sum(1 for r in recs if r["status"] == s) for s in (TRACKED, "lost", NO_FACE)}

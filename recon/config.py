@@ -909,6 +909,24 @@ class TrackerConfig:
     performances MAE at 1.5 / 2.0 / 2.5 m 0 -> 0.5: 0.0592 / 0.0673 / 0.0759 -> 0.0583 / 0.0664
     / 0.0752; SFM validation subjects at 2.5 m (seeds 320-346) frames tracked over 10 % NME 5
     -> 3, the mean's 68 nearer their truth than either model's (``DEVELOPERS.md``)."""
+    mesh_read_ahead: bool = True
+    """Read the next frame's face mesh on a worker thread while this frame is refined (where
+    the caller hands :func:`recon.tracker.track_frame` the next image, as ``facerecon run`` and
+    the benchmarks do): the landmark step of a tracked frame runs beside the refinement on the
+    second core. The read is the one the next frame would make (the region of this frame's
+    landmarks, which a tracked frame hands on); where the frame is not tracked it goes unused.
+    The track is the same with it off. On this project's 2-core machine two validation
+    performance recordings (1.5 / 2.5 m, seeds 250 / 251, both passes) tracked at 21.4 ms a
+    frame (mean of three paired runs; 20.3 / 21.5, 22.6 / 18.4, 26.0 / 19.7) against 27.6 with
+    neither it nor ``blas_threads`` (28.6 with ``blas_threads`` 1 alone); with the BLAS threads
+    left at the library's own count the read-ahead gained nothing (31.6 against 31.5 ms in an
+    earlier, slower hour): numpy's BLAS threads took the second core from the face mesh's."""
+    blas_threads: int = 1
+    """numpy's BLAS threads while a recording is tracked (:func:`recon.tracker.tracking_threads`;
+    0: the library's own count, one per core). The threads contend with the face mesh's
+    read-ahead thread for the cores (``mesh_read_ahead``); without the read-ahead, one thread
+    tracked as fast as the library's count here (28.6 against 27.6 ms, within this machine's
+    swing)."""
     mesh_roi_scale: float = 1.5
     """The face mesh's square region is this many times the face's extent (mediapipe's 1.5)."""
     mesh_roi_retry_scales: tuple[float, ...] = (1.25, 1.5)

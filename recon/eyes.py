@@ -37,13 +37,25 @@ LEFT_EYE = np.arange(42, 48)
 
 
 def _sample(gray: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    """Bilinear grey levels at (N, 2) pixel points (x, y); nan outside the image."""
-    pts = np.asarray(pts, np.float32).reshape(-1, 1, 2)
+    """Bilinear grey levels at (N, 2) pixel points (x, y); nan outside the image.
+
+    Only the box round the points is converted and sampled (shifting the points by whole
+    pixels leaves OpenCV's interpolation weights as they were: the same values as on the whole
+    image, for a fraction of its conversion)."""
+    pts = np.asarray(pts, np.float32).reshape(-1, 2)
     h, w = gray.shape
-    inside = (pts[:, 0, 0] >= 0) & (pts[:, 0, 0] <= w - 1) & (pts[:, 0, 1] >= 0)
-    inside &= pts[:, 0, 1] <= h - 1
-    v = cv2.remap(gray.astype(np.float32), pts[:, :, 0], pts[:, :, 1], cv2.INTER_LINEAR).reshape(-1)
-    v[~inside] = np.nan
+    x, y = pts[:, 0], pts[:, 1]
+    inside = (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1)
+    v = np.full(len(pts), np.nan, np.float32)
+    if not inside.any():
+        return v
+    x0, y0 = int(np.floor(x[inside].min())), int(np.floor(y[inside].min()))
+    x1 = min(int(np.floor(x[inside].max())) + 2, w)
+    y1 = min(int(np.floor(y[inside].max())) + 2, h)
+    patch = gray[y0:y1, x0:x1].astype(np.float32)
+    mx = (x[inside] - np.float32(x0)).reshape(-1, 1)
+    my = (y[inside] - np.float32(y0)).reshape(-1, 1)
+    v[inside] = cv2.remap(patch, mx, my, cv2.INTER_LINEAR).reshape(-1)
     return v
 
 

@@ -245,6 +245,52 @@ class MediapipeSource:
         )
         self.fit_iters = fit_iters
         self.regressor = regressor
+        self._pool = None
+        self._ahead = None  # (colour, l68, future) of the frame read ahead, if any
+        self.reads_ahead = {"used": 0, "dropped": 0}
+
+    def prefetch(self, color: np.ndarray, last_l68: np.ndarray) -> None:
+        """Start reading the next frame's face mesh (:meth:`mesh` on ``color`` from the region
+        of ``last_l68``) on a worker thread, while this frame's refinement runs on the other
+        core. The next call with this very image and these landmarks takes the result (the
+        same as reading it then: the models are deterministic); any other call drops it."""
+        from concurrent.futures import ThreadPoolExecutor
+
+        self._collect()
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(1, thread_name_prefix="face-mesh")
+        l68 = np.array(last_l68, np.float64)
+        self._ahead = (color, l68, self._pool.submit(self.mesh, color, l68))
+
+    def _collect(self):
+        """The read-ahead (colour, l68, mesh) once finished, or None; the face mesh networks
+        are free again after it (a worker must never share them with the caller)."""
+        ahead, self._ahead = self._ahead, None
+        if ahead is None:
+            return None
+        color, l68, fut = ahead
+        return color, l68, fut.result()
+
+    def close(self) -> None:
+        """Wait for any read-ahead and stop the worker thread."""
+        self._collect()
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+
+    def _mesh_of(self, color: np.ndarray, last_l68: np.ndarray | None):
+        """:meth:`mesh`, from the read-ahead where it was of this image and region."""
+        ahead = self._collect()
+        if ahead is not None:
+            if (
+                last_l68 is not None
+                and ahead[0] is color
+                and np.array_equal(ahead[1], np.asarray(last_l68, np.float64))
+            ):
+                self.reads_ahead["used"] += 1
+                return ahead[2]
+            self.reads_ahead["dropped"] += 1
+        return self.mesh(color, last_l68)
 
     def mesh(self, color: np.ndarray, last_l68: np.ndarray | None):
         """The best face mesh of a frame (:class:`recon.face_mesh.MeshResult`), or None."""
@@ -313,7 +359,7 @@ class MediapipeSource:
 
         if last_l is None and last_p is not None:
             last_l = rig.landmarks_2d(last_p, cam)
-        m = self.mesh(color, last_l)
+        m = self._mesh_of(color, last_l)
         if m is None:
             return None
         l68 = self.points_68(m)

@@ -27,6 +27,7 @@ The state between frames is a frozen :class:`TrackState`; :func:`track_frame` is
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
 from collections.abc import Callable
@@ -241,9 +242,13 @@ Found = tuple[FaceParams, np.ndarray, DepthCloud | None, RefineResult]
 """P*, the landmarks l it gives, the cropped cloud and the refinement from it."""
 
 
-def _refine_from(p_star, rig, depth_m, cam, cfg, prev, use_3d, rng, timing) -> Found:
+def _refine_from(p_star, rig, depth_m, cam, cfg, prev, use_3d, rng, timing, ahead=None) -> Found:
+    """Refine from P*; ``ahead(l_px)``, where given, is called with P*'s landmarks before the
+    refinement starts (the next frame's face mesh is read from their region meanwhile)."""
     t0 = time.perf_counter()
     l_px = rig.landmarks_2d(p_star, cam, with_d=cfg.tracker.landmarks_with_d)
+    if ahead is not None:
+        ahead(l_px)
     cloud = prepare_cloud(depth_m, cam, rig, p_star, cfg.refine) if use_3d else None
     res = refine(
         rig, cam, cloud, p_star, l_px, cfg.refine, star=p_star, prev=prev, use_3d=use_3d, rng=rng
@@ -361,6 +366,17 @@ def _restart(rig, gray, depth_m, cam, regressor, cfg, use_3d, rng, timing) -> Fo
     return best
 
 
+def tracking_threads(tc) -> contextlib.AbstractContextManager:
+    """A context in which to track a recording: numpy's BLAS limited to
+    ``tc.blas_threads`` threads (``TrackerConfig.blas_threads``; 0 leaves it alone). Fusion and
+    the other stages keep the library's own count."""
+    if tc.blas_threads <= 0:
+        return contextlib.nullcontext()
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=tc.blas_threads, user_api="blas")
+
+
 def track_frame(
     state: TrackState,
     color: np.ndarray,
@@ -371,11 +387,16 @@ def track_frame(
     frame_index: int = 0,
     landmark_source: LandmarkSource | None = None,
     evidence: Evidence | None = None,
+    next_color: np.ndarray | None = None,
 ) -> tuple[TrackState, FrameResult]:
     """Track one frame. ``depth_m`` may be None (then the frame is tracked from colour only).
 
     ``evidence`` gives the image's face presence on the fitted face when the landmark source
     does not (the regressor); None with no source's presence: the image is not checked.
+    ``next_color``: the next frame's colour image, where the caller has it. A landmark source
+    that reads ahead (``prefetch``, :class:`recon.mediapipe_landmarks.MediapipeSource`; with
+    ``tracker.mesh_read_ahead``) starts its face mesh on it while this frame is refined; pass
+    the same array object as the next call's ``color`` for the read to be used.
     """
     tc = cfg.tracker
     timing: dict[str, float] = {}
@@ -399,7 +420,20 @@ def track_frame(
         timing["regress"] = (time.perf_counter() - t0) * 1000
         if sourced is not None:
             presence, mesh_l68, by = sourced.presence, sourced.landmarks_68, sourced.by
-            found = _refine_from(sourced.params, rig, depth_m, cam, cfg, prev, use_3d, rng, timing)
+            ahead = None
+            if (
+                next_color is not None
+                and tc.mesh_read_ahead
+                and hasattr(landmark_source, "prefetch")
+            ):
+                # The next frame's mesh region is this frame's l_px (TrackState.last_l) if it
+                # ends tracked; a frame that does not leaves the read unused.
+                def ahead(l_px):
+                    landmark_source.prefetch(next_color, l_px)
+
+            found = _refine_from(
+                sourced.params, rig, depth_m, cam, cfg, prev, use_3d, rng, timing, ahead
+            )
     elif regressor is not None and not restarted:
         found = _regress_refine(
             state.last_p, 1, rig, gray, depth_m, cam, regressor, cfg, prev, use_3d, rng, timing

@@ -170,3 +170,25 @@ def test_the_tracker_reads_a_rendered_blink(ict_model):
         state, res = track_frame(state, f.color, f.depth_m, cam, None, off, i, source, evidence)
         plain.append(np.asarray(res.params.e)[k])
     assert np.array(plain)[shut].max() < 0.2  # (0.13; the reading's peak is over 0.4)
+
+
+def test_sampling_a_box_gives_the_whole_images_values():
+    """`_sample` converts only the points' box: its values are OpenCV's bilinear ones on the
+    whole image, points on the last row and column included, nan outside the image."""
+    import cv2
+
+    from recon.eyes import _sample
+
+    rng = np.random.default_rng(0)
+    gray = rng.integers(0, 255, (48, 64), dtype=np.uint8)
+    pts = np.concatenate(
+        [rng.uniform([-3, -3], [66, 50], (400, 2)), [[63, 47], [0, 0], [63, 0], [64, 10]]]
+    ).astype(np.float32)
+    whole = cv2.remap(
+        gray.astype(np.float32), pts[:, :1].copy(), pts[:, 1:].copy(), cv2.INTER_LINEAR
+    ).reshape(-1)
+    inside = (pts[:, 0] >= 0) & (pts[:, 0] <= 63) & (pts[:, 1] >= 0) & (pts[:, 1] <= 47)
+    got = _sample(gray, pts)
+    np.testing.assert_array_equal(got[inside], whole[inside])
+    assert np.isnan(got[~inside]).all() and (~inside).sum() > 10
+    assert np.isnan(_sample(gray, np.array([[-5.0, 3.0]]))).all()

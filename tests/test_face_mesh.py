@@ -473,3 +473,63 @@ def test_hybrid_uses_the_regressor_only_where_it_agrees_with_the_mesh(proc_model
         else:  # the last pose, D carrying the mesh's landmarks
             np.testing.assert_array_equal(found.params.R, last.R)
             assert landmark_rmse(rig.landmarks_2d(found.params, cam), found.landmarks_68) < 1e-6
+
+
+def test_reading_the_next_frame_ahead_changes_nothing_in_the_track(ict_model):
+    """`tracker.mesh_read_ahead`: the next frame's face mesh, read on a worker thread while a
+    frame is refined, is used where the frame was tracked and dropped where it was not (a
+    frame of colour noise in the middle); the track is the one read frame by frame."""
+    sc = SynthConfig(frames=8, distance_m=1.5, seed=5, n_identity=ict_model.n_id)
+    scene, _, it = synth.synthesize(ict_model, sc)
+    frames, cam = list(it), scene.camera
+    noise = np.random.default_rng(1).integers(0, 255, frames[0].color.shape, dtype=np.uint8)
+    colors = [f.color for f in frames]
+    colors[4] = noise
+    cfg = Config()
+
+    def track(read_ahead: bool):
+        source, evidence = landmark_tools(cfg.tracker)
+        state, out = TrackState(SubjectRig(ict_model)), []
+        for i, f in enumerate(frames):
+            nxt = colors[i + 1] if read_ahead and i + 1 < len(colors) else None
+            state, res = track_frame(
+                state, colors[i], f.depth_m, cam, None, cfg, i, source, evidence, nxt
+            )
+            out.append(res)
+        source.close()
+        return out, source.reads_ahead
+
+    plain, none = track(False)
+    ahead, reads = track(True)
+    assert none == {"used": 0, "dropped": 0}
+    statuses = [r.status for r in plain]
+    assert statuses[4] != TRACKED and statuses.count(TRACKED) == 7, statuses
+    assert [r.status for r in ahead] == statuses
+    # Frames 1-4 and 6-7 take the frame before's read; the read of frame 5 (made from frame
+    # 4's landmarks, a frame that was not tracked) is dropped for a search of its own.
+    assert reads == {"used": 6, "dropped": 1}, reads
+    for a, b in zip(ahead, plain, strict=True):
+        assert a.presence == b.presence or (np.isnan(a.presence) and np.isnan(b.presence))
+        if b.status == TRACKED:
+            np.testing.assert_array_equal(a.landmarks_2d, b.landmarks_2d)
+            np.testing.assert_array_equal(a.params.R, b.params.R)
+            np.testing.assert_array_equal(a.params.e, b.params.e)
+
+
+def test_tracking_threads_limit_numpys_blas_and_give_it_back():
+    """`tracker.blas_threads`: numpy's BLAS runs on that many threads while a recording is
+    tracked and on its own count again after; 0 leaves it alone."""
+    from threadpoolctl import threadpool_info
+
+    from recon.tracker import tracking_threads
+
+    def counts():
+        return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+
+    before = counts()
+    assert before, "numpy's BLAS is not visible to threadpoolctl"
+    with tracking_threads(TrackerConfig(blas_threads=1)):
+        assert counts() == [1] * len(before)
+    assert counts() == before
+    with tracking_threads(TrackerConfig(blas_threads=0)):
+        assert counts() == before
