@@ -263,13 +263,12 @@ class MediapipeSource:
         self._ahead = (color, l68, self._pool.submit(self.mesh, color, l68))
 
     def _collect(self):
-        """The read-ahead (colour, l68, mesh) once finished, or None; the face mesh networks
+        """The read-ahead (colour, l68, future) once finished, or None; the face mesh networks
         are free again after it (a worker must never share them with the caller)."""
         ahead, self._ahead = self._ahead, None
-        if ahead is None:
-            return None
-        color, l68, fut = ahead
-        return color, l68, fut.result()
+        if ahead is not None:
+            ahead[2].exception()  # waits; a read that fails raises where it is used
+        return ahead
 
     def close(self) -> None:
         """Wait for any read-ahead and stop the worker thread."""
@@ -279,7 +278,9 @@ class MediapipeSource:
             self._pool = None
 
     def _mesh_of(self, color: np.ndarray, last_l68: np.ndarray | None):
-        """:meth:`mesh`, from the read-ahead where it was of this image and region."""
+        """:meth:`mesh`, from the read-ahead where it was of this image and region (a read
+        ahead of another is dropped, and so is any error it met: that read was never asked
+        for)."""
         ahead = self._collect()
         if ahead is not None:
             if (
@@ -288,7 +289,7 @@ class MediapipeSource:
                 and np.array_equal(ahead[1], np.asarray(last_l68, np.float64))
             ):
                 self.reads_ahead["used"] += 1
-                return ahead[2]
+                return ahead[2].result()
             self.reads_ahead["dropped"] += 1
         return self.mesh(color, last_l68)
 

@@ -533,3 +533,28 @@ def test_tracking_threads_limit_numpys_blas_and_give_it_back():
     assert counts() == before
     with tracking_threads(TrackerConfig(blas_threads=0)):
         assert counts() == before
+
+
+def test_a_dropped_read_ahead_drops_its_error_and_a_used_one_raises_it():
+    """A read made ahead for an image the next frame does not bring was never asked for: its
+    error goes with it; a read that is used raises its error where it is used."""
+    source = MediapipeSource(TrackerConfig())
+    calls = []
+
+    def mesh(color, l68):
+        calls.append(color)
+        if len(calls) == 1:
+            raise RuntimeError("the read ahead failed")
+        return None
+
+    source.mesh = mesh
+    a, b, l68 = np.zeros((48, 64, 3), np.uint8), np.zeros((48, 64, 3), np.uint8), np.ones((68, 2))
+    source.prefetch(a, l68)
+    assert source._mesh_of(b, l68) is None  # read again, for b
+    assert source.reads_ahead == {"used": 0, "dropped": 1} and calls[1] is b
+    calls.clear()
+    source.prefetch(a, l68)
+    with pytest.raises(RuntimeError, match="read ahead failed"):
+        source._mesh_of(a, l68)
+    assert source.reads_ahead == {"used": 1, "dropped": 1}
+    source.close()
