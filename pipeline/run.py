@@ -394,7 +394,11 @@ def run_recording(
 
     t0 = time.perf_counter()
     processed = 0
-    with partial.open("a") as f, tracking_threads(cfg.tracker):
+    with contextlib.ExitStack() as stack:
+        f = stack.enter_context(partial.open("a"))
+        stack.enter_context(tracking_threads(cfg.tracker))
+        if hasattr(source, "close"):
+            stack.callback(source.close)  # its read-ahead thread, also when a run is stopped
         for fr, nxt in tqdm(
             with_next(read_ahead(rec, range(len(recs), n))),
             desc="track",
@@ -429,8 +433,6 @@ def run_recording(
             if observer is not None:
                 r_obs = {**r, "tracked_2d": _tracked_2d(res)}
                 _observe(observer, fr, r_obs, res, state.rig.B, state.rig.fit)
-    if hasattr(source, "close"):
-        source.close()  # its read-ahead thread (an interrupted run's ends with the process)
     seconds = time.perf_counter() - t0
 
     counts = {s: sum(1 for r in recs if r["status"] == s) for s in (TRACKED, "lost", NO_FACE)}
