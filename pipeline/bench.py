@@ -428,6 +428,7 @@ def _track_pass(
     or None, the frame times, the restart flags, the timings and the final
     :class:`TrackState`. ``truth`` (frames, 68, 2): the render's true landmarks in place of the
     face mesh's (:func:`_exact_landmark_source`)."""
+    from pipeline.io import with_next
     from recon.mediapipe_landmarks import landmark_tools
     from recon.tracker import TRACKED, TrackState, track_frame, tracking_threads
 
@@ -439,10 +440,8 @@ def _track_pass(
     out, stamps, restarted = [], [], []
     times = {"regress": [], "refine": [], "identity": [], "track": []}
     with tracking_threads(c.tracker):
-        nxt = rec[0] if len(rec) else None
-        for i in range(len(rec)):
-            fr = nxt
-            nxt = rec[i + 1] if i + 1 < len(rec) else None  # read before the clock, as run's reader
+        # The next frame is read before the clock, as run's reader thread reads it.
+        for i, (fr, nxt) in enumerate(with_next(rec[j] for j in range(len(rec)))):
             if truth is not None:
                 source.frame = i
             t0 = time.perf_counter()
