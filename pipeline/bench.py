@@ -302,7 +302,8 @@ def bench_expressions(
 ) -> tuple[dict, dict, dict, dict]:
     """``ours`` on the performance recordings ``paths``: (per distance
     :func:`pipeline.bench_expr.expression_table`, per distance the moved-weight MAE of ours and
-    of always answering neutral, per distance :func:`pipeline.bench_real.points_readout` of the
+    of always answering neutral and ours parted by weight (``ours_shares``, :func:`mae_shares`),
+    per distance :func:`pipeline.bench_real.points_readout` of the
     face mesh's 68 points on every ``MESH_POINTS_EVERY``-th frame against the true landmarks:
     how much of the renders' smile and jaw the face mesh sees, beside faces-68's real
     photographs; per distance the expression table and MAE of ``ours`` tracked from the
@@ -343,6 +344,7 @@ def bench_expressions(
         d: {
             "ours": float(np.mean(a["mae"])) if a["mae"] else float("nan"),
             "neutral": float(np.mean(a["neutral"])),
+            "ours_shares": mae_shares(a.get("shares", []), names),
         }
         for d, a in acc.items()
     }
@@ -362,15 +364,32 @@ def bench_expressions(
     return table, mae, mesh, exact
 
 
+MAE_SHARES_SHOWN = 4
+"""How many of the largest shares of the moved-weight MAE ``bench.md`` lists per distance."""
+
+
+def mae_shares(shares: list[np.ndarray], names) -> dict[str, float]:
+    """``{weight: mean share}`` of the moved-weight MAE over frames (``shares``: per frame
+    :func:`moved_error_shares`), largest first, weights with no share left out; the values sum
+    to the frames' mean moved-weight MAE."""
+    if not shares:
+        return {}
+    m = np.mean(np.asarray(shares, np.float64), axis=0)
+    order = np.argsort(-m, kind="stable")
+    return {str(names[k]): float(m[k]) for k in order if m[k] > 0}
+
+
 def _add_expressions(acc: dict, res: list, e_true: np.ndarray, active: np.ndarray) -> None:
     """Append a recording's tracked weights (``res``: per-frame (landmarks, R, T, e) or None),
-    their true ones and their moved-weight errors to ``acc``'s "tracked", "true" and "mae"."""
+    their true ones, their moved-weight errors and each weight's share of those errors
+    (:func:`moved_error_shares`) to ``acc``'s "tracked", "true", "mae" and "shares"."""
     for i, r in enumerate(res):
         if r is None:
             continue
         acc["tracked"].append(np.asarray(r[3], np.float64))
         acc["true"].append(np.asarray(e_true[i], np.float64))
         acc["mae"].append(expression_errors(r[3], e_true[i], active)[1])
+        acc.setdefault("shares", []).append(moved_error_shares(r[3], e_true[i], active))
 
 
 def _with_tracker(cfg: Config, **changes) -> Config:
@@ -729,6 +748,15 @@ def moved_weights(e_true: np.ndarray) -> np.ndarray:
     return np.asarray(e_true).max(axis=0) > ACTIVE_WEIGHT
 
 
+def moved_error_shares(e: np.ndarray, e_true: np.ndarray, active: np.ndarray) -> np.ndarray:
+    """(N_e,) each weight's share of one frame's moved-weight MAE (:func:`expression_errors`'
+    second value): its absolute error over the number of ``active`` weights where it is active,
+    0 elsewhere; the shares sum to that MAE (all 0 when none is active)."""
+    err = np.abs(np.asarray(e, np.float64) - np.asarray(e_true, np.float64))
+    active = np.asarray(active, bool)
+    return np.where(active, err, 0.0) / max(int(active.sum()), 1)
+
+
 def expression_errors(e: np.ndarray, e_true: np.ndarray, active: np.ndarray) -> tuple[float, float]:
     """Mean absolute weight error of one frame over all weights and over the ``active`` ones
     (nan when none is active)."""
@@ -788,6 +816,21 @@ def _md_tracking(r: dict) -> str:
                 f"{d} m {v['ours']:.3f} (neutral {v['neutral']:.3f})" for d, v in mae.items()
             )
             lines += [f"Moved-weight MAE on them: {vals}.", ""]
+            parts = [
+                f"{d} m "
+                + ", ".join(
+                    f"`{n}` {x:.4f}"
+                    for n, x in list(v.get("ours_shares", {}).items())[:MAE_SHARES_SHOWN]
+                )
+                for d, v in mae.items()
+                if v.get("ours_shares")
+            ]
+            if parts:
+                lines += [
+                    "Its largest shares by weight (each weight's error over the number of moved "
+                    f"weights; they sum to the MAE): {'; '.join(parts)}.",
+                    "",
+                ]
         mesh = r.get("expr_mesh_points", {})
         if mesh:
             vals = "; ".join(

@@ -165,6 +165,25 @@ def test_expression_errors_and_the_neutral_reference():
     assert np.isnan(expression_errors(np.zeros(4), truth[0], np.zeros(4, bool))[1])
 
 
+def test_the_moved_weight_mae_parted_by_weight():
+    """Each moved weight's share is its error over the number of moved weights; the shares sum
+    to the frame's moved-weight MAE; unmoved weights and error-free ones have no share."""
+    from pipeline.bench import expression_errors, mae_shares, moved_error_shares
+
+    truth = np.array([0.0, 0.5, 0.2, 0.0])
+    active = np.array([False, True, True, True])
+    e = np.array([0.4, 0.2, 0.2, 0.1])  # weight 0 unmoved: its error counts nowhere
+    s = moved_error_shares(e, truth, active)
+    assert s == pytest.approx([0.0, 0.1, 0.0, 0.1 / 3])
+    assert s.sum() == pytest.approx(expression_errors(e, truth, active)[1])
+    assert moved_error_shares(e, truth, np.zeros(4, bool)).tolist() == [0.0] * 4
+    names = ["a", "b", "c", "d"]
+    m = mae_shares([s, moved_error_shares(truth, truth, active)], names)
+    assert list(m) == ["b", "d"]  # largest first, "a" and "c" without a share
+    assert m["b"] == pytest.approx(0.05) and m["d"] == pytest.approx(0.1 / 6)
+    assert mae_shares([], names) == {}
+
+
 def test_a_folder_holds_one_split(tmp_path):
     """Validation figures never land in a folder of test figures (nor the other way round),
     and an unknown split is refused before anything runs."""
