@@ -325,9 +325,9 @@ def bench_expressions(
         rec, gt = open_recording(path), load_ground_truth(path)
         a = acc.setdefault(
             f"{gt.meta['distance_m']:g}",
-            {"tracked": [], "true": [], "mae": [], "neutral": [], "mesh": [], "cams": []},
+            {k: [] for k in ("tracked", "true", "mae", "shares", "neutral", "mesh", "cams")},
         )
-        x = a.setdefault("exact", {"tracked": [], "true": [], "mae": []})
+        x = a.setdefault("exact", {k: [] for k in ("tracked", "true", "mae", "shares")})
         for i in range(0, len(rec), MESH_POINTS_EVERY) if mesh_source else ():
             m = mesh_source.mesh(rec[i].color, gt.landmarks_2d[i])
             if m is not None:
@@ -344,7 +344,7 @@ def bench_expressions(
         d: {
             "ours": float(np.mean(a["mae"])) if a["mae"] else float("nan"),
             "neutral": float(np.mean(a["neutral"])),
-            "ours_shares": mae_shares(a.get("shares", []), names),
+            "ours_shares": mae_shares(a["shares"], names),
         }
         for d, a in acc.items()
     }
@@ -389,7 +389,7 @@ def _add_expressions(acc: dict, res: list, e_true: np.ndarray, active: np.ndarra
         acc["tracked"].append(np.asarray(r[3], np.float64))
         acc["true"].append(np.asarray(e_true[i], np.float64))
         acc["mae"].append(expression_errors(r[3], e_true[i], active)[1])
-        acc.setdefault("shares", []).append(moved_error_shares(r[3], e_true[i], active))
+        acc["shares"].append(moved_error_shares(r[3], e_true[i], active))
 
 
 def _with_tracker(cfg: Config, **changes) -> Config:
