@@ -74,6 +74,37 @@ def vertex_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
 
 
+def neighbour_mean_operator(n_vertices: int, triangles: np.ndarray):
+    """(N, N) sparse CSR matrix that takes each vertex to the mean of its edge neighbours (rows
+    of unused vertices are 0)."""
+    import scipy.sparse as sp
+
+    t = np.asarray(triangles, np.int64)
+    i = np.concatenate([t[:, 0], t[:, 1], t[:, 2], t[:, 1], t[:, 2], t[:, 0]])
+    j = np.concatenate([t[:, 1], t[:, 2], t[:, 0], t[:, 0], t[:, 1], t[:, 2]])
+    A = sp.csr_matrix((np.ones(len(i)), (i, j)), shape=(n_vertices, n_vertices))
+    A.data[:] = 1.0  # an edge shared by two triangles counts once
+    deg = np.asarray(A.sum(axis=1)).ravel()
+    return sp.diags(np.divide(1.0, deg, out=np.zeros_like(deg), where=deg > 0)) @ A
+
+
+def cavity_occlusion(
+    vertices: np.ndarray, triangles: np.ndarray, depth_m: float, mean_operator=None
+) -> np.ndarray:
+    """How deep each vertex lies in a hollow of the surface, (N,) in [0, 1]: the mean of its
+    neighbours lies in front of it (along its outward normal) by this much over ``depth_m``,
+    clipped; 0 on convex and flat parts. A cavity map: the share of the ambient light that
+    creases, the nasolabial folds and the mouth's corners do not get.
+
+    ``mean_operator``: :func:`neighbour_mean_operator` of the mesh, where the caller keeps it.
+    """
+    v = np.asarray(vertices, np.float64)
+    M = neighbour_mean_operator(len(v), triangles) if mean_operator is None else mean_operator
+    # Unused vertices have no neighbours and a zero normal, so they read 0.
+    c = np.einsum("ij,ij->i", M @ v - v, vertex_normals(v, triangles))
+    return np.clip(c / depth_m, 0.0, 1.0)
+
+
 def skew(v: np.ndarray) -> np.ndarray:
     """Skew-symmetric cross-product matrices: (..., 3) -> (..., 3, 3), ``skew(a) @ b = a x b``."""
     v = np.asarray(v)

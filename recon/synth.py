@@ -15,8 +15,10 @@ benchmark"):
   quantisation (baseline 7.5 cm, 1/8 px): Gaussian noise of variance sigma_z^2 - q^2/12 is added
   before quantising to the disparity step q(z), so the total residual has std sigma_z; drop-outs at
   depth edges and grazing angles, random round holes, and the sensor's depth range;
-- colour: Lambertian shading with a random light direction and ambient term, a background wall
-  with procedural clutter, slight optical blur and sensor noise.
+- colour: Lambertian shading with a random light direction and ambient term, the surface's
+  hollows shaded from each frame's own shape (a cavity map, :data:`CAVITY_SHADE`) and the line
+  where the lips meet darkened (:data:`LIP_LINE_SHADE`), a background wall with procedural
+  clutter, slight optical blur and sensor noise.
 
 Everything is deterministic by seed: the subject, scene and trajectory come from the seed alone,
 and frame i draws its noise from ``(seed, i)``, so frames can be made in any order.
@@ -35,13 +37,35 @@ import numpy as np
 from recon import face_model as fm
 from recon.camera import PinholeCamera
 from recon.config import DepthNoiseConfig, SynthConfig
-from recon.geometry import head_rotation, vertex_normals
+from recon.geometry import (
+    cavity_occlusion,
+    head_rotation,
+    neighbour_mean_operator,
+    vertex_normals,
+)
 from recon.render import RenderResult, render_mesh
 
-RENDER_VERSION = 2
+RENDER_VERSION = 3
 """What the renderer draws, for the caches of renders (recordings' ``gt/meta.json``, the
 regressor's training key): 1 drew ICT-FaceKit's eyes all sclera (its iris lies hidden inside the
-eyeball), 2 paints the iris and pupil on the eyeball's front."""
+eyeball), 2 paints the iris and pupil on the eyeball's front, 3 shades the surface's hollows
+(:data:`CAVITY_SHADE`) and the line where the lips meet (:data:`LIP_LINE_SHADE`)."""
+
+CAVITY_SHADE = 0.5
+"""The light a full hollow of the face takes away (:func:`recon.geometry.cavity_occlusion`,
+full at :data:`CAVITY_DEPTH_M`), from each frame's own shape: creases, the nasolabial folds and
+the mouth's corners darken as an expression deepens them, as on a real face. Chosen on the
+validation split's frontal renders (seeds 250-255) by how far the face mesh follows a rendered
+smile: its mouth corners at 0.85 / 0.77 of the true corners' move at 1.5 / 2.0 m without it,
+0.88 / 0.82 with it, and 0.90 / 0.88 with the lip line too (real photographs: the face mesh's
+smile reads 0.92-1.03 of the annotation's)."""
+CAVITY_DEPTH_M = 0.0005
+"""How far the mean of a vertex's neighbours lies in front of it for a full hollow, metres."""
+LIP_LINE_SHADE = 0.5
+"""The albedo left to the lips within :data:`LIP_LINE_HALFWIDTH_M` of the line where they meet
+(the inner lip contour, iBUG 60-67): on a real face that line is a dark crease in shadow, and it
+is what shows where the mouth's corners are."""
+LIP_LINE_HALFWIDTH_M = 0.0025
 
 # Shapes a recording animates, in order of preference; the ones a model has are used.
 EXPRESSION_POOL = (
@@ -296,6 +320,22 @@ def skin_variation(
     return var
 
 
+def lip_line_vertices(model: fm.FaceModel) -> np.ndarray:
+    """Indices of the lip vertices within :data:`LIP_LINE_HALFWIDTH_M` of the inner lip contour
+    (iBUG 60-67, a closed line) in the neutral shape's frontal (x, y) projection."""
+    lips = np.flatnonzero(model.labels == fm.LIPS)
+    if len(lips) == 0 or len(model.landmark_idx) < 68:
+        return lips
+    V = model.basis.neutral
+    line = V[model.landmark_idx[np.r_[60:68, 60]], :2].astype(np.float64)
+    xy = V[lips, :2].astype(np.float64)
+    d = np.full(len(lips), np.inf)
+    for p, q in zip(line[:-1], line[1:], strict=True):
+        t = np.clip(((xy - p) @ (q - p)) / max(float((q - p) @ (q - p)), 1e-12), 0.0, 1.0)
+        d = np.minimum(d, np.linalg.norm(xy - (p + t[:, None] * (q - p)), axis=1))
+    return lips[d < LIP_LINE_HALFWIDTH_M]
+
+
 def make_subject(model: fm.FaceModel, rng: np.random.Generator, cfg: SynthConfig) -> Subject:
     """Draw identity weights and an albedo for a person."""
     w_id = (rng.standard_normal(model.n_id) * cfg.identity_sigma).astype(np.float32)
@@ -304,7 +344,24 @@ def make_subject(model: fm.FaceModel, rng: np.random.Generator, cfg: SynthConfig
     skin_mask = model.labels == fm.SKIN
     var = skin_variation(V, np.flatnonzero(skin_mask), rng)
     albedo[skin_mask] *= (1.0 + 0.08 * np.clip(var[skin_mask], -1.5, 1.5))[:, None]
+    albedo[lip_line_vertices(model)] *= LIP_LINE_SHADE
     return Subject(w_id, np.clip(albedo, 0.0, 1.0).astype(np.float32))
+
+
+_MEAN_OPERATORS: dict = {}
+
+
+def _mean_operator(model: fm.FaceModel):
+    """:func:`recon.geometry.neighbour_mean_operator` of the model's rendered triangles, built
+    once per model."""
+    key = (id(model), model.n_vertices, len(model.render_triangles))
+    if key not in _MEAN_OPERATORS:
+        _MEAN_OPERATORS.clear()  # one model at a time is the rule; never let the cache grow
+        _MEAN_OPERATORS[key] = (
+            model,  # held so that its id stays its own while the entry lives
+            neighbour_mean_operator(model.n_vertices, model.render_triangles),
+        )
+    return _MEAN_OPERATORS[key][1]
 
 
 def _background(rng: np.random.Generator, H: int, W: int) -> np.ndarray:
@@ -637,7 +694,9 @@ def render_frame(
 
     clean = render_mesh(S, tris, cam)
     hit = clean.mask
-    color = shade_frame(clean, clean.interpolate(scene.subject.albedo), S, tris, scene, cfg, rng)
+    occlusion = cavity_occlusion(S, tris, CAVITY_DEPTH_M, _mean_operator(model))
+    albedo = scene.subject.albedo * (1.0 - CAVITY_SHADE * occlusion.astype(np.float32))[:, None]
+    color = shade_frame(clean, clean.interpolate(albedo), S, tris, scene, cfg, rng)
     mask = np.zeros(cam.shape, np.uint8)
     near = clean.nearest_vertex()
     is_face = np.zeros(model.n_vertices, bool)

@@ -200,3 +200,43 @@ def test_frontal_face_shows_every_inner_landmark(proc_model):
     mid = cfg.camera.focal_px * f.T[0] / f.T[2] + (cfg.camera.width - 1) / 2
     assert (lm[0, 0] + lm[16, 0]) / 2 == pytest.approx(mid, abs=1.0)
     assert lm[8, 1] > lm[57, 1] > lm[33, 1] > lm[27, 1]  # image y grows downwards
+
+
+def test_cavity_occlusion_is_zero_on_a_sphere_and_full_in_a_dimple():
+    import open3d as o3d
+
+    from recon.geometry import cavity_occlusion, neighbour_mean_operator
+
+    s = o3d.geometry.TriangleMesh.create_icosahedron(0.05)
+    s = s.subdivide_loop(3)
+    V = np.asarray(s.vertices) * (0.05 / np.linalg.norm(np.asarray(s.vertices), axis=1))[:, None]
+    T = np.asarray(s.triangles)
+    out = cavity_occlusion(V, T, 0.0005)
+    assert out.shape == (len(V),) and np.all(out == 0.0)  # convex everywhere
+    # One vertex pushed 2 mm inwards: the mean of its neighbours lies ~2 mm in front of it.
+    k = 7
+    V2 = V.copy()
+    V2[k] *= 1.0 - 0.002 / 0.05
+    M = neighbour_mean_operator(len(V2), T)
+    dimple = cavity_occlusion(V2, T, 0.0005, M)
+    assert dimple[k] == 1.0
+    assert np.count_nonzero(dimple) <= 1 + 6  # the dimple and at most its ring
+    assert np.allclose(cavity_occlusion(V2, T, 0.0005), dimple)  # same without the operator
+    # A mesh seen from inside (triangles turned) has its hollows where the sphere bulged.
+    assert np.all(cavity_occlusion(V, T[:, ::-1], 0.0005) > 0.0)
+
+
+def test_the_lip_line_is_darkened_in_the_albedo(ict_model, small_cfg):
+    line = synth.lip_line_vertices(ict_model)
+    lips = np.flatnonzero(ict_model.labels == fm.LIPS)
+    assert 0 < len(line) < len(lips) and np.isin(line, lips).all()
+    # On the inner lip contour itself (iBUG 60-67), and not at the outer lip's top (51).
+    contour = ict_model.landmark_idx[60:68]
+    assert np.isin(contour[np.isin(contour, lips)], line).all()
+    assert ict_model.landmark_idx[51] not in line
+    subject = synth.make_subject(ict_model, np.random.default_rng(3), small_cfg)
+    rest = np.setdiff1d(lips, line)
+    # Lips share one palette colour, so the line is that colour at LIP_LINE_SHADE.
+    want = np.broadcast_to(subject.albedo[rest[0]] * synth.LIP_LINE_SHADE, (len(line), 3))
+    np.testing.assert_allclose(subject.albedo[line], want, rtol=1e-5)
+    assert np.ptp(subject.albedo[rest], axis=0).max() < 1e-6
