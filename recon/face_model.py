@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from recon import atomic
-from recon.geometry import vertex_normals
+from recon.geometry import polyline_distance, vertex_normals
 
 log = logging.getLogger(__name__)
 
@@ -508,11 +508,7 @@ def label_regions(
     inside = np.array([cv2.pointPolygonTest(lips, (float(x), float(y)), False) >= 0 for x, y in xy])
     labels[cand[inside]] = LIPS
     for a, b in ((17, 22), (22, 27)):
-        line = lm[a:b, :2]
-        d = np.full(len(cand), np.inf)
-        for p, q in zip(line[:-1], line[1:], strict=True):
-            t = np.clip(((xy - p) @ (q - p)) / max(float((q - p) @ (q - p)), 1e-12), 0, 1)
-            d = np.minimum(d, np.linalg.norm(xy - (p + t[:, None] * (q - p)), axis=1))
+        d = polyline_distance(xy, lm[a:b, :2])
         labels[cand[(d < brow_halfwidth_m) & (labels[cand] == SKIN)]] = BROWS
     return labels
 

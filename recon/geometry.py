@@ -74,6 +74,16 @@ def vertex_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
 
 
+def polyline_distance(points: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """(n,) distance of each of ``points`` (n, d) to the polyline through ``line`` (k, d), in
+    the points' units (the segments' ends clamped; a closed line repeats its first point)."""
+    d = np.full(len(points), np.inf)
+    for p, q in zip(line[:-1], line[1:], strict=True):
+        t = np.clip(((points - p) @ (q - p)) / max(float((q - p) @ (q - p)), 1e-12), 0, 1)
+        d = np.minimum(d, np.linalg.norm(points - (p + t[:, None] * (q - p)), axis=1))
+    return d
+
+
 def neighbour_mean_operator(n_vertices: int, triangles: np.ndarray):
     """(N, N) sparse CSR matrix that takes each vertex to the mean of its edge neighbours (rows
     of unused vertices are 0)."""
@@ -89,19 +99,25 @@ def neighbour_mean_operator(n_vertices: int, triangles: np.ndarray):
 
 
 def cavity_occlusion(
-    vertices: np.ndarray, triangles: np.ndarray, depth_m: float, mean_operator=None
+    vertices: np.ndarray,
+    triangles: np.ndarray,
+    depth_m: float,
+    mean_operator=None,
+    normals: np.ndarray | None = None,
 ) -> np.ndarray:
     """How deep each vertex lies in a hollow of the surface, (N,) in [0, 1]: the mean of its
     neighbours lies in front of it (along its outward normal) by this much over ``depth_m``,
     clipped; 0 on convex and flat parts. A cavity map: the share of the ambient light that
     creases, the nasolabial folds and the mouth's corners do not get.
 
-    ``mean_operator``: :func:`neighbour_mean_operator` of the mesh, where the caller keeps it.
+    ``mean_operator``, ``normals``: :func:`neighbour_mean_operator` of the mesh and its
+    :func:`vertex_normals`, where the caller has them.
     """
     v = np.asarray(vertices, np.float64)
     M = neighbour_mean_operator(len(v), triangles) if mean_operator is None else mean_operator
+    n = vertex_normals(v, triangles) if normals is None else normals
     # Unused vertices have no neighbours and a zero normal, so they read 0.
-    c = np.einsum("ij,ij->i", M @ v - v, vertex_normals(v, triangles))
+    c = np.einsum("ij,ij->i", M @ v - v, n)
     return np.clip(c / depth_m, 0.0, 1.0)
 
 

@@ -41,6 +41,7 @@ from recon.geometry import (
     cavity_occlusion,
     head_rotation,
     neighbour_mean_operator,
+    polyline_distance,
     vertex_normals,
 )
 from recon.render import RenderResult, render_mesh
@@ -326,13 +327,8 @@ def lip_line_vertices(model: fm.FaceModel) -> np.ndarray:
     lips = np.flatnonzero(model.labels == fm.LIPS)
     if len(lips) == 0 or len(model.landmark_idx) < 68:
         return lips
-    V = model.basis.neutral
-    line = V[model.landmark_idx[np.r_[60:68, 60]], :2].astype(np.float64)
-    xy = V[lips, :2].astype(np.float64)
-    d = np.full(len(lips), np.inf)
-    for p, q in zip(line[:-1], line[1:], strict=True):
-        t = np.clip(((xy - p) @ (q - p)) / max(float((q - p) @ (q - p)), 1e-12), 0.0, 1.0)
-        d = np.minimum(d, np.linalg.norm(xy - (p + t[:, None] * (q - p)), axis=1))
+    V = model.basis.neutral.astype(np.float64)
+    d = polyline_distance(V[lips, :2], V[model.landmark_idx[np.r_[60:68, 60]], :2])
     return lips[d < LIP_LINE_HALFWIDTH_M]
 
 
@@ -348,20 +344,19 @@ def make_subject(model: fm.FaceModel, rng: np.random.Generator, cfg: SynthConfig
     return Subject(w_id, np.clip(albedo, 0.0, 1.0).astype(np.float32))
 
 
-_MEAN_OPERATORS: dict = {}
+_mean_operator_of: tuple = (None, None)
+"""(model, :func:`recon.geometry.neighbour_mean_operator` of its rendered triangles): the last
+model rendered, so that a recording builds the operator once."""
 
 
 def _mean_operator(model: fm.FaceModel):
-    """:func:`recon.geometry.neighbour_mean_operator` of the model's rendered triangles, built
-    once per model."""
-    key = (id(model), model.n_vertices, len(model.render_triangles))
-    if key not in _MEAN_OPERATORS:
-        _MEAN_OPERATORS.clear()  # one model at a time is the rule; never let the cache grow
-        _MEAN_OPERATORS[key] = (
-            model,  # held so that its id stays its own while the entry lives
-            neighbour_mean_operator(model.n_vertices, model.render_triangles),
-        )
-    return _MEAN_OPERATORS[key][1]
+    """The rendered triangles' neighbour-mean operator of ``model`` (see ``_mean_operator_of``)."""
+    global _mean_operator_of
+    held, op = _mean_operator_of  # one read: a pair from one model, whatever other threads do
+    if held is not model:
+        op = neighbour_mean_operator(model.n_vertices, model.render_triangles)
+        _mean_operator_of = (model, op)
+    return op
 
 
 def _background(rng: np.random.Generator, H: int, W: int) -> np.ndarray:
@@ -597,6 +592,7 @@ def shade_frame(
     scene: Scene,
     cfg: SynthConfig,
     rng: np.random.Generator,
+    normals: np.ndarray | None = None,
 ) -> np.ndarray:
     """The colour image: Lambertian shading of ``albedo`` with smooth vertex normals over the
     background clutter, slight optical blur and sensor noise.
@@ -607,11 +603,12 @@ def shade_frame(
         S: (N, 3) vertices, camera frame, metres; triangles: (F, 3) the rendered triangles.
         scene, cfg: the recording's light, background and noise settings.
         rng: the frame's random generator (draws the sensor noise).
+        normals: ``vertex_normals(S, triangles)``, where the caller has them.
 
     Returns:
         (H, W, 3) uint8 RGB.
     """
-    n_cam = vertex_normals(S, triangles).astype(np.float32)
+    n_cam = (vertex_normals(S, triangles) if normals is None else normals).astype(np.float32)
     normal = clean.interpolate(n_cam)
     normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-6)
     lambert = np.clip(-(normal @ scene.light_dir_cam.astype(np.float32)), 0.0, 1.0)
@@ -694,9 +691,10 @@ def render_frame(
 
     clean = render_mesh(S, tris, cam)
     hit = clean.mask
-    occlusion = cavity_occlusion(S, tris, CAVITY_DEPTH_M, _mean_operator(model))
+    normals = vertex_normals(S, tris)
+    occlusion = cavity_occlusion(S, tris, CAVITY_DEPTH_M, _mean_operator(model), normals)
     albedo = scene.subject.albedo * (1.0 - CAVITY_SHADE * occlusion.astype(np.float32))[:, None]
-    color = shade_frame(clean, clean.interpolate(albedo), S, tris, scene, cfg, rng)
+    color = shade_frame(clean, clean.interpolate(albedo), S, tris, scene, cfg, rng, normals)
     mask = np.zeros(cam.shape, np.uint8)
     near = clean.nearest_vertex()
     is_face = np.zeros(model.n_vertices, bool)
