@@ -373,6 +373,27 @@ class RefineConfig:
     better: validation tracking recordings' RMSE 1.285 / 1.261 / 1.196 -> 1.238 / 1.244 / 1.188
     px, median rotation 1.31 / 1.22 / 1.43 -> 1.23 / 1.17 / 1.39 deg at 1.5 / 2.0 / 2.5 m (SFM:
     1.756 / 1.470 -> 1.769 / 1.479 px, 2.31 / 2.35 -> 2.20 / 2.20 deg)."""
+    e_contour_weight: float = 0.0
+    """Weight of the rest of the jaw contour (iBUG 1-6 and 12-17) in the expression step's E2D where
+    the frame has depth and the landmarks are the face mesh's, as :attr:`e_chin_weight` for the chin
+    (the pose step, a frame without depth and the regressor's landmarks, the face model's own at P*,
+    keep them at 1: at 0 the test suite's procedural-model track from its small regressor lost a
+    frame). The face mesh draws the face's outline where its prior puts it more than where the
+    cheeks are: on frontal renders of a smile (validation subjects, seeds 250-255) its contour
+    points beside the mouth move 0.45-0.77 of the true contour's move (iBUG 5 alone 0.9-1.0), its
+    mouth corners 0.84-0.95, and the expression step, made to meet both, read the smile short.
+    Validation performances (36, renderer 3, the default's tracks captured and their expressions
+    finished as ``facerecon run`` does, smile rest off), at 1.5 / 1.75 / 2.0 / 2.5 m, smile bias
+    (``mouthSmile_L``) / largest false activity / moved-weight MAE: 1: -0.052 / -0.081 / -0.096 /
+    -0.094, 0.041 / 0.028 / 0.035 / 0.062, 0.0572 / 0.0590 / 0.0645 / 0.0749; 0.3: -0.022 / -0.056 /
+    -0.080 / -0.080, 0.057 / 0.040 / 0.037 / 0.067, 0.0562 / 0.0570 / 0.0624 / 0.0722; **0: -0.006 /
+    -0.043 / -0.070 / -0.074, 0.066 / 0.048 / 0.039 / 0.070, 0.0561 / 0.0567 / 0.0614 / 0.0723**;
+    the false activity that comes with it is the smile's, a face's mouth at rest read as a little
+    smile, which :attr:`TrackerConfig.rest_smiles` takes away. The Surrey Face Model validation
+    renders (20 subjects x 60 frames, seeds 320-339), 1 -> 0 at 2.0 / 2.5 m: ``happiness`` -> smile
+    0.741 / 0.759 -> 0.730 / 0.749, ``surprise`` -> ``jawOpen`` 0.826 / 0.686 -> 0.809 / 0.662, ->
+    brows up 0.785 / 0.742 -> 0.779 / 0.731 (their jaw is seen by the contour too); landmark NME
+    3.72 / 4.13 % either way."""
     beta_e: float = 0.0
     """Laplacian smoothness weight on e (the paper: 0)."""
     e_ridge: float = 0.0
@@ -824,6 +845,34 @@ class TrackerConfig:
     """The quantile of the window's heights taken as the brow at rest for the frown (see
     :attr:`read_frowns`): a frown lowers the brow from its rest, so the rest is taken higher
     than the raise's (:attr:`brow_rest_quantile`)."""
+    rest_smiles: bool = True
+    """Take each frame's smile from the face's own mouth at rest
+    (:func:`recon.smoothing.rest_smiles`: less the :attr:`smile_rest_quantile` quantile of the
+    smile over the :attr:`smile_window` frames around it). Some faces' mouths at rest read as a
+    little smile, the same amount all through a recording (validation performances at 1.5 m,
+    ``e_contour_weight`` 0: 0.01-0.17 of smile where there is none, by subject), and that was
+    the smile's false activity. Validation performances (as ``e_contour_weight``, which is 0),
+    at 1.5 / 1.75 / 2.0 / 2.5 m, largest |bias| / largest false activity / moved-weight MAE: off:
+    0.086 / 0.069 / 0.070 / 0.074, 0.066 / 0.048 / 0.039 / 0.070, 0.0561 / 0.0567 / 0.0614 /
+    0.0723; **on (0.05): 0.086 / 0.069 / 0.086 / 0.110, 0.037 / 0.033 / 0.039 / 0.045, 0.0530
+    / 0.0550 / 0.0610 / 0.0714** (the |bias| at 1.5 / 1.75 m the frown's; the smile's -0.006 /
+    -0.043 / -0.070 / -0.074 off, on down to -0.110 at 2.5 m, where the face mesh's smile is
+    short and its rest noisier); the quantile 0.1: MAE 0.0531 / 0.0553 / 0.0611 / 0.0716; on
+    with the contour at 1: 0.0556 / 0.0585 / 0.0642 / 0.0743. The Surrey Face Model validation
+    renders (20 subjects, 60 frames each, holding an expression for most of it): ``happiness``
+    -> smile 0.730 / 0.749 -> **0.831 / 0.777** at 2.0 / 2.5 m (what other expressions' mouth
+    corners read as a smile is taken away too). The cost: a smile held for more than 19 in 20
+    frames of the window is taken for the mouth at rest and reads 0, as a brow held raised
+    does (:attr:`brow_rest_quantile`); a photograph or a run of fewer than
+    :attr:`smile_min_frames` frames keeps its smile as tracked."""
+    smile_rest_quantile: float = 0.05
+    """The quantile of the smile's weights around a frame taken as the mouth at rest (see
+    :attr:`rest_smiles`)."""
+    smile_window: int = 151
+    """Frames around a frame (centred, within its run of tracked frames) whose smile weights
+    give the rest (:attr:`smile_rest_quantile`)."""
+    smile_min_frames: int = 30
+    """No smile rest for a frame with fewer frames around it: its smile stays as tracked."""
     brow_floor: float = 0.25
     """A raise read under this is 0 (the height's frame-to-frame wobble). Validation
     performances, against the window's lower quartile, moved-weight MAE / ``browInnerUp_L``

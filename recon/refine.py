@@ -546,13 +546,17 @@ def _box_qp(H, g, lo, hi, iters):  # pragma: no cover - compiled
 CHIN_68 = np.arange(6, 11)
 """The chin's five contour landmarks (iBUG 7-11, 0-based 6-10)."""
 
+CHEEK_CONTOUR_68 = np.r_[0:6, 11:17]
+"""The jaw contour's landmarks beside the chin (iBUG 1-6 and 12-17, 0-based 0-5 and 11-16)."""
+
 
 @functools.lru_cache(maxsize=4)
-def _chin_weights(weight: float) -> np.ndarray:
-    """(68,) each landmark's weight in the expression step's E2D: ``weight`` on the chin's,
-    1 elsewhere (read-only)."""
+def _expression_landmark_weights(chin: float, contour: float = 1.0) -> np.ndarray:
+    """(68,) each landmark's weight in the expression step's E2D: ``chin`` on the chin's,
+    ``contour`` on the rest of the jaw contour, 1 elsewhere (read-only)."""
     w = np.ones(68)
-    w[CHIN_68] = weight
+    w[CHIN_68] = chin
+    w[CHEEK_CONTOUR_68] = contour
     w.flags.writeable = False
     return w
 
@@ -626,7 +630,9 @@ def refine(
     couple = brow_coupling_matrix(names) if cfg.e_brow_coupling > 0 else None
     alpha_e = alpha_e_weights(names, cfg)
     l1 = cfg.e_l1 * l1_scales(names, cfg, float(p.T[2]), use_3d) if cfg.e_l1 > 0 else None
-    e_lm_w = _chin_weights(cfg.e_chin_weight) if use_3d and cfg.e_chin_weight != 1.0 else None
+    e_lm_w = None
+    if use_3d and (cfg.e_chin_weight != 1.0 or cfg.e_contour_weight != 1.0):
+        e_lm_w = _expression_landmark_weights(cfg.e_chin_weight, cfg.e_contour_weight)
     if cfg.e2d_ref_m > 0 and 0 < float(p.T[2]) < cfg.e2d_ref_m:
         w2d = w2d * (float(p.T[2]) / cfg.e2d_ref_m) ** 2  # E2D in pixels at e2d_ref_m
     w2d_e = w2d if e_lm_w is None else w2d * e_lm_w  # the expression step's E2D weight(s)

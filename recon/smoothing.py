@@ -241,6 +241,35 @@ def reread_brows(
     return out
 
 
+def rest_smiles(
+    statuses: Sequence[str],
+    restarted: Sequence[bool],
+    expressions: Sequence[np.ndarray | None],
+    names: Sequence[str],
+    tc: TrackerConfig,
+) -> list[np.ndarray | None]:
+    """``expressions`` with each side's smile (``mouthSmile_L`` / ``mouthSmile_R``) taken from
+    its rest: the frame's weight less the ``tc.smile_rest_quantile`` quantile of that side's
+    weights over the ``tc.smile_window`` frames centred on it (the frame itself left out)
+    within its run of tracked frames, clipped to [0, 1]. A face whose mouth at rest reads as a
+    little smile (its corners sit where the face model's smile would put them) reads 0 there.
+    A frame whose window holds fewer than ``tc.smile_min_frames`` frames keeps its weight (a
+    photograph, a short run), and so does everything with ``tc.rest_smiles`` off or without the
+    smile weights in ``names``."""
+    out = [None if e is None else np.array(e, np.float64) for e in expressions]
+    names = list(names)
+    if not tc.rest_smiles or not set(fm.SMILE_WEIGHTS) <= set(names):
+        return out
+    cols = [names.index(n) for n in fm.SMILE_WEIGHTS]
+    rows = [[np.nan, np.nan] if e is None else list(e[cols]) for e in out]
+    for i, now, around in _windows(statuses, restarted, out, rows, tc.smile_window):
+        if len(around) < tc.smile_min_frames:
+            continue
+        rest = np.quantile(around, tc.smile_rest_quantile, axis=0)
+        out[i][cols] = np.clip(now - rest, 0.0, 1.0)
+    return out
+
+
 def finish_expressions(
     times_s: Sequence[float],
     statuses: Sequence[str],
@@ -251,8 +280,10 @@ def finish_expressions(
     tc: TrackerConfig,
 ) -> list[np.ndarray | None]:
     """The expression weights of a finished track as ``facerecon run`` writes them: the blinks
-    read again (:func:`reread_blinks`), then every weight smoothed over time
-    (:func:`smooth_track` with :func:`expression_sigmas`). Arguments as theirs."""
+    and brows read again (:func:`reread_blinks`, :func:`reread_brows`), every weight smoothed
+    over time (:func:`smooth_track` with :func:`expression_sigmas`), then the smile taken from
+    its rest (:func:`rest_smiles`). Arguments as theirs."""
     E = reread_blinks(statuses, restarted, expressions, eyes, names, tc)
     E = reread_brows(statuses, restarted, E, eyes, names, tc)
-    return smooth_track(times_s, statuses, restarted, E, expression_sigmas(names, tc))
+    E = smooth_track(times_s, statuses, restarted, E, expression_sigmas(names, tc))
+    return rest_smiles(statuses, restarted, E, names, tc)

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -38,7 +39,7 @@ import numpy as np
 
 from recon import face_model as fm
 from recon.camera import PinholeCamera
-from recon.config import Config, IdentityConfig
+from recon.config import Config, IdentityConfig, RefineConfig
 from recon.detect import detect_face, params_from_box
 from recon.fitting import FaceParams, SubjectRig
 from recon.geometry import head_rotation
@@ -242,17 +243,27 @@ Found = tuple[FaceParams, np.ndarray, DepthCloud | None, RefineResult]
 """P*, the landmarks l it gives, the cropped cloud and the refinement from it."""
 
 
-def _refine_from(p_star, rig, depth_m, cam, cfg, prev, use_3d, rng, timing, ahead=None) -> Found:
-    """Refine from P*; ``ahead(l_px)``, where given, is called with P*'s landmarks before the
-    refinement starts (the next frame's face mesh is read from their region meanwhile)."""
+@functools.lru_cache(maxsize=8)
+def _regressor_refine_config(rc: RefineConfig) -> RefineConfig:
+    """``rc`` for landmarks from the regressor: the jaw contour keeps its weight in the
+    expression step (``RefineConfig.e_contour_weight`` is the face mesh's: its outline lags the
+    cheeks; the regressor's landmarks are the model's own at P*)."""
+    return dataclasses.replace(rc, e_contour_weight=1.0)
+
+
+def _refine_from(
+    p_star, rig, depth_m, cam, cfg, prev, use_3d, rng, timing, ahead=None, by="regressor"
+) -> Found:
+    """Refine from P*, whose landmarks come from ``by`` ("mesh" or "regressor");
+    ``ahead(l_px)``, where given, is called with P*'s landmarks before the refinement starts
+    (the next frame's face mesh is read from their region meanwhile)."""
     t0 = time.perf_counter()
     l_px = rig.landmarks_2d(p_star, cam, with_d=cfg.tracker.landmarks_with_d)
     if ahead is not None:
         ahead(l_px)
-    cloud = prepare_cloud(depth_m, cam, rig, p_star, cfg.refine) if use_3d else None
-    res = refine(
-        rig, cam, cloud, p_star, l_px, cfg.refine, star=p_star, prev=prev, use_3d=use_3d, rng=rng
-    )
+    rc = cfg.refine if by == "mesh" else _regressor_refine_config(cfg.refine)
+    cloud = prepare_cloud(depth_m, cam, rig, p_star, rc) if use_3d else None
+    res = refine(rig, cam, cloud, p_star, l_px, rc, star=p_star, prev=prev, use_3d=use_3d, rng=rng)
     timing["refine"] += (time.perf_counter() - t0) * 1000
     return p_star, l_px, cloud, res
 
@@ -432,7 +443,7 @@ def track_frame(
                     landmark_source.prefetch(next_color, l_px)
 
             found = _refine_from(
-                sourced.params, rig, depth_m, cam, cfg, prev, use_3d, rng, timing, ahead
+                sourced.params, rig, depth_m, cam, cfg, prev, use_3d, rng, timing, ahead, by
             )
     elif regressor is not None and not restarted:
         found = _regress_refine(

@@ -11,6 +11,7 @@ from recon.config import RefineConfig, SynthConfig
 from recon.fitting import FaceParams, SubjectRig, landmark_terms, plane_terms
 from recon.geometry import head_rotation, rotation_angle_deg, so3_exp
 from recon.refine import (
+    CHEEK_CONTOUR_68,
     alpha_e_weights,
     box_qp,
     brow_coupling_matrix,
@@ -270,6 +271,28 @@ def test_the_chin_landmarks_do_not_open_the_jaw_where_there_is_depth(ict_model):
     assert jaw_read(shut, low, 0.0, depth=False) == jaw_read(shut, low, 1.0, depth=False) > 0.1
 
 
+def test_the_jaw_contour_does_not_hold_back_a_smile_where_there_is_depth(ict_model):
+    """A smile of 0.8 whose jaw contour landmarks (iBUG 1-6, 12-17) stay where the neutral face
+    has them (the face mesh's contour follows a smile's widening cheeks at about half their
+    move): with ``e_contour_weight`` 1 the expression step, meeting the contour too, reads the
+    smile shorter than with the default 0, which reads it from the mouth and the depth; without
+    depth the contour always counts and the setting changes nothing."""
+    assert RefineConfig().e_contour_weight == 0.0
+    names = tuple(ict_model.expression_names)
+    smile = [names.index(n) for n in ("mouthSmile_L", "mouthSmile_R")]
+    still_read = _still_face_reader(ict_model, seed=11)
+    e = np.zeros(len(names), np.float32)
+    e[smile] = 0.8
+
+    def smile_read(weight, depth=True):
+        c = RefineConfig(e_contour_weight=weight)
+        return float(np.mean(still_read(c, e, CHEEK_CONTOUR_68, 0.0, depth, held=True)[smile]))
+
+    held_back, free = smile_read(1.0), smile_read(0.0)
+    assert free > held_back + 0.015 and free > 0.7  # 0.766 against 0.738
+    assert smile_read(1.0, depth=False) == smile_read(0.0, depth=False)
+
+
 def test_the_brows_sparse_prior_falls_with_distance(proc_model, clean_frame):
     """Beyond ``e_l1_brow_ref_m`` the brows' L1 is scaled by (ref / z)^2 (their pull on E2D in
     pixels falls so); other weights keep it. A brow raise of 0.6 seen at 2.5 m is read nearer
@@ -352,22 +375,27 @@ def test_the_brows_own_pull_towards_p_star(proc_model, clean_frame):
 
 def _still_face_reader(model, seed: int):
     """A still frontal ICT face at 2 m (no sensor noise): ``read(cfg, e_true, rows, jitter,
-    depth)`` renders it with expression ``e_true``, adds ``jitter`` to the true landmarks'
-    ``rows`` and returns the refinement's expression from a neutral start (with the frame's
-    depth, or without)."""
+    depth, held)`` renders it with expression ``e_true``, adds ``jitter`` to the true landmarks'
+    ``rows`` (``held``: puts them where the neutral face has them) and returns the refinement's
+    expression from a neutral start (with the frame's depth, or without)."""
     quiet = dataclasses.replace(SynthConfig().noise, enabled=False)
     sc = SynthConfig(frames=1, distance_m=2.0, seed=seed, noise=quiet)
     scene = synth.make_scene(model, sc)
     rig = SubjectRig(model, scene.subject.w_id)
     R, T = head_rotation(0.0, 0.0, 0.0), np.array([0.0, 0.0, 2.0])
 
-    def read(c, e_true, rows, jitter, depth=True):
-        E = np.asarray(e_true, np.float32)[None]
+    def render(e):
+        E = np.asarray(e, np.float32)[None]
         tr = synth.Trajectory(np.zeros(1), R[None], T[None], E, np.zeros((1, 3)))
-        f = synth.render_frame(model, scene, tr, 0, sc)
+        return synth.render_frame(model, scene, tr, 0, sc)
+
+    def read(c, e_true, rows, jitter, depth=True, held=False):
+        f = render(e_true)
         start = FaceParams(R, T, np.zeros(len(e_true), np.float32))
         cloud = prepare_cloud(f.depth_m, scene.camera, rig, start, c) if depth else None
         lm = f.landmarks_2d.copy()
+        if held:
+            lm[rows] = render(np.zeros_like(e_true)).landmarks_2d[rows]
         lm[rows] += jitter
         return refine(rig, scene.camera, cloud, start, lm, c).params.e
 

@@ -6,6 +6,7 @@ from recon.config import TrackerConfig
 from recon.smoothing import (
     expression_sigmas,
     reread_blinks,
+    rest_smiles,
     smooth_expressions,
     smooth_track,
     tracked_runs,
@@ -126,3 +127,39 @@ def test_blinks_are_read_again_against_the_eyes_look_around_them():
     assert all(np.array_equal(a, b) for a, b in zip(off, E, strict=True))
     with pytest.raises(ValueError, match="one of each per frame"):
         reread_blinks(statuses, restarted, E, eyes[:-1], names, tc)
+
+
+def test_the_smile_is_read_from_the_mouth_at_rest():
+    """A face whose mouth at rest reads a smile of 0.10 / 0.05 (left / right) all through the
+    recording, smiling 0.6 more on frames 100-139: against the low quantile of the frames
+    around it the rest reads 0 and the smile 0.6; the other weights stay as they were, a frame
+    without weights stays None, a run too short for a rest keeps its smile, and nothing changes
+    with ``rest_smiles`` off. The documented cost: a smile held through the whole window is
+    taken for the rest."""
+    names = ["jawOpen", "mouthSmile_L", "mouthSmile_R"]
+    tc = TrackerConfig()
+    assert tc.rest_smiles and tc.smile_window == 151 and tc.smile_min_frames == 30
+    n = 200
+    E = [np.array([0.3, 0.10, 0.05]) for _ in range(n)]
+    for i in range(100, 140):
+        E[i] = E[i] + [0.0, 0.6, 0.6]
+    statuses, restarted = ["tracked"] * n, [True] + [False] * (n - 1)
+    statuses[50], E[50] = "lost", None
+    out = rest_smiles(statuses, restarted, E, names, tc)
+    assert out[50] is None
+    ok = [i for i in range(n) if i != 50]
+    got = np.array([out[i] for i in ok])
+    np.testing.assert_allclose(got[:, 0], 0.3)
+    smiling = np.isin(ok, np.arange(100, 140))
+    np.testing.assert_allclose(got[smiling, 1:], 0.6, atol=1e-9)
+    np.testing.assert_allclose(got[~smiling, 1:], 0.0, atol=1e-9)
+    short = list(restarted)
+    short[180] = True  # frames 180-199: 19 others each, fewer than 30
+    out = rest_smiles(statuses, short, E, names, tc)
+    assert all(np.array_equal(out[i], E[i]) for i in range(180, 200))
+    off = rest_smiles(statuses, restarted, E, names, TrackerConfig(rest_smiles=False))
+    same = [(a is None and b is None) or np.array_equal(a, b) for a, b in zip(off, E, strict=True)]
+    assert all(same)
+    held = [np.array([0.3, 0.7, 0.7]) for _ in range(n)]
+    out = rest_smiles(["tracked"] * n, [True] + [False] * (n - 1), held, names, tc)
+    np.testing.assert_allclose(np.array(out)[:, 1:], 0.0)
