@@ -332,21 +332,33 @@ expression moves the brows (``fear`` raises them by a third of ``surprise``'s ri
 lowers them), which ``surprise -> brows up`` counts as errors."""
 
 
+BROW_NARROW_READ = "brows drawn together -> frown"
+"""The label of the read against how far the subject's inner brow landmarks truly draw
+together (iBUG 22 and 23): ``anger`` by 4.8 mm at weight 1, ``disgust`` 3.8 (and 1.3 mm down),
+``fear`` and ``sadness`` 2.6 (raising the brows), against the frown weights (a unit
+``browDown`` of the ICT face draws them together by ~4.5 mm and lowers them by ~2.5)."""
+
+
 def expression_reads(
     names: list[str],
     gts: list,
     per_rec: list[list[TrackedFrame]],
     brow_rise_mm: dict[str, float] | None = None,
+    brow_narrowing_mm: dict[str, float] | None = None,
 ) -> dict[str, float]:
     """Correlation of each :data:`SFM_EXPRESSION_READS` pair over the tracked frames of the
     recordings ``gts`` (their ``meta["expression_names"]`` say which true weight is which);
     with ``brow_rise_mm`` (each true expression's rise of the brow landmarks at weight 1, mm),
-    also :data:`BROW_RISE_READ`: the true weights' rise against the mean tracked raise."""
+    also :data:`BROW_RISE_READ`: the true weights' rise against the mean tracked raise; with
+    ``brow_narrowing_mm`` (how far each draws the inner brow landmarks together, mm), also
+    :data:`BROW_NARROW_READ`: that narrowing against the mean tracked frown."""
     from recon.tracker import TRACKED
 
     reads = dict(SFM_EXPRESSION_READS)
     if brow_rise_mm is not None:
         reads[BROW_RISE_READ] = (brow_rise_mm, BROWS_UP)
+    if brow_narrowing_mm is not None:
+        reads[BROW_NARROW_READ] = (brow_narrowing_mm, fm.FROWN_WEIGHTS)
     out = {}
     for label, (truth, tracked_names) in reads.items():
         xs, ys = [], []
@@ -374,9 +386,11 @@ def scan_metrics(
     tracks: dict[str, list[list[TrackedFrame]]],
     expression_names: list[str] | None = None,
     brow_rise_mm: dict[str, float] | None = None,
+    brow_narrowing_mm: dict[str, float] | None = None,
 ) -> dict:
     """``{"<distance>": {"<method>": metrics}}`` (module docstring) from the tracks of
-    :func:`_track_recordings` on ``paths`` (``brow_rise_mm``: :func:`expression_reads`')."""
+    :func:`_track_recordings` on ``paths`` (``brow_rise_mm``, ``brow_narrowing_mm``:
+    :func:`expression_reads`')."""
     from recon.tracker import TRACKED
 
     gts = [load_ground_truth(p) for p in paths]
@@ -440,6 +454,7 @@ def scan_metrics(
                     [gts[k] for k in sel],
                     [per_rec[k] for k in sel],
                     brow_rise_mm,
+                    brow_narrowing_mm,
                 )
         for dist, a in acc.items():
             r = np.asarray(a["rmse"], np.float64)
@@ -469,11 +484,13 @@ def scan_metrics(
 def _bench_scans(kind: str, cfg, model, reg, out: Path, quick: bool, progress: bool) -> dict:
     paths = scan_recordings(kind, cfg, model, out, quick, progress)
     tracks = _track_recordings(paths, cfg, model, reg, progress)
-    rise = sfm_brow_rise_mm(load_sfm(data_dir() / kind)) if kind == "sfm" else None
+    sfm = load_sfm(data_dir() / kind) if kind == "sfm" else None
+    rise = None if sfm is None else sfm_brow_rise_mm(sfm)
+    narrowing = None if sfm is None else sfm_brow_narrowing_mm(sfm)
     return {
         "recordings": len(paths),
         "frames_per_recording": len(open_recording(paths[0])),
-        "distances": scan_metrics(paths, tracks, list(model.expression_names), rise),
+        "distances": scan_metrics(paths, tracks, list(model.expression_names), rise, narrowing),
     }
 
 
@@ -483,6 +500,16 @@ def sfm_brow_rise_mm(sfm: SfmFiles) -> dict[str, float]:
     brows = sfm.ibug_vertex[17:27]
     return {
         n: float(d[brows, 1].mean())
+        for n, d in zip(sfm.expression_names, sfm.expression_deltas_mm, strict=True)
+    }
+
+
+def sfm_brow_narrowing_mm(sfm: SfmFiles) -> dict[str, float]:
+    """How far each SFM expression at weight 1 draws the inner brow landmarks (iBUG 22 and 23)
+    together along the model's left-right axis, mm (+: nearer)."""
+    right, left = sfm.ibug_vertex[21], sfm.ibug_vertex[22]
+    return {
+        n: float(d[right, 0] - d[left, 0])
         for n, d in zip(sfm.expression_names, sfm.expression_deltas_mm, strict=True)
     }
 

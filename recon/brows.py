@@ -25,12 +25,22 @@ moves with the brow. So, per brow:
   the fit of an expression outside its model's space shifts): the rest is then a low one, and
   a brow at rest reads raised. The fit errs where the face mesh's brow points sit off the brow.
 
-The frown the same way, downwards (:func:`frown_weights`): a frame's height under the track's
-own median (``recon.config.TrackerConfig.frown_rest_quantile``) over the unit frown's move (a
-unit ``browDown`` moves the brow landmarks down by about a quarter of a unit raise's move, 0.03
-against 0.10-0.12 eye distances, so the height's wobble weighs four times as much), kept only
-where the refinement sees a frown too (``browDown_X`` of at least ``brow_fit_gate``): read
-without that gate it rose at rest (false activity 0.12-0.15 on the validation performances).
+The frown from two readings, the larger taken (:func:`frown_weights`,
+:func:`recon.smoothing.reread_brows`). A frown draws the brows together as it lowers them (a unit
+``browDown`` moves the brow landmarks 0.03 eye distances down, a quarter of a unit raise's move,
+and their inner ends 0.025 each towards the midline). :func:`brow_separation` finds each brow's
+inner end on the grey profile along the eye axis, coming from the bare skin at the midline
+between the inner landmarks; one reading is the window's median separation less the frame's,
+over the unit frown's narrowing of the rest landmarks' inner points, kept where the brow's
+height also reads below its median (``recon.config.TrackerConfig.frown_height_gate``: a brow
+raised while the brows draw together, as in fear, is no frown). The other is the height: the
+window's median height less the frame's, over the unit frown's move, kept only where the
+refinement sees a frown too (``browDown_X`` of at least ``brow_fit_gate``): read without that
+gate it rose at rest (false activity 0.12-0.15 on the validation performances). The face mesh
+hardly moves with a rendered frown, so on the ICT renders the inner ends read it; on the
+Surrey Face Model's painted faces, whose brows' inner ends lie close together and barely part
+in the image, the height does (``recon.config.TrackerConfig.frown_height_gate`` has the
+figures).
 
 Tracked (the validation performances, 9 recordings a distance, seeds 250-258), ``browInnerUp_L``
 correlation with the truth 0.81 / 0.84 -> 0.96 / 0.94 at 1.5 / 2.0 m, its false activity 0.048 /
@@ -51,9 +61,10 @@ RIGHT_BROW = np.arange(17, 22)
 LEFT_BROW = np.arange(22, 27)
 """The subject's left brow."""
 
-N_READINGS = 6
+N_READINGS = 8
 """Values :func:`brow_readings` gives: the right and left height, their unit raise's move,
-then their unit frown's move."""
+their unit frown's move, then the brows' inner ends' separation (:func:`brow_separation`) and
+the unit frown's narrowing of it."""
 
 
 def _axes(l68: np.ndarray) -> tuple[np.ndarray, float]:
@@ -98,11 +109,58 @@ def brow_height(gray: np.ndarray, rest: np.ndarray, up: np.ndarray, scale: float
     return float(ts[lo : hi + 1] @ w / w.sum()), d / max(float(p[k]), 1.0)
 
 
+def _inner_end(
+    gray: np.ndarray, inner: np.ndarray, out: np.ndarray, up: np.ndarray, scale: float, mid: float
+) -> float:
+    """How far outwards (eye distances along ``out``) of the brow's inner landmark ``inner``
+    its dark band starts: on the darkest of 5 rows across the band (+-0.06 eye distances along
+    ``up``) from the midline between the brows (``mid`` eye distances inwards) to 0.3 outwards,
+    the first of 4 samples in a row darker than half-way from the bare skin at the midline (its
+    first 4 samples, 0.01 eye distances apart) to the band (the last 15), to a fraction of a
+    sample; nan without 3 grey levels of contrast, off the image or without a band."""
+    ts = np.arange(-mid, 0.30 + 1e-9, 0.01)
+    ys = np.linspace(-0.06, 0.06, 5)
+    pts = inner + scale * (ts[None, :, None] * out + ys[:, None, None] * up)
+    prof = _sample(gray, pts.reshape(-1, 2)).reshape(len(ys), len(ts))
+    if not np.all(np.isfinite(prof)):
+        return float("nan")
+    p = prof.min(0)
+    skin, band = float(np.median(p[:4])), float(np.median(p[-15:]))
+    if skin - band < 3.0:
+        return float("nan")
+    thr = 0.5 * (skin + band)
+    dark = p < thr
+    for k in range(1, len(p) - 3):
+        if dark[k : k + 4].all():
+            f = (p[k - 1] - thr) / max(float(p[k - 1] - p[k]), 1e-6)
+            return float(ts[k - 1] + min(max(f, 0.0), 1.0) * (ts[k] - ts[k - 1]))
+    return float("nan")
+
+
+def brow_separation(gray: np.ndarray, l68: np.ndarray) -> float:
+    """How far apart the two brows' inner ends lie along the eye axis, in eye distances: the
+    inner landmarks' (iBUG 22 and 23) separation plus how far outwards of each its band starts
+    (:func:`_inner_end`, from the midline between them); nan where either end is not seen or
+    the inner landmarks lie under 0.1 eye distances apart."""
+    ux = l68[45] - l68[36]
+    scale = float(np.linalg.norm(ux))
+    ux = ux / max(scale, 1e-9)
+    up = np.array([ux[1], -ux[0]])
+    right, left = l68[RIGHT_BROW[-1]], l68[LEFT_BROW[0]]
+    apart = float((left - right) @ ux) / max(scale, 1e-9)
+    if not apart >= 0.1:
+        return float("nan")
+    a = _inner_end(gray, right, -ux, up, scale, 0.5 * apart)
+    b = _inner_end(gray, left, ux, up, scale, 0.5 * apart)
+    return apart + a + b
+
+
 def brow_readings(
     gray: np.ndarray,
     rest: np.ndarray,
     raised: np.ndarray,
     frowned: np.ndarray,
+    fitted: np.ndarray | None = None,
     span: float = 0.25,
     min_scale_px: float = 12.0,
     min_contrast: float = 0.05,
@@ -111,8 +169,13 @@ def brow_readings(
     (:func:`brow_height`, eye distances, +: up), how far each brow's landmarks move up for a
     unit raise, and how far down for a unit frown, from the fitted face's 68 landmarks with the
     brow weights at 0 (``rest``), with both raises at 1 (``raised``) and with the frown at 1
-    (``frowned``). A height is nan where the eyes are under ``min_scale_px`` apart or the
-    profile has no band ``min_contrast`` deep (no brow to see)."""
+    (``frowned``); then the inner ends' separation (:func:`brow_separation`, through the
+    frame's fitted landmarks ``fitted``, its brows as fitted, which a raise moves towards the
+    band where the rest landmarks stay below it; None: ``rest``) and how much a unit frown
+    narrows the rest landmarks' inner points (eye distances). A height is nan where the eyes
+    are under ``min_scale_px`` apart or the profile has no band ``min_contrast`` deep (no brow
+    to see), the separation where the eyes are under ``min_scale_px`` apart or an inner end is
+    not seen."""
     up, scale = _axes(rest)
     out = []
     for idx in (RIGHT_BROW, LEFT_BROW):
@@ -125,6 +188,12 @@ def brow_readings(
         out.append(float(np.mean((raised[idx] - rest[idx]) @ up)) / max(scale, 1e-9))
     for idx in (RIGHT_BROW, LEFT_BROW):
         out.append(float(np.mean((rest[idx] - frowned[idx]) @ up)) / max(scale, 1e-9))
+    inner = (RIGHT_BROW[-1], LEFT_BROW[0])
+    ux = np.array([-up[1], up[0]])
+    through = rest if fitted is None else fitted
+    out.append(brow_separation(gray, through) if scale >= min_scale_px else float("nan"))
+    narrow = (rest[inner[1]] - rest[inner[0]]) - (frowned[inner[1]] - frowned[inner[0]])
+    out.append(float(narrow @ ux) / max(scale, 1e-9))
     return tuple(out)
 
 
@@ -137,12 +206,44 @@ def brow_weights(now, around, min_frames: int, floor: float, rest_q: float = 0.2
     return _weights(now, around, min_frames, floor, rest_q, down=False)
 
 
-def frown_weights(now, around, min_frames: int, floor: float, rest_q: float = 0.5) -> tuple:
-    """(right, left) frown weights, as :func:`brow_weights` downwards: the ``rest_q`` quantile
-    of the heights around less the height now, over the unit frown's move, clipped to [0, 1]
-    (a brow above its rest: 0); under ``floor``: 0; None where :func:`brow_weights` gives
-    None."""
-    return _weights(now, around, min_frames, floor, rest_q, down=True)
+def frown_weights(
+    now, around, min_frames: int, floor: float, rest_q: float = 0.5, height_gate: float = 0.05
+) -> tuple:
+    """Two readings of the (right, left) frown: from the heights and from the inner ends.
+
+    From the heights, as :func:`brow_weights` downwards: the ``rest_q`` quantile of the
+    heights around less the height now, over the unit frown's move, clipped to [0, 1] (a brow
+    above its rest: 0); under ``floor``: 0; None for a brow without a height now or with fewer
+    than ``min_frames`` heights around.
+
+    From the inner ends, where the frame and at least ``min_frames`` frames around have the
+    inner ends' separation and the unit frown narrows it: the ``rest_q`` quantile of the
+    separations around less the frame's, over the unit frown's narrowing, clipped to [0, 1],
+    for each brow whose height reading (before the floor) is at least ``height_gate`` (0
+    elsewhere; ``height_gate`` < 0: no gate); under ``floor``: 0; None for a brow whose height
+    reading is None, and both None without the separation.
+
+    Returns ``((height_R, height_L), (ends_R, ends_L))``."""
+    down = _weights(now, around, min_frames, 0.0, rest_q, down=True)
+    heights = tuple(None if w is None else (w if w >= floor else 0.0) for w in down)
+    s = _separation_frown(now, around, min_frames, rest_q)
+    if s is None:
+        return heights, (None, None)
+    ends = []
+    for w in down:
+        v = None if w is None else (s if height_gate < 0 or w >= height_gate else 0.0)
+        ends.append(None if v is None else (v if v >= floor else 0.0))
+    return heights, (ends[0], ends[1])
+
+
+def _separation_frown(now, around, min_frames: int, rest_q: float) -> float | None:
+    """The frown read from the inner ends' separation (readings 6 and 7), or None."""
+    if len(now) < N_READINGS or not np.isfinite(now[6]) or not now[7] > 1e-6:
+        return None
+    seps = [a[6] for a in around if len(a) > 6 and np.isfinite(a[6])]
+    if len(seps) < min_frames:
+        return None
+    return float(np.clip((float(np.quantile(seps, rest_q)) - now[6]) / now[7], 0.0, 1.0))
 
 
 def _weights(now, around, min_frames: int, floor: float, rest_q: float, down: bool) -> tuple:

@@ -820,11 +820,14 @@ class TrackerConfig:
     moved-weight MAE at 1.5 / 2.0 m: without the reader 0.0796 / 0.0873, without a gate 0.0655
     / 0.0728, **0.005: 0.0659 / 0.0735**, 0.05: 0.0658 / 0.0738, capped: 0.0677 / 0.0777."""
     read_frowns: bool = True
-    """With :attr:`read_brows`, read each brow's frown (``browDown_X``) from its height too
-    (:func:`recon.brows.frown_weights`): the window's :attr:`frown_rest_quantile` of the heights
-    less the frame's, over the unit frown's move, under :attr:`brow_floor` 0, and kept only
-    where the refined ``browDown_X`` is at least :attr:`brow_fit_gate` (elsewhere it stays as
-    refined). The face mesh hardly follows a frown: refined alone it read at half its size
+    """With :attr:`read_brows`, read each brow's frown (``browDown_X``) from the image too
+    (:func:`recon.brows.frown_weights`): from the brows' inner ends where the height agrees
+    (:attr:`frown_height_gate`, which gives the present figures), and from its height: the
+    window's :attr:`frown_rest_quantile` of the heights less the frame's, over the unit frown's
+    move, under :attr:`brow_floor` 0, kept only where the refined ``browDown_X`` is at least
+    :attr:`brow_fit_gate`; the larger of the two (where neither reads, it stays as refined).
+    The figures below are the height's alone, before the inner ends.
+    The face mesh hardly follows a frown: refined alone it read at half its size
     (bias -0.11 / -0.10 at 1.5 / 2.0 m). Chosen on the validation performances (9 a distance,
     seeds 250-258; the captured readings of the default's tracks re-read), moved-weight MAE /
     ``browDown_L`` correlation / bias / largest false activity of either frown at 1.5 / 2.0 m:
@@ -845,6 +848,31 @@ class TrackerConfig:
     """The quantile of the window's heights taken as the brow at rest for the frown (see
     :attr:`read_frowns`): a frown lowers the brow from its rest, so the rest is taken higher
     than the raise's (:attr:`brow_rest_quantile`)."""
+    frown_height_gate: float = 0.05
+    """The frown read from the brows' inner ends (:func:`recon.brows.frown_weights`: a frown
+    draws them together) is kept for a brow only where its height too reads at least this much
+    of a unit frown under the window's :attr:`frown_rest_quantile` of its heights (below 0: no
+    gate); each frame's frown is the larger of that reading and the height's own (which keeps
+    :attr:`brow_fit_gate`). The face mesh hardly moves with a rendered frown, so the fit's gate
+    let the height's reading through on a third of the frames frowning over 0.5 at 1.5 m and on
+    a tenth of those at 0.3-0.5. Chosen on the validation performances (9 a distance, seeds
+    250-258, tracked twice) and the Surrey Face Model validation subjects (seeds 320-327, 60
+    frames at 1.5 / 2.0 / 2.5 m: the correlation of the frown weights with how far each
+    frame's true expressions draw the inner brow landmarks together, ``bench real``'s
+    ``brows drawn together -> frown``). Moved-weight MAE at 1.5 / 1.75 / 2.0 / 2.5 m, height
+    only (before): 0.0530 / 0.0549 / 0.0610 / 0.0714, ``browDown_L`` correlation 0.47 / 0.59 /
+    0.63 / 0.53, bias -0.086 / -0.069 / -0.069 / -0.041, false activity 0.006 / 0.015 / 0.017
+    / 0.045; SFM 0.448 / 0.371 / 0.366. **0.05, the larger of both: 0.0482 / 0.0525 / 0.0586 /
+    0.0705, 0.83 / 0.78 / 0.79 / 0.59, -0.054 / -0.046 / -0.045 / -0.015, 0.008 / 0.021 / 0.025
+    / 0.062; SFM 0.462 / 0.381 / 0.317** (``anger`` over 0.5 read at 0.41 / 0.37 / 0.37, the
+    SFM at rest 0.004 / 0.081 / 0.173); 0.1: 0.0484 / 0.0525 / 0.0587 / 0.0706. The inner ends
+    alone (no height reading): 0.05: 0.0500 / 0.0549 / 0.0609 / 0.0731, 0.86 / 0.84 / 0.81 /
+    0.54, but SFM 0.474 / 0.439 / 0.252 with ``anger`` read at 0.03-0.05 (the painted SFM
+    brows' inner ends lie 0.15 eye distances apart, which its ``anger`` narrows hardly at all
+    in the image, where the height reader sees it at 0.35-0.39); no gate: 0.29 / 0.19 / 0.16 /
+    0.03 correlation (a raised brow read as drawn together) and SFM 0.19 / 0.18 / 0.17. Without
+    any image reading (:attr:`read_frowns` off) the SFM read is 0.653 / 0.645 / 0.558 but the
+    ICT renders' frown 0.56 / 0.58 correlation and -0.109 / -0.104 bias at 1.5 / 1.75 m."""
     rest_smiles: bool = True
     """Take each frame's smile from the face's own mouth at rest
     (:func:`recon.smoothing.rest_smiles`: less the :attr:`smile_rest_quantile` quantile of the

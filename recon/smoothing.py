@@ -205,9 +205,12 @@ def reread_brows(
     on it (the frame itself left out) within its run of tracked frames
     (:func:`recon.brows.brow_weights`), where the refined raise (the mean of the brow's two
     weights in ``expressions``) is at least ``tc.brow_fit_gate``, and 0 where it is not. With
-    ``tc.read_frowns``, each brow's frown (``browDown_X``) likewise from the same window's
-    ``tc.frown_rest_quantile`` quantile (:func:`recon.brows.frown_weights`), where the refined
-    frown is at least ``tc.brow_fit_gate`` (elsewhere it stays as refined). A brow stays as
+    ``tc.read_frowns``, each brow's frown (``browDown_X``) as the larger of two readings
+    against the same window's ``tc.frown_rest_quantile`` quantile
+    (:func:`recon.brows.frown_weights`): the brows' inner ends' separation, where the brow's
+    height reads at least ``tc.frown_height_gate`` of a unit frown low, and the height, where
+    the refined frown is at least ``tc.brow_fit_gate``; where neither reads, it stays as
+    refined. A brow stays as
     tracked where the frame has no height or its window fewer than ``tc.brow_min_frames``;
     everything stays as it is with ``tc.read_brows`` off or without the brow weights in
     ``names``."""
@@ -221,9 +224,10 @@ def reread_brows(
     cols = [[names.index(n) for n in s] for s in sides]
     read_frowns = tc.read_frowns and {f"browDown_{x}" for x in "RL"} <= set(names)
     downs = [names.index(f"browDown_{x}") for x in "RL"] if read_frowns else []
-    rows = [
+    rows = [  # readings without the separation (a track of an earlier version): nan there
         [np.nan if x is None else x for x in r[4 : 4 + N_READINGS]]
-        if r is not None and len(r) >= 4 + N_READINGS
+        + [np.nan] * (4 + N_READINGS - len(r))
+        if r is not None and len(r) >= 4 + N_READINGS - 2
         else [np.nan] * N_READINGS
         for r in readings
     ]
@@ -234,10 +238,19 @@ def reread_brows(
                 out[i][c] = w if float(np.mean(expressions[i][c])) >= tc.brow_fit_gate else 0.0
         if not read_frowns:
             continue
-        fs = frown_weights(now, around, tc.brow_min_frames, tc.brow_floor, tc.frown_rest_quantile)
-        for d, w in zip(downs, fs, strict=True):
-            if w is not None and float(expressions[i][d]) >= tc.brow_fit_gate:
-                out[i][d] = w  # a frown only where the fit sees one too
+        heights, ends = frown_weights(
+            now,
+            around,
+            tc.brow_min_frames,
+            tc.brow_floor,
+            tc.frown_rest_quantile,
+            tc.frown_height_gate,
+        )
+        for d, h, w in zip(downs, heights, ends, strict=True):
+            if h is not None and float(expressions[i][d]) < tc.brow_fit_gate:
+                h = None  # the height: a frown only where the fit sees one too
+            if h is not None or w is not None:
+                out[i][d] = max(x for x in (h, w) if x is not None)
     return out
 
 

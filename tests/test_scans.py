@@ -71,6 +71,17 @@ def test_sfm_blendshapes_parse(sfm_files):
     assert 3.0 < np.abs(d).max() < 50.0  # millimetres
 
 
+def test_sfm_brow_moves(sfm_files):
+    """The SFM's expressions at weight 1: surprise raises the brows most, anger draws their
+    inner ends together most (4.8 mm) without raising them."""
+    rise = bench_scans.sfm_brow_rise_mm(sfm_files)
+    narrow = bench_scans.sfm_brow_narrowing_mm(sfm_files)
+    assert set(narrow) == set(rise) == set(sfm_files.expression_names)
+    assert max(rise, key=rise.get) == "surprise" and max(narrow, key=narrow.get) == "anger"
+    assert narrow["anger"] == pytest.approx(4.84, abs=0.01) and abs(rise["anger"]) < 0.1
+    assert narrow["disgust"] == pytest.approx(3.82, abs=0.01) and rise["disgust"] < -1.0
+
+
 def test_cereal_parse_rejects_a_truncated_file():
     data = (data_dir() / "sfm" / "sfm_shape_3448.bin").read_bytes()
     with pytest.raises(ValueError, match="more bytes"):
@@ -349,6 +360,22 @@ def test_expression_reads_correlate_the_driven_weights():
     assert bench_scans.BROW_RISE_READ not in bench_scans.expression_reads(names, [gt], [frames])
     partial = bench_scans.expression_reads(names, [gt], [frames], {"surprise": 5.0})
     assert np.isnan(partial[bench_scans.BROW_RISE_READ])  # a rise for every true weight
+    # Against the inner brows' true narrowing, the frown weights (happiness narrows them by
+    # 1, surprise by 0): a frown that follows happiness reads 1, none reads nan.
+    names2 = names + ["browDown_L", "browDown_R"]
+    frames2 = [
+        dataclasses.replace(f, e=np.r_[f.e, 0.1 * happy[i], 0.1 * happy[i]])
+        for i, f in enumerate(frames)
+    ]
+    narrow = {"happiness": 1.0, "surprise": 0.0}
+    r = bench_scans.expression_reads(names2, [gt], [frames2], rise, narrow)
+    assert r[bench_scans.BROW_NARROW_READ] == pytest.approx(1.0)
+    assert bench_scans.BROW_NARROW_READ not in bench_scans.expression_reads(names2, [gt], [frames2])
+    assert np.isnan(
+        bench_scans.expression_reads(names, [gt], [frames], rise, narrow)[
+            bench_scans.BROW_NARROW_READ
+        ]
+    )  # no frown weights in the model
 
 
 def test_faces68_expression_readout_against_the_annotation(ict_model, rng):
