@@ -72,16 +72,19 @@ def test_run_with_mediapipe_landmarks(ict100, ict_path, tmp_path, monkeypatch):
     frames = json.loads((tmp_path / "o" / "track.json").read_text())["frames"]
     assert len(frames) == 3 and s.tracked >= 2
     # Each tracked frame keeps its four eye readings, which the blinks' re-read works from,
-    # then its six brow readings (two heights, either sign; two unit raises' moves, up; two
-    # unit frowns' moves, down, about a quarter of the raises').
+    # then its eight brow readings (two heights, either sign; two unit raises' moves, up; two
+    # unit frowns' moves, down, about a quarter of the raises'; the inner ends' separation, a
+    # fraction of the eye distance, and a unit frown's narrowing of it, about 0.05).
     for f in frames:
         if f["status"] == "tracked":
             eyes, brows = f["eyes"][:4], f["eyes"][4:]
-            assert len(f["eyes"]) == 10 and all(x is None or x >= 0 for x in eyes), f["eyes"]
+            assert len(f["eyes"]) == 12 and all(x is None or x >= 0 for x in eyes), f["eyes"]
             assert all(x is None or abs(x) < 0.3 for x in brows[:2]), brows
             assert all(x is not None and 0.05 < x < 0.3 for x in brows[2:4]), brows
-            ratios = [x / y for x, y in zip(brows[4:], brows[2:4], strict=True)]
+            ratios = [x / y for x, y in zip(brows[4:6], brows[2:4], strict=True)]
             assert all(0.1 < r < 0.5 for r in ratios), brows
+            assert brows[6] is None or 0.1 < brows[6] < 1.0, brows
+            assert 0.02 < brows[7] < 0.1, brows
 
 
 def test_the_bench_diagnostic_hands_the_true_landmarks_to_the_tracker(frames, ict_model):
