@@ -25,7 +25,8 @@ moves with the brow. So, per brow:
   the fit of an expression outside its model's space shifts): the rest is then a low one, and
   a brow at rest reads raised. The fit errs where the face mesh's brow points sit off the brow.
 
-The frown from two readings, the larger taken (:func:`frown_weights`,
+The frown from its height, and with ``recon.config.TrackerConfig.read_frown_ends`` (off by
+default) from two readings, the larger taken (:func:`frown_weights`,
 :func:`recon.smoothing.reread_brows`). A frown draws the brows together as it lowers them (a unit
 ``browDown`` moves the brow landmarks 0.03 eye distances down, a quarter of a unit raise's move,
 and their inner ends 0.025 each towards the midline). :func:`brow_separation` finds each brow's

@@ -821,8 +821,8 @@ class TrackerConfig:
     / 0.0728, **0.005: 0.0659 / 0.0735**, 0.05: 0.0658 / 0.0738, capped: 0.0677 / 0.0777."""
     read_frowns: bool = True
     """With :attr:`read_brows`, read each brow's frown (``browDown_X``) from the image too
-    (:func:`recon.brows.frown_weights`): from the brows' inner ends where the height agrees
-    (:attr:`frown_height_gate`, which gives the present figures), and from its height: the
+    (:func:`recon.brows.frown_weights`): with :attr:`read_frown_ends`, from the brows' inner
+    ends where the height agrees (:attr:`frown_height_gate`), and from its height: the
     window's :attr:`frown_rest_quantile` of the heights less the frame's, over the unit frown's
     move, under :attr:`brow_floor` 0, kept only where the refined ``browDown_X`` is at least
     :attr:`brow_fit_gate`; the larger of the two (where neither reads, it stays as refined).
@@ -848,6 +848,17 @@ class TrackerConfig:
     """The quantile of the window's heights taken as the brow at rest for the frown (see
     :attr:`read_frowns`): a frown lowers the brow from its rest, so the rest is taken higher
     than the raise's (:attr:`brow_rest_quantile`)."""
+    read_frown_ends: bool = False
+    """With :attr:`read_frowns`, read the frown from the brows' inner ends too (see
+    :attr:`frown_height_gate`). Off by default: chosen on the validation split, where it helped
+    at every distance (figures under :attr:`frown_height_gate`), the test split's ``bench
+    tracking`` then read the frown's false activity at 0.022 / 0.045 / 0.064 / 0.090 at 1.5 /
+    1.75 / 2.0 / 2.5 m (the largest false activity 0.0494 -> 0.064 at 2.0 m, over the 0.05
+    target that was met), for a frown bias of -0.035 / -0.013 / +0.003 / +0.013 (was -0.056 /
+    -0.039 / -0.028 / ...) and a moved-weight MAE 0.054 / 0.057 / 0.061 / 0.072 (was 0.0560 /
+    0.0575 / 0.0618 / 0.0720); and on the Surrey Face Model validation subjects at rest it read
+    more frown too (0.057 / 0.132 -> 0.081 / 0.173 at 2.0 / 2.5 m). A gate that keeps it from
+    reading noise as a frown beyond 1.75 m is the next step."""
     frown_height_gate: float = 0.05
     """The frown read from the brows' inner ends (:func:`recon.brows.frown_weights`: a frown
     draws them together) is kept for a brow only where its height too reads at least this much

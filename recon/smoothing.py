@@ -205,12 +205,12 @@ def reread_brows(
     on it (the frame itself left out) within its run of tracked frames
     (:func:`recon.brows.brow_weights`), where the refined raise (the mean of the brow's two
     weights in ``expressions``) is at least ``tc.brow_fit_gate``, and 0 where it is not. With
-    ``tc.read_frowns``, each brow's frown (``browDown_X``) as the larger of two readings
-    against the same window's ``tc.frown_rest_quantile`` quantile
-    (:func:`recon.brows.frown_weights`): the brows' inner ends' separation, where the brow's
-    height reads at least ``tc.frown_height_gate`` of a unit frown low, and the height, where
-    the refined frown is at least ``tc.brow_fit_gate``; where neither reads, it stays as
-    refined. A brow stays as
+    ``tc.read_frowns``, each brow's frown (``browDown_X``) from its height against the same
+    window's ``tc.frown_rest_quantile`` quantile, where the refined frown is at least
+    ``tc.brow_fit_gate``, and with ``tc.read_frown_ends`` the larger of that and the brows'
+    inner ends' separation's reading, where the brow's height reads at least
+    ``tc.frown_height_gate`` of a unit frown low (:func:`recon.brows.frown_weights`); where
+    neither reads, it stays as refined. A brow stays as
     tracked where the frame has no height or its window fewer than ``tc.brow_min_frames``;
     everything stays as it is with ``tc.read_brows`` off or without the brow weights in
     ``names``."""
@@ -246,6 +246,8 @@ def reread_brows(
             tc.frown_rest_quantile,
             tc.frown_height_gate,
         )
+        if not tc.read_frown_ends:
+            ends = (None, None)
         for d, h, w in zip(downs, heights, ends, strict=True):
             if h is not None and float(expressions[i][d]) < tc.brow_fit_gate:
                 h = None  # the height: a frown only where the fit sees one too

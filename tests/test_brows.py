@@ -226,10 +226,16 @@ def test_reread_brows_sets_the_raises_and_the_frowns_the_fit_sees():
     sep[41] = (-0.02, 0.0, 0.15, 0.15, 0.04, 0.04, 0.78, 0.04)  # the left at its rest height
     unseen[41][[3, 6]] = 0.0
     readings_sep = [(*eyes4, *b) for b in sep]
-    got = reread_brows(["tracked"] * n, [False] * n, unseen, readings_sep, names, tc)
+    ends = dataclasses.replace(tc, read_frown_ends=True)
+    got = reread_brows(["tracked"] * n, [False] * n, unseen, readings_sep, names, ends)
     np.testing.assert_allclose(got[40], [0.3, 0, 0, 1.0, 0, 0, 1.0])
     np.testing.assert_allclose(got[41], [0.3, 0, 0, 0.5, 0, 0, 0])
     np.testing.assert_allclose(got[10], [0.3, 0, 0, 0, 0, 0, 0])
+    # Off (the default): the heights alone, the fit's gate as before.
+    assert not tc.read_frown_ends
+    got = reread_brows(["tracked"] * n, [False] * n, unseen, readings_sep, names, tc)
+    np.testing.assert_allclose(got[40], [0.3, 0, 0, 0.004, 0, 0, 0.5])
+    np.testing.assert_allclose(got[41], [0.3, 0, 0, 0, 0, 0, 0])
     # Frowns not read: as refined.
     no_frowns = dataclasses.replace(tc, read_frowns=False)
     got = reread_brows(["tracked"] * n, [False] * n, e, readings, names, no_frowns)
@@ -263,42 +269,51 @@ def test_reread_brows_sets_the_raises_and_the_frowns_the_fit_sees():
     np.testing.assert_allclose(got[30], out[30])  # 39 in its
 
 
-def test_the_tracker_reads_a_rendered_brow_raise(ict_model):
-    """ICT render at 1.5 m with a performance (seed 11 raises both brows in frames 47-78, to
-    0.72, and frowns nowhere): once tracked, the brows' raise read from their height follows
-    the true one, reads 0 at rest, and the frown read from it stays near 0."""
+def _track_performance(ict_model, seed: int, tracker_changes: dict):
+    """An ICT performance render at 1.5 m (90 frames, seed ``seed``, yaw within 15 deg)
+    tracked once, every frame ``tracked``: (its trajectory, the frame results, the config)."""
     from recon import synth
     from recon.config import Config, SynthConfig
     from recon.fitting import SubjectRig
     from recon.mediapipe_landmarks import landmark_tools
-    from recon.smoothing import reread_brows
     from recon.tracker import TRACKED, TrackState, track_frame
 
     sc = SynthConfig(
         frames=90,
         distance_m=1.5,
-        seed=11,
+        seed=seed,
         n_identity=ict_model.n_id,
         max_yaw_deg=15,
         expression_motion="performance",
     )
     scene, traj, it = synth.synthesize(ict_model, sc)
-    names = list(ict_model.expression_names)
-    up = [names.index(n) for n in ("browInnerUp_L", "browOuterUp_L", "browInnerUp_R")]
-    down = [names.index(n) for n in ("browDown_L", "browDown_R")]
-    true = traj.e[:, up].mean(axis=1)
-    raised, rest = np.flatnonzero(true > 0.5), np.flatnonzero(true == 0)
-    assert raised.min() > 47 and raised.max() < 78 and len(rest) > 50  # the recording
     cfg = Config()
-    cfg = dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, read_brows=True))
+    cfg = dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, **tracker_changes))
     source, evidence = landmark_tools(cfg.tracker)
     state, results = TrackState(SubjectRig(ict_model)), []
     for i, f in enumerate(it):
         state, res = track_frame(state, f.color, f.depth_m, scene.camera, None, cfg, i, source,
                                  evidence)  # fmt: skip
         assert res.status == TRACKED
-        assert res.eyes is not None and len(res.eyes) == 4 + N_READINGS
         results.append(res)
+    return traj, results, cfg
+
+
+def test_the_tracker_reads_a_rendered_brow_raise(ict_model):
+    """ICT render at 1.5 m with a performance (seed 11 raises both brows in frames 47-78, to
+    0.72, and frowns nowhere): once tracked, the brows' raise read from their height follows
+    the true one, reads 0 at rest, and the frown read from it stays near 0."""
+    from recon.smoothing import reread_brows
+    from recon.tracker import TRACKED
+
+    traj, results, cfg = _track_performance(ict_model, 11, {"read_brows": True})
+    names = list(ict_model.expression_names)
+    up = [names.index(n) for n in ("browInnerUp_L", "browOuterUp_L", "browInnerUp_R")]
+    down = [names.index(n) for n in ("browDown_L", "browDown_R")]
+    true = traj.e[:, up].mean(axis=1)
+    raised, rest = np.flatnonzero(true > 0.5), np.flatnonzero(true == 0)
+    assert raised.min() > 47 and raised.max() < 78 and len(rest) > 50  # the recording
+    assert all(r.eyes is not None and len(r.eyes) == 4 + N_READINGS for r in results)
     raw = [np.asarray(r.params.e, np.float64) for r in results]
     n = len(results)
     got = reread_brows(
@@ -326,34 +341,14 @@ def test_the_tracker_reads_a_rendered_frown(ict_model):
     raises the brows nowhere): once tracked, the frown read from the brows' inner ends follows
     the true one and reads ~0 at rest, where the refinement, which the face mesh hardly moves,
     reads almost nothing and the height alone gated by it reads little more."""
-    from recon import synth
-    from recon.config import Config, SynthConfig
-    from recon.fitting import SubjectRig
-    from recon.mediapipe_landmarks import landmark_tools
-    from recon.tracker import TRACKED, TrackState, track_frame
+    from recon.tracker import TRACKED
 
-    sc = SynthConfig(
-        frames=90,
-        distance_m=1.5,
-        seed=0,
-        n_identity=ict_model.n_id,
-        max_yaw_deg=15,
-        expression_motion="performance",
-    )
-    scene, traj, it = synth.synthesize(ict_model, sc)
+    traj, results, cfg = _track_performance(ict_model, 0, {"read_frown_ends": True})
     names = list(ict_model.expression_names)
     down = [names.index(n) for n in ("browDown_L", "browDown_R")]
     true = traj.e[:, down].mean(axis=1)
     frown, rest = np.flatnonzero(true > 0.3), np.flatnonzero(true == 0)
     assert frown.min() >= 14 and frown.max() <= 50 and len(rest) > 40  # the recording
-    cfg = Config()
-    source, evidence = landmark_tools(cfg.tracker)
-    state, results = TrackState(SubjectRig(ict_model)), []
-    for i, f in enumerate(it):
-        state, res = track_frame(state, f.color, f.depth_m, scene.camera, None, cfg, i, source,
-                                 evidence)  # fmt: skip
-        assert res.status == TRACKED
-        results.append(res)
     raw = [np.asarray(r.params.e, np.float64) for r in results]
     eyes = [r.eyes for r in results]
     n = len(results)
