@@ -163,6 +163,7 @@ def brow_readings(
     frowned: np.ndarray,
     fitted: np.ndarray | None = None,
     span: float = 0.25,
+    with_separation: bool = True,
     min_scale_px: float = 12.0,
     min_contrast: float = 0.05,
 ) -> tuple[float, ...]:
@@ -176,7 +177,7 @@ def brow_readings(
     narrows the rest landmarks' inner points (eye distances). A height is nan where the eyes
     are under ``min_scale_px`` apart or the profile has no band ``min_contrast`` deep (no brow
     to see), the separation where the eyes are under ``min_scale_px`` apart or an inner end is
-    not seen."""
+    not seen or ``with_separation`` is off (it is not read then)."""
     up, scale = _axes(rest)
     out = []
     for idx in (RIGHT_BROW, LEFT_BROW):
@@ -192,7 +193,8 @@ def brow_readings(
     inner = (RIGHT_BROW[-1], LEFT_BROW[0])
     ux = np.array([-up[1], up[0]])
     through = rest if fitted is None else fitted
-    out.append(brow_separation(gray, through) if scale >= min_scale_px else float("nan"))
+    seen = with_separation and scale >= min_scale_px
+    out.append(brow_separation(gray, through) if seen else float("nan"))
     narrow = (rest[inner[1]] - rest[inner[0]]) - (frowned[inner[1]] - frowned[inner[0]])
     out.append(float(narrow @ ux) / max(scale, 1e-9))
     return tuple(out)

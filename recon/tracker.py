@@ -294,18 +294,22 @@ def _with_blinks(p, gray, rig, cam, state, tc):
 def _brow_readings(e, p, gray, rig, cam, tc) -> tuple[float, ...]:
     """This frame's :func:`recon.brows.brow_readings`, from the fitted face at (p.R, p.T) with
     expression ``e``'s brows at rest, with both brows raised, with both frowning and (for the
-    brows' inner ends) with ``e`` as it is."""
+    brows' inner ends, read only with ``tc.read_frown_ends``) with ``e`` as it is."""
     from recon.brows import brow_readings
 
     names = tuple(rig.model.expression_names)
     brows = fm.name_mask(names, fm.BROW_WEIGHTS)
     frown = fm.name_mask(names, fm.FROWN_WEIGHTS)
     rest = np.where(brows, 0.0, e)
-    E = np.stack([rest, np.where(brows & ~frown, 1.0, rest), np.where(frown, 1.0, rest), e])
-    R = np.repeat(np.asarray(p.R, np.float64)[None], 4, 0)
-    T = np.repeat(np.asarray(p.T, np.float64)[None], 4, 0)
-    L = rig.landmarks_2d_batch(R, T, E.astype(np.float32), None, cam)
-    return brow_readings(gray, L[0], L[1], L[2], L[3], span=tc.brow_span)
+    E = [rest, np.where(brows & ~frown, 1.0, rest), np.where(frown, 1.0, rest)]
+    if tc.read_frown_ends:
+        E.append(e)
+    R = np.repeat(np.asarray(p.R, np.float64)[None], len(E), 0)
+    T = np.repeat(np.asarray(p.T, np.float64)[None], len(E), 0)
+    L = rig.landmarks_2d_batch(R, T, np.stack(E).astype(np.float32), None, cam)
+    ends = tc.read_frown_ends
+    fitted = L[3] if ends else None
+    return brow_readings(gray, L[0], L[1], L[2], fitted, tc.brow_span, with_separation=ends)
 
 
 def _regress_refine(

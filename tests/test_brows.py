@@ -112,6 +112,9 @@ def test_the_brows_inner_ends_are_found_where_they_lie():
     low[17:27, 1] += 8.0
     assert np.isnan(brow_readings(img, low, low, low)[6])
     assert brow_readings(img, low, low, low, lm)[6] == pytest.approx(31 / 40, abs=0.2 / 40)
+    # Not asked for (tracker.read_frown_ends off): not read, the rest as it was.
+    off = brow_readings(img, low, low, low, lm, with_separation=False)
+    assert np.isnan(off[6]) and off[7] == brow_readings(img, low, low, low, lm)[7]
     # No contrast between the brows and the skin between them (a dark glabella, or no brows),
     # or a profile off the image: no separation.
     assert np.isnan(brow_separation(*_inner_ends(84, 116, glabella=62)))
