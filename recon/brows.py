@@ -143,10 +143,8 @@ def brow_separation(gray: np.ndarray, l68: np.ndarray) -> float:
     inner landmarks' (iBUG 22 and 23) separation plus how far outwards of each its band starts
     (:func:`_inner_end`, from the midline between them); nan where either end is not seen or
     the inner landmarks lie under 0.1 eye distances apart."""
-    ux = l68[45] - l68[36]
-    scale = float(np.linalg.norm(ux))
-    ux = ux / max(scale, 1e-9)
-    up = np.array([ux[1], -ux[0]])
+    up, scale = _axes(l68)
+    ux = np.array([-up[1], up[0]])
     right, left = l68[RIGHT_BROW[-1]], l68[LEFT_BROW[0]]
     apart = float((left - right) @ ux) / max(scale, 1e-9)
     if not apart >= 0.1:
