@@ -260,6 +260,43 @@ def projective_pairs(
     return IcpPairs(rows[ok], d, n_model[ok])
 
 
+def depth_offset(
+    rig: SubjectRig,
+    p: FaceParams,
+    cloud: DepthCloud,
+    cam: PinholeCamera,
+    rng: np.random.Generator,
+    n_samples: int = 200,
+    min_samples: int = 30,
+) -> float:
+    """How far the measured depth lies behind the face at ``p``, metres: the median over
+    clearly camera-facing fitting vertices of (the crop's depth at the vertex's pixel - the
+    vertex's depth); nan where fewer than ``min_samples`` vertices see a depth.
+
+    A start whose depth is off by more than ``max_pair_dist_m`` finds no ICP pairs at all, and
+    the landmarks alone (drawn from that start) do not move it: this is the offset to move it
+    by (:func:`recon.tracker._refine_from`)."""
+    if cloud.depth is None or cloud.depth.size == 0:
+        return float("nan")
+    n_fit = len(rig.fit_idx)
+    cand = rng.choice(n_fit, size=min(3 * n_samples, n_fit), replace=False)
+    R = np.asarray(p.R, np.float64)
+    S = rig.fit.blend_rows(p.e, cand).astype(np.float64) @ R.T + np.asarray(p.T, np.float64)
+    n_model = rig.fit_normals[cand].astype(np.float64) @ R.T
+    cos_view = np.einsum("ij,ij->i", n_model, S) / np.linalg.norm(S, axis=1)
+    S = S[np.flatnonzero(cos_view < -0.3)[:n_samples]]
+    r0, r1, c0, c1 = cloud.box
+    uv = np.rint(cam.project(S)).astype(np.int64)
+    u, v = uv[:, 0] - c0, uv[:, 1] - r0
+    ok = (u >= 0) & (u < c1 - c0) & (v >= 0) & (v < r1 - r0)
+    z = np.zeros(len(S))
+    z[ok] = cloud.depth[v[ok], u[ok]]
+    ok &= z > 0
+    if ok.sum() < min_samples:
+        return float("nan")
+    return float(np.median(z[ok] - S[ok, 2]))
+
+
 @dataclass(frozen=True)
 class Energies:
     """Values of the energy terms (eq. 9-11) at a parameter set."""

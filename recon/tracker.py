@@ -50,6 +50,7 @@ from recon.refine import (
     IcpPairs,
     RefineResult,
     depth_noise_weight,
+    depth_offset,
     prepare_cloud,
     refine,
 )
@@ -264,6 +265,20 @@ def _refine_from(
     rc = cfg.refine if by == "mesh" else _regressor_refine_config(cfg.refine)
     cloud = prepare_cloud(depth_m, cam, rig, p_star, rc) if use_3d else None
     res = refine(rig, cam, cloud, p_star, l_px, rc, star=p_star, prev=prev, use_3d=use_3d, rng=rng)
+    if use_3d and res.n_pairs_mean < cfg.tracker.lost_min_pairs and not cloud.empty:
+        # A start off in depth by more than max_pair_dist_m finds no ICP pairs, and its own
+        # landmarks do not move it: start again where the depth says the face is, moved along
+        # the camera rays (the face keeps its place in the image), and keep what pairs better.
+        dz = depth_offset(rig, p_star, cloud, cam, rng)
+        if np.isfinite(dz) and abs(dz) > 0.5 * rc.max_pair_dist_m:
+            z = float(p_star.T[2])
+            moved = FaceParams(p_star.R, p_star.T * ((z + dz) / z), p_star.e, p_star.D)
+            cloud2 = prepare_cloud(depth_m, cam, rig, moved, rc)
+            res2 = refine(
+                rig, cam, cloud2, moved, l_px, rc, star=moved, prev=prev, use_3d=True, rng=rng
+            )
+            if res2.n_pairs_mean > res.n_pairs_mean:
+                p_star, cloud, res = moved, cloud2, res2
     timing["refine"] += (time.perf_counter() - t0) * 1000
     return p_star, l_px, cloud, res
 

@@ -15,6 +15,7 @@ from recon.refine import (
     alpha_e_weights,
     box_qp,
     brow_coupling_matrix,
+    depth_offset,
     icp_pairs,
     l1_scales,
     prepare_cloud,
@@ -176,6 +177,52 @@ def test_projective_pairs_see_the_whole_offset_where_nearest_neighbours_shrink_i
     assert np.allclose(np.linalg.norm(proj.n, axis=1), 1, atol=1e-5)
     assert abs(along_view(proj) - 0.006) < 0.001
     assert along_view(nn) < 0.6 * along_view(proj)
+
+
+def test_a_start_off_in_depth_is_moved_to_where_the_depth_says_the_face_is(proc_model, clean_frame):
+    """A start 7 cm behind the face, on the same camera rays (it projects where the face is,
+    but smaller): too few ICP pairs lie within max_pair_dist_m, and the landmarks drawn from that
+    start do not move it. The depth's offset is read off the crop, and the tracker's refinement
+    starts again there and finds the face."""
+    from recon.config import Config
+    from recon.tracker import _refine_from
+
+    scene, f = clean_frame
+    rig = SubjectRig(proc_model, scene.subject.w_id)
+    cam = scene.camera
+    z = float(f.T[2])
+    start = FaceParams(f.R, f.T * ((z + 0.07) / z), f.e)
+    cfg = Config()
+    cloud = prepare_cloud(f.depth_m, cam, rig, start, cfg.refine)
+    pairs = icp_pairs(rig, start, cloud, cfg.refine, np.random.default_rng(0))
+    assert len(pairs.rows) < cfg.tracker.lost_min_pairs
+    # Coarse (the start is smaller in the image, so its pixels see other points of the face),
+    # well inside the pairs' reach.
+    assert abs(depth_offset(rig, start, cloud, cam, np.random.default_rng(0)) + 0.07) < 0.01
+    # No depth in the crop: nothing to read.
+    empty = prepare_cloud(np.zeros_like(f.depth_m), cam, rig, start, cfg.refine)
+    assert np.isnan(depth_offset(rig, start, empty, cam, np.random.default_rng(0)))
+
+    timing = {"refine": 0.0}
+    p_star, _, _, res = _refine_from(
+        start, rig, f.depth_m, cam, cfg, None, True, np.random.default_rng(0), timing
+    )
+    assert res.n_pairs_mean >= cfg.tracker.lost_min_pairs
+    assert abs(float(p_star.T[2]) - z) < 0.01  # P* moved to the depth ...
+    assert np.linalg.norm(res.params.T - f.T) < 0.005  # ... and the fit found the face
+    # A start already on the face is refined as before (no second start).
+    on, _, _, res_on = _refine_from(
+        FaceParams(f.R, f.T, f.e),
+        rig,
+        f.depth_m,
+        cam,
+        cfg,
+        None,
+        True,
+        np.random.default_rng(0),
+        timing,
+    )
+    assert np.array_equal(on.T, f.T) and res_on.n_pairs_mean >= cfg.tracker.lost_min_pairs
 
 
 def test_restart_score_counts_vertices_without_a_pair():
