@@ -904,6 +904,26 @@ class TrackerConfig:
     frames of the window is taken for the mouth at rest and reads 0, as a brow held raised
     does (:attr:`brow_rest_quantile`); a photograph or a run of fewer than
     :attr:`smile_min_frames` frames keeps its smile as tracked."""
+    rest_mouth: bool = True
+    """Take each frame's ``jawOpen``, ``mouthLeft`` and ``mouthRight`` from the face's own rest
+    as the smile (:func:`recon.smoothing.rest_mouth`; the smile's window and quantile): some
+    faces' shut mouths read a little open (the face mesh's chin points sit ~1 px low on a shut
+    mouth, see ``refine.e_chin_weight``) or drawn a little to one side, all through a recording.
+    Chosen on the validation performances (36, seeds 250-258 at 1.5 / 1.75 / 2.0 / 2.5 m, the
+    default's captured tracks finished as ``facerecon run`` does), off -> **on**: moved-weight
+    MAE 0.0530 / 0.0549 / 0.0610 / 0.0714 -> **0.0515 / 0.0539 / 0.0598 / 0.0702**; median
+    channel correlation 0.915 / 0.904 / 0.867 / 0.826 -> 0.921 / 0.910 / 0.887 / 0.833;
+    ``jawOpen`` correlation 0.93 / 0.92 / 0.89 / 0.85 -> 0.96 / 0.94 / 0.93 / 0.89, bias +0.012
+    / +0.003 / +0.009 / +0.013 -> -0.004 / -0.008 / -0.009 / -0.006, false activity 0.029 /
+    0.024 / 0.033 / 0.045 -> 0.011 / 0.012 / 0.015 / 0.024; ``mouthRight``'s 0.035 / 0.033 /
+    0.039 / 0.045 -> 0.025 / 0.024 / 0.027 / 0.028 (``mouthLeft``'s alike). The jaw alone: MAE
+    0.0520 / 0.0543 / 0.0600 / 0.0705; the quantile 0.1 / 0.2 instead of the smile's 0.05:
+    within 0.0002 of it, the jaw's bias -0.011 / -0.020 at 2.5 m; a window of 301 frames: the
+    same; the pucker, funnel and ``mouthClose`` too: no change (their rest reads 0). The Surrey
+    Face Model validation renders (8 subjects, seeds 320-327, 60 frames holding an expression
+    for most of them) at 1.5 / 2.0 / 2.5 m: ``surprise`` -> ``jawOpen`` 0.861 / 0.884 / 0.779 ->
+    0.932 / 0.938 / 0.785, their other reads unchanged. The cost is the smile's: a jaw held open
+    through more than 19 in 20 frames of the window reads shut."""
     smile_rest_quantile: float = 0.05
     """The quantile of the smile's weights around a frame taken as the mouth at rest (see
     :attr:`rest_smiles`)."""

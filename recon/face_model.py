@@ -105,6 +105,9 @@ reports at a third to a half), whose sparse prior falls with distance
 (``refine.e_l1_brow_ref_m``)."""
 SMILE_WEIGHTS = ("mouthSmile_L", "mouthSmile_R")
 """The smile's weights (``refine.e_l1_smile_scale``)."""
+MOUTH_REST_WEIGHTS = ("jawOpen", "mouthLeft", "mouthRight")
+"""The jaw's opening and the mouth's sideways shift, which some faces read a little of at rest,
+all through a recording (``tracker.rest_mouth``)."""
 FROWN_WEIGHTS = ("browDown_L", "browDown_R")
 """The frown, among the brows: the face mesh hardly follows it, and little reads it falsely
 (``refine.e_l1_brow_down_scale``)."""

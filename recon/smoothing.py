@@ -271,12 +271,35 @@ def rest_smiles(
     A frame whose window holds fewer than ``tc.smile_min_frames`` frames keeps its weight (a
     photograph, a short run), and so does everything with ``tc.rest_smiles`` off or without the
     smile weights in ``names``."""
+    return _from_rest(statuses, restarted, expressions, names, fm.SMILE_WEIGHTS, tc.rest_smiles, tc)
+
+
+def rest_mouth(
+    statuses: Sequence[str],
+    restarted: Sequence[bool],
+    expressions: Sequence[np.ndarray | None],
+    names: Sequence[str],
+    tc: TrackerConfig,
+) -> list[np.ndarray | None]:
+    """``expressions`` with ``jawOpen``, ``mouthLeft`` and ``mouthRight``
+    (``recon.face_model.MOUTH_REST_WEIGHTS``) taken from their rest as :func:`rest_smiles`
+    takes the smile (the same window, quantile and shortest window), with ``tc.rest_mouth``: a
+    face whose shut mouth reads as a little open, or drawn a little to one side, the same all
+    through a recording, reads 0 there."""
+    return _from_rest(
+        statuses, restarted, expressions, names, fm.MOUTH_REST_WEIGHTS, tc.rest_mouth, tc
+    )
+
+
+def _from_rest(statuses, restarted, expressions, names, weights, on, tc):
+    """``expressions`` with the ``weights`` among ``names`` each less its rest (see
+    :func:`rest_smiles`), where ``on``; copies either way."""
     out = [None if e is None else np.array(e, np.float64) for e in expressions]
     names = list(names)
-    if not tc.rest_smiles or not set(fm.SMILE_WEIGHTS) <= set(names):
+    cols = [names.index(n) for n in weights if n in names]
+    if not on or not cols:
         return out
-    cols = [names.index(n) for n in fm.SMILE_WEIGHTS]
-    rows = [[np.nan, np.nan] if e is None else list(e[cols]) for e in out]
+    rows = [[np.nan] * len(cols) if e is None else list(e[cols]) for e in out]
     for i, now, around in _windows(statuses, restarted, out, rows, tc.smile_window):
         if len(around) < tc.smile_min_frames:
             continue
@@ -296,9 +319,11 @@ def finish_expressions(
 ) -> list[np.ndarray | None]:
     """The expression weights of a finished track as ``facerecon run`` writes them: the blinks
     and brows read again (:func:`reread_blinks`, :func:`reread_brows`), every weight smoothed
-    over time (:func:`smooth_track` with :func:`expression_sigmas`), then the smile taken from
-    its rest (:func:`rest_smiles`). Arguments as theirs."""
+    over time (:func:`smooth_track` with :func:`expression_sigmas`), then the smile, the jaw
+    and the mouth's sideways shift taken from their rest (:func:`rest_smiles`,
+    :func:`rest_mouth`). Arguments as theirs."""
     E = reread_blinks(statuses, restarted, expressions, eyes, names, tc)
     E = reread_brows(statuses, restarted, E, eyes, names, tc)
     E = smooth_track(times_s, statuses, restarted, E, expression_sigmas(names, tc))
-    return rest_smiles(statuses, restarted, E, names, tc)
+    E = rest_smiles(statuses, restarted, E, names, tc)
+    return rest_mouth(statuses, restarted, E, names, tc)

@@ -5,7 +5,9 @@ from recon import face_model as fm
 from recon.config import TrackerConfig
 from recon.smoothing import (
     expression_sigmas,
+    finish_expressions,
     reread_blinks,
+    rest_mouth,
     rest_smiles,
     smooth_expressions,
     smooth_track,
@@ -163,3 +165,37 @@ def test_the_smile_is_read_from_the_mouth_at_rest():
     held = [np.array([0.3, 0.7, 0.7]) for _ in range(n)]
     out = rest_smiles(["tracked"] * n, [True] + [False] * (n - 1), held, names, tc)
     np.testing.assert_allclose(np.array(out)[:, 1:], 0.0)
+
+
+def test_the_jaw_and_the_mouths_side_are_read_from_their_rest():
+    """A face whose shut mouth reads ``jawOpen`` 0.06 and ``mouthLeft`` 0.04 all through the
+    recording, the jaw opened 0.5 more on frames 60-89: from their rest the jaw reads 0.5 there
+    and 0 elsewhere, the side 0; the smile and the pucker are left alone here, and nothing
+    changes with ``rest_mouth`` off. ``facerecon run``'s finishing takes both rests."""
+    names = ["jawOpen", "mouthLeft", "mouthRight", "mouthPucker", "mouthSmile_L"]
+    tc = TrackerConfig()
+    assert tc.rest_mouth and set(fm.MOUTH_REST_WEIGHTS) == {"jawOpen", "mouthLeft", "mouthRight"}
+    n = 200
+    E = [np.array([0.06, 0.04, 0.0, 0.2, 0.1]) for _ in range(n)]
+    for i in range(60, 90):
+        E[i] = E[i] + [0.5, 0.0, 0.0, 0.0, 0.0]
+    statuses, restarted = ["tracked"] * n, [True] + [False] * (n - 1)
+    got = np.array(rest_mouth(statuses, restarted, E, names, tc))
+    opened = np.isin(np.arange(n), np.arange(60, 90))
+    np.testing.assert_allclose(got[opened, 0], 0.5, atol=1e-9)
+    np.testing.assert_allclose(got[~opened, 0], 0.0, atol=1e-9)
+    np.testing.assert_allclose(got[:, 1:3], 0.0, atol=1e-9)
+    np.testing.assert_allclose(got[:, 3:], [[0.2, 0.1]] * n)
+    off = rest_mouth(statuses, restarted, E, names, TrackerConfig(rest_mouth=False))
+    assert all(np.array_equal(a, b) for a, b in zip(off, E, strict=True))
+    # Without those weights in the model: as given.
+    few = rest_mouth(statuses, restarted, [e[3:] for e in E], names[3:], tc)
+    assert all(np.array_equal(a, b[3:]) for a, b in zip(few, E, strict=True))
+    # The run's finishing: both rests (no eye readings, so blinks and brows stay as given).
+    fin = finish_expressions(
+        [i / 30 for i in range(n)], statuses, restarted, E, [None] * n, names, tc
+    )
+    fin = np.array(fin)
+    far = (np.arange(n) < 50) | (np.arange(n) >= 100)  # clear of the smoothed opening's edges
+    assert np.all(fin[far, 0] < 0.02) and np.all(fin[:, 4] < 0.02)
+    assert np.all(fin[70:80, 0] > 0.4)
