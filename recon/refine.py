@@ -210,6 +210,32 @@ def icp_pairs(
     )
 
 
+def _clearly_facing(
+    rig: SubjectRig, p: FaceParams, rng: np.random.Generator, n_samples: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Up to ``n_samples`` fitting vertices clearly facing the camera (the view ray and the
+    normal over 107 degrees apart), from 3 ``n_samples`` drawn at random: their rows, (k, 3)
+    camera-frame positions at ``p`` and (k, 3) normals, float64."""
+    n_fit = len(rig.fit_idx)
+    cand = rng.choice(n_fit, size=min(3 * n_samples, n_fit), replace=False)
+    R = np.asarray(p.R, np.float64)
+    S = rig.fit.blend_rows(p.e, cand).astype(np.float64) @ R.T + np.asarray(p.T, np.float64)
+    n_model = rig.fit_normals[cand].astype(np.float64) @ R.T
+    cos_view = np.einsum("ij,ij->i", n_model, S) / np.linalg.norm(S, axis=1)
+    facing = np.flatnonzero(cos_view < -0.3)[:n_samples]
+    return cand[facing], S[facing], n_model[facing]
+
+
+def _crop_pixels(
+    S: np.ndarray, cloud: DepthCloud, cam: PinholeCamera
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The pixels of camera-frame points ``S`` in the cloud's crop: (column, row, inside)."""
+    r0, r1, c0, c1 = cloud.box
+    uv = np.rint(cam.project(S)).astype(np.int64)
+    u, v = uv[:, 0] - c0, uv[:, 1] - r0
+    return u, v, (u >= 0) & (u < c1 - c0) & (v >= 0) & (v < r1 - r0)
+
+
 def projective_pairs(
     rig: SubjectRig,
     p: FaceParams,
@@ -236,19 +262,9 @@ def projective_pairs(
     valid = (z > 0).astype(np.float32)
     zsum = cv2.boxFilter(z, -1, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
     cnt = cv2.boxFilter(valid, -1, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
-    n_fit = len(rig.fit_idx)
-    cand = rng.choice(n_fit, size=min(3 * n_samples, n_fit), replace=False)
-    R = np.asarray(p.R, np.float64)
-    S = rig.fit.blend_rows(p.e, cand).astype(np.float64) @ R.T + np.asarray(p.T, np.float64)
-    n_model = rig.fit_normals[cand].astype(np.float64) @ R.T
     # Clearly camera-facing only: near the silhouette the window mixes surfaces.
-    cos_view = np.einsum("ij,ij->i", n_model, S) / np.linalg.norm(S, axis=1)
-    facing = np.flatnonzero(cos_view < -0.3)[:n_samples]
-    rows, S, n_model = cand[facing], S[facing], n_model[facing]
-    r0, r1, c0, c1 = cloud.box
-    uv = np.rint(cam.project(S)).astype(np.int64)
-    u, v = uv[:, 0] - c0, uv[:, 1] - r0
-    ok = (u >= 0) & (u < c1 - c0) & (v >= 0) & (v < r1 - r0)
+    rows, S, n_model = _clearly_facing(rig, p, rng, n_samples)
+    u, v, ok = _crop_pixels(S, cloud, cam)
     zm = np.zeros(len(S))
     c = np.zeros(len(S))
     zm[ok] = zsum[v[ok], u[ok]]
@@ -278,17 +294,8 @@ def depth_offset(
     by (:func:`recon.tracker._refine_from`)."""
     if cloud.depth is None or cloud.depth.size == 0:
         return float("nan")
-    n_fit = len(rig.fit_idx)
-    cand = rng.choice(n_fit, size=min(3 * n_samples, n_fit), replace=False)
-    R = np.asarray(p.R, np.float64)
-    S = rig.fit.blend_rows(p.e, cand).astype(np.float64) @ R.T + np.asarray(p.T, np.float64)
-    n_model = rig.fit_normals[cand].astype(np.float64) @ R.T
-    cos_view = np.einsum("ij,ij->i", n_model, S) / np.linalg.norm(S, axis=1)
-    S = S[np.flatnonzero(cos_view < -0.3)[:n_samples]]
-    r0, r1, c0, c1 = cloud.box
-    uv = np.rint(cam.project(S)).astype(np.int64)
-    u, v = uv[:, 0] - c0, uv[:, 1] - r0
-    ok = (u >= 0) & (u < c1 - c0) & (v >= 0) & (v < r1 - r0)
+    _, S, _ = _clearly_facing(rig, p, rng, n_samples)
+    u, v, ok = _crop_pixels(S, cloud, cam)
     z = np.zeros(len(S))
     z[ok] = cloud.depth[v[ok], u[ok]]
     ok &= z > 0
