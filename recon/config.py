@@ -886,7 +886,7 @@ class TrackerConfig:
     ICT renders' frown 0.56 / 0.58 correlation and -0.109 / -0.104 bias at 1.5 / 1.75 m."""
     rest_smiles: bool = True
     """Take each frame's smile from the face's own mouth at rest
-    (:func:`recon.smoothing.rest_smiles`: less the :attr:`smile_rest_quantile` quantile of the
+    (:func:`recon.smoothing.rest_weights`: less the :attr:`smile_rest_quantile` quantile of the
     smile over the :attr:`smile_window` frames around it). Some faces' mouths at rest read as a
     little smile, the same amount all through a recording (validation performances at 1.5 m,
     ``e_contour_weight`` 0: 0.01-0.17 of smile where there is none, by subject), and that was
@@ -906,7 +906,7 @@ class TrackerConfig:
     :attr:`smile_min_frames` frames keeps its smile as tracked."""
     rest_mouth: bool = True
     """Take each frame's ``jawOpen``, ``mouthLeft`` and ``mouthRight`` from the face's own rest
-    as the smile (:func:`recon.smoothing.rest_mouth`; the smile's window and quantile): some
+    as the smile (:func:`recon.smoothing.rest_weights`; the smile's window and quantile): some
     faces' shut mouths read a little open (the face mesh's chin points sit ~1 px low on a shut
     mouth, see ``refine.e_chin_weight``) or drawn a little to one side, all through a recording.
     Chosen on the validation performances (36, seeds 250-258 at 1.5 / 1.75 / 2.0 / 2.5 m, the

@@ -256,48 +256,31 @@ def reread_brows(
     return out
 
 
-def rest_smiles(
+def rest_weights(
     statuses: Sequence[str],
     restarted: Sequence[bool],
     expressions: Sequence[np.ndarray | None],
     names: Sequence[str],
     tc: TrackerConfig,
 ) -> list[np.ndarray | None]:
-    """``expressions`` with each side's smile (``mouthSmile_L`` / ``mouthSmile_R``) taken from
-    its rest: the frame's weight less the ``tc.smile_rest_quantile`` quantile of that side's
-    weights over the ``tc.smile_window`` frames centred on it (the frame itself left out)
-    within its run of tracked frames, clipped to [0, 1]. A face whose mouth at rest reads as a
-    little smile (its corners sit where the face model's smile would put them) reads 0 there.
-    A frame whose window holds fewer than ``tc.smile_min_frames`` frames keeps its weight (a
-    photograph, a short run), and so does everything with ``tc.rest_smiles`` off or without the
-    smile weights in ``names``."""
-    return _from_rest(statuses, restarted, expressions, names, fm.SMILE_WEIGHTS, tc.rest_smiles, tc)
-
-
-def rest_mouth(
-    statuses: Sequence[str],
-    restarted: Sequence[bool],
-    expressions: Sequence[np.ndarray | None],
-    names: Sequence[str],
-    tc: TrackerConfig,
-) -> list[np.ndarray | None]:
-    """``expressions`` with ``jawOpen``, ``mouthLeft`` and ``mouthRight``
-    (``recon.face_model.MOUTH_REST_WEIGHTS``) taken from their rest as :func:`rest_smiles`
-    takes the smile (the same window, quantile and shortest window), with ``tc.rest_mouth``: a
-    face whose shut mouth reads as a little open, or drawn a little to one side, the same all
-    through a recording, reads 0 there."""
-    return _from_rest(
-        statuses, restarted, expressions, names, fm.MOUTH_REST_WEIGHTS, tc.rest_mouth, tc
-    )
-
-
-def _from_rest(statuses, restarted, expressions, names, weights, on, tc):
-    """``expressions`` with the ``weights`` among ``names`` each less its rest (see
-    :func:`rest_smiles`), where ``on``; copies either way."""
+    """``expressions`` with the weights that some faces read a little of at rest, the same all
+    through a recording, taken from their rest: each side's smile (``mouthSmile_L`` /
+    ``mouthSmile_R``, with ``tc.rest_smiles``: a mouth whose corners sit where the face model's
+    smile would put them) and ``jawOpen``, ``mouthLeft`` and ``mouthRight``
+    (``recon.face_model.MOUTH_REST_WEIGHTS``, with ``tc.rest_mouth``: a shut mouth read a
+    little open or drawn to one side). Each is the frame's weight less the
+    ``tc.smile_rest_quantile`` quantile of that weight over the ``tc.smile_window`` frames
+    centred on it (the frame itself left out) within its run of tracked frames, clipped to
+    [0, 1], so such a face reads 0 there. A frame whose window holds fewer than
+    ``tc.smile_min_frames`` frames keeps its weights (a photograph, a short run), and so does
+    a weight whose option is off or that ``names`` lacks. Copies either way."""
     out = [None if e is None else np.array(e, np.float64) for e in expressions]
     names = list(names)
+    weights = (fm.SMILE_WEIGHTS if tc.rest_smiles else ()) + (
+        fm.MOUTH_REST_WEIGHTS if tc.rest_mouth else ()
+    )
     cols = [names.index(n) for n in weights if n in names]
-    if not on or not cols:
+    if not cols:
         return out
     rows = [[np.nan] * len(cols) if e is None else list(e[cols]) for e in out]
     for i, now, around in _windows(statuses, restarted, out, rows, tc.smile_window):
@@ -320,10 +303,9 @@ def finish_expressions(
     """The expression weights of a finished track as ``facerecon run`` writes them: the blinks
     and brows read again (:func:`reread_blinks`, :func:`reread_brows`), every weight smoothed
     over time (:func:`smooth_track` with :func:`expression_sigmas`), then the smile, the jaw
-    and the mouth's sideways shift taken from their rest (:func:`rest_smiles`,
-    :func:`rest_mouth`). Arguments as theirs."""
+    and the mouth's sideways shift taken from their rest (:func:`rest_weights`). Arguments as
+    theirs."""
     E = reread_blinks(statuses, restarted, expressions, eyes, names, tc)
     E = reread_brows(statuses, restarted, E, eyes, names, tc)
     E = smooth_track(times_s, statuses, restarted, E, expression_sigmas(names, tc))
-    E = rest_smiles(statuses, restarted, E, names, tc)
-    return rest_mouth(statuses, restarted, E, names, tc)
+    return rest_weights(statuses, restarted, E, names, tc)

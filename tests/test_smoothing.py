@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -7,8 +9,7 @@ from recon.smoothing import (
     expression_sigmas,
     finish_expressions,
     reread_blinks,
-    rest_mouth,
-    rest_smiles,
+    rest_weights,
     smooth_expressions,
     smooth_track,
     tracked_runs,
@@ -139,7 +140,7 @@ def test_the_smile_is_read_from_the_mouth_at_rest():
     with ``rest_smiles`` off. The documented cost: a smile held through the whole window is
     taken for the rest."""
     names = ["jawOpen", "mouthSmile_L", "mouthSmile_R"]
-    tc = TrackerConfig()
+    tc = TrackerConfig(rest_mouth=False)  # the jaw's rest: the next test
     assert tc.rest_smiles and tc.smile_window == 151 and tc.smile_min_frames == 30
     n = 200
     E = [np.array([0.3, 0.10, 0.05]) for _ in range(n)]
@@ -147,7 +148,7 @@ def test_the_smile_is_read_from_the_mouth_at_rest():
         E[i] = E[i] + [0.0, 0.6, 0.6]
     statuses, restarted = ["tracked"] * n, [True] + [False] * (n - 1)
     statuses[50], E[50] = "lost", None
-    out = rest_smiles(statuses, restarted, E, names, tc)
+    out = rest_weights(statuses, restarted, E, names, tc)
     assert out[50] is None
     ok = [i for i in range(n) if i != 50]
     got = np.array([out[i] for i in ok])
@@ -157,13 +158,13 @@ def test_the_smile_is_read_from_the_mouth_at_rest():
     np.testing.assert_allclose(got[~smiling, 1:], 0.0, atol=1e-9)
     short = list(restarted)
     short[180] = True  # frames 180-199: 19 others each, fewer than 30
-    out = rest_smiles(statuses, short, E, names, tc)
+    out = rest_weights(statuses, short, E, names, tc)
     assert all(np.array_equal(out[i], E[i]) for i in range(180, 200))
-    off = rest_smiles(statuses, restarted, E, names, TrackerConfig(rest_smiles=False))
+    off = rest_weights(statuses, restarted, E, names, dataclasses.replace(tc, rest_smiles=False))
     same = [(a is None and b is None) or np.array_equal(a, b) for a, b in zip(off, E, strict=True)]
     assert all(same)
     held = [np.array([0.3, 0.7, 0.7]) for _ in range(n)]
-    out = rest_smiles(["tracked"] * n, [True] + [False] * (n - 1), held, names, tc)
+    out = rest_weights(["tracked"] * n, [True] + [False] * (n - 1), held, names, tc)
     np.testing.assert_allclose(np.array(out)[:, 1:], 0.0)
 
 
@@ -173,27 +174,28 @@ def test_the_jaw_and_the_mouths_side_are_read_from_their_rest():
     and 0 elsewhere, the side 0; the smile and the pucker are left alone here, and nothing
     changes with ``rest_mouth`` off. ``facerecon run``'s finishing takes both rests."""
     names = ["jawOpen", "mouthLeft", "mouthRight", "mouthPucker", "mouthSmile_L"]
-    tc = TrackerConfig()
-    assert tc.rest_mouth and set(fm.MOUTH_REST_WEIGHTS) == {"jawOpen", "mouthLeft", "mouthRight"}
+    assert TrackerConfig().rest_mouth
+    assert set(fm.MOUTH_REST_WEIGHTS) == {"jawOpen", "mouthLeft", "mouthRight"}
+    tc = TrackerConfig(rest_smiles=False)  # the smile's rest: the test above
     n = 200
     E = [np.array([0.06, 0.04, 0.0, 0.2, 0.1]) for _ in range(n)]
     for i in range(60, 90):
         E[i] = E[i] + [0.5, 0.0, 0.0, 0.0, 0.0]
     statuses, restarted = ["tracked"] * n, [True] + [False] * (n - 1)
-    got = np.array(rest_mouth(statuses, restarted, E, names, tc))
+    got = np.array(rest_weights(statuses, restarted, E, names, tc))
     opened = np.isin(np.arange(n), np.arange(60, 90))
     np.testing.assert_allclose(got[opened, 0], 0.5, atol=1e-9)
     np.testing.assert_allclose(got[~opened, 0], 0.0, atol=1e-9)
     np.testing.assert_allclose(got[:, 1:3], 0.0, atol=1e-9)
     np.testing.assert_allclose(got[:, 3:], [[0.2, 0.1]] * n)
-    off = rest_mouth(statuses, restarted, E, names, TrackerConfig(rest_mouth=False))
+    off = rest_weights(statuses, restarted, E, names, dataclasses.replace(tc, rest_mouth=False))
     assert all(np.array_equal(a, b) for a, b in zip(off, E, strict=True))
     # Without those weights in the model: as given.
-    few = rest_mouth(statuses, restarted, [e[3:] for e in E], names[3:], tc)
+    few = rest_weights(statuses, restarted, [e[3:] for e in E], names[3:], tc)
     assert all(np.array_equal(a, b[3:]) for a, b in zip(few, E, strict=True))
     # The run's finishing: both rests (no eye readings, so blinks and brows stay as given).
     fin = finish_expressions(
-        [i / 30 for i in range(n)], statuses, restarted, E, [None] * n, names, tc
+        [i / 30 for i in range(n)], statuses, restarted, E, [None] * n, names, TrackerConfig()
     )
     fin = np.array(fin)
     far = (np.arange(n) < 50) | (np.arange(n) >= 100)  # clear of the smoothed opening's edges
