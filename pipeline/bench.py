@@ -405,18 +405,46 @@ def method_config(method: str, cfg: Config) -> Config:
     return cfg
 
 
-def _smoothed(out: list, stamps: list, restarted: list, names, tc) -> list:
+def _smoothed(out: list, stamps: list, restarted: list, names, tc, smiles=None) -> list:
     """``out``'s (landmarks, R, T, e, eye readings) as (landmarks, R, T, e) with e (weights
     ``names``) as ``facerecon run`` writes it with :class:`TrackerConfig` ``tc``
-    (:func:`recon.smoothing.finish_expressions`)."""
+    (:func:`recon.smoothing.finish_expressions`; ``smiles``: the image's smile readings,
+    :func:`_smile_readings`)."""
     from recon.smoothing import finish_expressions
     from recon.tracker import TRACKED
 
     statuses = [TRACKED if o is not None else "" for o in out]
     E = finish_expressions(
-        stamps, statuses, restarted, [o and o[3] for o in out], [o and o[4] for o in out], names, tc
+        stamps,
+        statuses,
+        restarted,
+        [o and o[3] for o in out],
+        [o and o[4] for o in out],
+        names,
+        tc,
+        smiles,
     )
     return [o if o is None else (o[0], o[1], o[2], e) for o, e in zip(out, E, strict=True)]
+
+
+def _smile_readings(rec, rig, out: list, restarted: list, names, tc):
+    """The image's smile readings of a pass's ``out`` (:func:`recon.smiles.smile_readings`),
+    or None without ``tc.read_smiles``."""
+    if not tc.read_smiles:
+        return None
+    from recon.smiles import smile_readings
+    from recon.tracker import TRACKED
+
+    return smile_readings(
+        lambda i: (rec[i].color, rec[i].camera),
+        rig,
+        [None if o is None else (o[1], o[2], o[3]) for o in out],
+        [TRACKED if o is not None else "" for o in out],
+        restarted,
+        names,
+        tc.smile_window,
+        tc.smile_photo_rest_frames,
+    )
 
 
 def _exact_landmark_source(tc, truth: np.ndarray, reg):
@@ -521,10 +549,12 @@ def _track_method(
             _, _, _, first, end = _track_pass(rec, rig, c, reg, truth)
             rig = subject_rig(model, end.rig.w_id)
             c = with_identity_fixed(c)
-        out, stamps, restarted, times, _ = _track_pass(rec, rig, c, reg, truth)
+        out, stamps, restarted, times, end = _track_pass(rec, rig, c, reg, truth)
         if first is not None:
             times["identity"] = first["identity"]
-        return _smoothed(out, stamps, restarted, model.expression_names, c.tracker), times
+        names = model.expression_names
+        smiles = _smile_readings(rec, end.rig, out, restarted, names, c.tracker)
+        return _smoothed(out, stamps, restarted, names, c.tracker, smiles), times
     if exact:
         raise ValueError(f"exact landmarks are for the tracker's methods, not {method!r}")
     if method == "regressor":

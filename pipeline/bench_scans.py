@@ -298,7 +298,21 @@ def _track_recordings(
                 end = one_pass(rec, rig, c, source, evidence, bar)[3]
                 rig = subject_rig(model, end.rig.w_id)
                 ci = with_identity_fixed(c)
-            frames, stamps, restarted, _ = one_pass(rec, rig, ci, source, evidence, bar)
+            frames, stamps, restarted, end = one_pass(rec, rig, ci, source, evidence, bar)
+            smiles = None
+            if ci.tracker.read_smiles:
+                from recon.smiles import smile_readings
+
+                smiles = smile_readings(
+                    lambda i, rec=rec: (rec[i].color, rec[i].camera),
+                    end.rig,
+                    [None if f.e is None else (f.R, f.T, f.e) for f in frames],
+                    [f.status for f in frames],
+                    restarted,
+                    model.expression_names,
+                    ci.tracker.smile_window,
+                    ci.tracker.smile_photo_rest_frames,
+                )
             E = finish_expressions(  # as ``facerecon run`` writes them
                 stamps,
                 [f.status for f in frames],
@@ -307,6 +321,7 @@ def _track_recordings(
                 [f.eyes for f in frames],
                 model.expression_names,
                 ci.tracker,
+                smiles,
             )
             per_rec.append([dataclasses.replace(f, e=e) for f, e in zip(frames, E, strict=True)])
         return per_rec

@@ -437,6 +437,24 @@ def run_recording(
 
     counts = {s: sum(1 for r in recs if r["status"] == s) for s in (TRACKED, "lost", NO_FACE)}
     frames_out = []
+    smiles = None
+    if cfg.tracker.read_smiles:
+        from recon.smiles import smile_readings
+
+        log.info("reading the smile from the image (tracker.read_smiles)")
+        smiles = smile_readings(
+            lambda i: (rec[i].color, rec[i].camera),
+            state.rig,
+            [
+                (np.asarray(r["R"]), np.asarray(r["T"]), np.asarray(r["e"])) if "e" in r else None
+                for r in recs
+            ],
+            [r["status"] for r in recs],
+            [r["restarted"] for r in recs],
+            model.expression_names,
+            cfg.tracker.smile_window,
+            cfg.tracker.smile_photo_rest_frames,
+        )
     smoothed = finish_expressions(
         [r["time_s"] for r in recs],
         [r["status"] for r in recs],
@@ -445,6 +463,7 @@ def run_recording(
         [r.get("eyes") for r in recs],
         model.expression_names,
         cfg.tracker,
+        smiles,
     )
     for r, e in zip(recs, smoothed, strict=True):
         keep = {k: v for k, v in r.items() if k != "state"}

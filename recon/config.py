@@ -932,6 +932,35 @@ class TrackerConfig:
     give the rest (:attr:`smile_rest_quantile`)."""
     smile_min_frames: int = 30
     """No smile rest for a frame with fewer frames around it: its smile stays as tracked."""
+    read_smiles: bool = False
+    """Read the smile from the image too (:mod:`recon.smiles`: the mouth as its own rest
+    appearance would look with the face model's smile, against the frame) and, where the
+    finished smile reads at least :attr:`smile_photo_gate`, take the larger of the two
+    (:func:`recon.smoothing.read_smiles`; the image's reading less its own rest, as
+    :attr:`rest_smiles`). The face mesh follows a rendered smile's corners at 0.5-0.9 of their
+    move, face by face, and the smile reads short there; the image reading does not share
+    that. Off by default: on faces whose smile is not the face model's it costs a little of the
+    smile's read, and it is not yet measured on the test split's real-faces suite. Validation
+    performances (9 a distance, seeds 250-258, tracked twice and finished as ``facerecon run``
+    finishes them), at 1.5 / 1.75 / 2.0 / 2.5 m: ``mouthSmile_L`` bias -0.038 / -0.067 /
+    -0.086 / -0.110 -> +0.032 / +0.014 / +0.010 / -0.006 (``_R`` +0.043 / +0.025 / +0.022 /
+    +0.007), correlation 0.955 / 0.951 / 0.950 / 0.920 -> 0.967 / 0.956 / 0.951 / 0.901, false
+    activity 0.030 / 0.021 / 0.024 / 0.032 -> 0.032 / 0.023 / 0.026 / 0.039, moved-weight MAE
+    0.0515 / 0.0539 / 0.0598 / 0.0702 -> 0.0503 / 0.0505 / 0.0541 / 0.0636 (half of always
+    neutral: 0.0676; the largest |bias| left is the frown's, -0.086 at 1.5 m). The image's
+    reading alone (no gate) read talking and turned heads as a little smile: false activity
+    0.050-0.091. The Surrey Face Model validation subjects (seeds 320-327, 60 frames), whose
+    ``happiness`` is not the face model's smile and which the image alone reads at 0.24-0.49
+    where it is over 0.5: ``happiness -> smile`` 0.886 / 0.864 / 0.849 -> 0.837 / 0.826 /
+    0.750 at 1.5 / 2.0 / 2.5 m (their other reads as without it at 1.5 and 2.0 m). ~60 ms a frame after the track
+    on this machine (each frame read twice, 25 trial weights)."""
+    smile_photo_gate: float = 0.1
+    """With :attr:`read_smiles`: the finished smile (each side) from which the image's reading
+    may raise it (the image alone reads talking and a turned head as a little smile: false
+    activity 0.05-0.09 on the validation performances)."""
+    smile_photo_rest_frames: int = 20
+    """With :attr:`read_smiles`: how many frames of the :attr:`smile_window` round a frame (the
+    least smile plus ``jawOpen``) make the mouth's rest appearance."""
     brow_floor: float = 0.25
     """A raise read under this is 0 (the height's frame-to-frame wobble). Validation
     performances, against the window's lower quartile, moved-weight MAE / ``browInnerUp_L``

@@ -291,6 +291,38 @@ def rest_weights(
     return out
 
 
+def read_smiles(
+    statuses: Sequence[str],
+    restarted: Sequence[bool],
+    expressions: Sequence[np.ndarray | None],
+    smiles: Sequence[float],
+    names: Sequence[str],
+    tc: TrackerConfig,
+) -> list[np.ndarray | None]:
+    """``expressions`` with each side's smile (``mouthSmile_L`` / ``mouthSmile_R``) raised to
+    the image's reading ``smiles`` (per frame, :func:`recon.smiles.smile_readings`; nan: none)
+    less its rest (its ``tc.smile_rest_quantile`` quantile over the ``tc.smile_window`` frames
+    centred on the frame within its run, the frame left out; clipped to [0, 1]) where that side
+    reads at least ``tc.smile_photo_gate``; the larger of the two is kept. A frame whose window
+    holds fewer than ``tc.smile_min_frames`` readings keeps its smile. Copies."""
+    out = [None if e is None else np.array(e, np.float64) for e in expressions]
+    names = list(names)
+    cols = [names.index(n) for n in fm.SMILE_WEIGHTS if n in names]
+    if not cols:
+        return out
+    rows = [[float(s)] for s in smiles]
+    for i, now, around in _windows(statuses, restarted, out, rows, tc.smile_window):
+        around = around[np.isfinite(around[:, 0]), 0]
+        if not np.isfinite(now[0]) or len(around) < tc.smile_min_frames:
+            continue
+        read = float(np.clip(now[0] - np.quantile(around, tc.smile_rest_quantile), 0.0, 1.0))
+        e = out[i]
+        for c in cols:
+            if e[c] >= tc.smile_photo_gate:
+                e[c] = max(e[c], read)
+    return out
+
+
 def finish_expressions(
     times_s: Sequence[float],
     statuses: Sequence[str],
@@ -299,13 +331,19 @@ def finish_expressions(
     eyes: Sequence[Sequence[float] | None],
     names: Sequence[str],
     tc: TrackerConfig,
+    smiles: Sequence[float] | None = None,
 ) -> list[np.ndarray | None]:
     """The expression weights of a finished track as ``facerecon run`` writes them: the blinks
     and brows read again (:func:`reread_blinks`, :func:`reread_brows`), every weight smoothed
     over time (:func:`smooth_track` with :func:`expression_sigmas`), then the smile, the jaw
-    and the mouth's sideways shift taken from their rest (:func:`rest_weights`). Arguments as
-    theirs."""
+    and the mouth's sideways shift taken from their rest (:func:`rest_weights`), and with
+    ``tc.read_smiles`` and the image's smile readings ``smiles`` (per frame,
+    :func:`recon.smiles.smile_readings`) the smile raised to them (:func:`read_smiles`).
+    Arguments as theirs."""
     E = reread_blinks(statuses, restarted, expressions, eyes, names, tc)
     E = reread_brows(statuses, restarted, E, eyes, names, tc)
     E = smooth_track(times_s, statuses, restarted, E, expression_sigmas(names, tc))
-    return rest_weights(statuses, restarted, E, names, tc)
+    E = rest_weights(statuses, restarted, E, names, tc)
+    if tc.read_smiles and smiles is not None:
+        E = read_smiles(statuses, restarted, E, smiles, names, tc)
+    return E

@@ -352,3 +352,65 @@ def test_resume_restores_the_blink_readings_history(proc_model):
     assert all(np.isnan(c[1]) for c in state.eye_history)  # JSON's null is a missing reading
     long = run_mod._restore_state(proc_model, recs, eye_window=45)
     assert len(long.eye_history) == 5
+
+
+def test_run_reads_the_smile_from_the_image_when_asked(recording, tmp_path, tiny_regressor_file):
+    """With ``tracker.read_smiles`` the track's ``e`` is finished with the image's smile
+    readings (:func:`recon.smiles.smile_readings` of the recording's frames at the track's
+    poses; rest from 3 frames here, any smile raised): the same weights as finishing the
+    track's own ``e_raw`` with those readings, computed apart from the run, and not those
+    finished without them."""
+    from pipeline.io import open_recording
+    from pipeline.run import subject_rig
+    from recon import face_model as fm
+    from recon.smiles import smile_readings
+    from recon.smoothing import finish_expressions
+
+    cfg = load_config(
+        overrides=[
+            "model.n_identity=5",
+            "tracker.read_smiles=true",
+            "tracker.smile_photo_rest_frames=3",
+            "tracker.smile_min_frames=3",
+            "tracker.smile_photo_gate=0.0",
+        ]
+    )
+    run_mod.run_recording(recording, tmp_path / "o", cfg, str(tiny_regressor_file), progress=False)
+    track = json.loads((tmp_path / "o" / "track.json").read_text())
+    fr = track["frames"]
+    st, rs = [f["status"] for f in fr], [f["restarted"] for f in fr]
+    assert st.count("tracked") >= 4
+    rec = open_recording(recording)
+    rig = subject_rig(fm.procedural_face_model(5), track["identity"])
+    params = [
+        (np.asarray(f["R"]), np.asarray(f["T"]), np.asarray(f["e_raw"])) if "e_raw" in f else None
+        for f in fr
+    ]
+    names = track["expressions"]
+    smiles = smile_readings(
+        lambda i: (rec[i].color, rec[i].camera), rig, params, st, rs, names, 151, 3
+    )
+    assert np.isfinite(smiles[[i for i, s in enumerate(st) if s == "tracked"]]).any()
+    want = finish_expressions(
+        [f["time_s"] for f in fr],
+        st,
+        rs,
+        [None if p is None else p[2] for p in params],
+        [f.get("eyes") for f in fr],
+        names,
+        cfg.tracker,
+        smiles,
+    )
+    for f, w in zip(fr, want, strict=True):
+        if w is not None:
+            np.testing.assert_allclose(f["e"], w, atol=1e-9)
+    plain = finish_expressions(
+        [f["time_s"] for f in fr],
+        st,
+        rs,
+        [None if p is None else p[2] for p in params],
+        [f.get("eyes") for f in fr],
+        names,
+        cfg.tracker,
+    )
+    assert any(w is not None and not np.allclose(w, q) for w, q in zip(want, plain, strict=True))

@@ -8,6 +8,7 @@ from recon.config import TrackerConfig
 from recon.smoothing import (
     expression_sigmas,
     finish_expressions,
+    read_smiles,
     reread_blinks,
     rest_weights,
     smooth_expressions,
@@ -201,3 +202,45 @@ def test_the_jaw_and_the_mouths_side_are_read_from_their_rest():
     far = (np.arange(n) < 50) | (np.arange(n) >= 100)  # clear of the smoothed opening's edges
     assert np.all(fin[far, 0] < 0.02) and np.all(fin[:, 4] < 0.02)
     assert np.all(fin[70:80, 0] > 0.4)
+
+
+def test_the_image_raises_the_smile_only_where_the_fit_sees_one():
+    """The image's smile readings (0.1 at rest all through, 0.7 on frames 100-139 and 60-79)
+    less their rest raise the smile to 0.6 where the fit reads one (0.3 on frames 100-139),
+    not where it reads less than ``smile_photo_gate`` (0.05 on frames 60-79) nor at rest; a
+    fit above the image keeps its own (0.8 on frame 120); a frame without a reading keeps
+    its smile; the other weights are untouched; ``finish_expressions`` raises it only with
+    ``read_smiles`` and readings."""
+    names = ["jawOpen", "mouthSmile_L", "mouthSmile_R"]
+    tc = TrackerConfig(read_smiles=True)
+    assert tc.smile_photo_gate == 0.1
+    n = 200
+    E = [np.array([0.2, 0.0, 0.0]) for _ in range(n)]
+    for i in range(100, 140):
+        E[i] = np.array([0.2, 0.3, 0.3])
+    for i in range(60, 80):
+        E[i] = np.array([0.2, 0.05, 0.05])
+    E[120] = np.array([0.2, 0.8, 0.8])
+    smiles = np.full(n, 0.1)
+    smiles[100:140] = smiles[60:80] = 0.7
+    smiles[130] = np.nan
+    statuses, restarted = ["tracked"] * n, [True] + [False] * (n - 1)
+    out = np.array(read_smiles(statuses, restarted, E, smiles, names, tc))
+    np.testing.assert_allclose(out[:, 0], 0.2)
+    raised = [i for i in range(100, 140) if i not in (120, 130)]
+    np.testing.assert_allclose(out[raised, 1:], 0.6, atol=1e-9)
+    np.testing.assert_allclose(out[120, 1:], 0.8)
+    np.testing.assert_allclose(out[130, 1:], 0.3)
+    np.testing.assert_allclose(out[60:80, 1:], 0.05)
+    np.testing.assert_allclose(out[:60, 1:], 0.0)
+    off = TrackerConfig(rest_smiles=False, rest_mouth=False)
+    args = ([i / 30 for i in range(n)], statuses, restarted, E, [None] * n, names)
+    plain = finish_expressions(*args, off)
+    same = finish_expressions(*args, off, smiles)
+    assert all(np.array_equal(a, b) for a, b in zip(plain, same, strict=True))
+    on = dataclasses.replace(off, read_smiles=True)
+    assert all(
+        np.array_equal(a, b) for a, b in zip(plain, finish_expressions(*args, on), strict=True)
+    )
+    with_read = np.array(finish_expressions(*args, on, smiles))
+    assert with_read[110, 1] > 0.55 > np.array(plain)[110, 1]
