@@ -428,23 +428,14 @@ def _smoothed(out: list, stamps: list, restarted: list, names, tc, smiles=None) 
 
 
 def _smile_readings(rec, rig, out: list, restarted: list, names, tc):
-    """The image's smile readings of a pass's ``out`` (:func:`recon.smiles.smile_readings`),
-    or None without ``tc.read_smiles``."""
-    if not tc.read_smiles:
-        return None
-    from recon.smiles import smile_readings
+    """The image's smile readings of a pass's ``out`` (:func:`recon.smiles.track_smiles`), or
+    None without ``tc.read_smiles``."""
+    from recon.smiles import track_smiles
     from recon.tracker import TRACKED
 
-    return smile_readings(
-        lambda i: (rec[i].color, rec[i].camera),
-        rig,
-        [None if o is None else (o[1], o[2], o[3]) for o in out],
-        [TRACKED if o is not None else "" for o in out],
-        restarted,
-        names,
-        tc.smile_window,
-        tc.smile_photo_rest_frames,
-    )
+    params = [None if o is None else (o[1], o[2], o[3]) for o in out]
+    statuses = [TRACKED if o is not None else "" for o in out]
+    return track_smiles(rec, rig, params, statuses, restarted, names, tc)
 
 
 def _exact_landmark_source(tc, truth: np.ndarray, reg):

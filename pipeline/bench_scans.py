@@ -263,6 +263,7 @@ def _track_recordings(
     tracker configurations are shared)."""
     from pipeline.run import subject_rig, tracks_twice, with_identity_fixed
     from recon.fitting import SubjectRig
+    from recon.smiles import track_smiles
     from recon.smoothing import finish_expressions
     from recon.tracker import TrackState, track_frame
 
@@ -299,20 +300,15 @@ def _track_recordings(
                 rig = subject_rig(model, end.rig.w_id)
                 ci = with_identity_fixed(c)
             frames, stamps, restarted, end = one_pass(rec, rig, ci, source, evidence, bar)
-            smiles = None
-            if ci.tracker.read_smiles:
-                from recon.smiles import smile_readings
-
-                smiles = smile_readings(
-                    lambda i, rec=rec: (rec[i].color, rec[i].camera),
-                    end.rig,
-                    [None if f.e is None else (f.R, f.T, f.e) for f in frames],
-                    [f.status for f in frames],
-                    restarted,
-                    model.expression_names,
-                    ci.tracker.smile_window,
-                    ci.tracker.smile_photo_rest_frames,
-                )
+            smiles = track_smiles(
+                rec,
+                end.rig,
+                [None if f.e is None else (f.R, f.T, f.e) for f in frames],
+                [f.status for f in frames],
+                restarted,
+                model.expression_names,
+                ci.tracker,
+            )
             E = finish_expressions(  # as ``facerecon run`` writes them
                 stamps,
                 [f.status for f in frames],

@@ -40,6 +40,7 @@ from recon import face_model as fm
 from recon.config import Config
 from recon.fitting import FaceParams, SubjectRig
 from recon.identity import IdentityEnergy
+from recon.smiles import track_smiles
 from recon.smoothing import finish_expressions
 from recon.tracker import NO_FACE, TRACKED, TrackState, track_frame, tracking_threads
 
@@ -439,11 +440,9 @@ def run_recording(
     frames_out = []
     smiles = None
     if cfg.tracker.read_smiles:
-        from recon.smiles import smile_readings
-
         log.info("reading the smile from the image (tracker.read_smiles)")
-        smiles = smile_readings(
-            lambda i: (rec[i].color, rec[i].camera),
+        smiles = track_smiles(
+            rec,
             state.rig,
             [
                 (np.asarray(r["R"]), np.asarray(r["T"]), np.asarray(r["e"])) if "e" in r else None
@@ -452,8 +451,7 @@ def run_recording(
             [r["status"] for r in recs],
             [r["restarted"] for r in recs],
             model.expression_names,
-            cfg.tracker.smile_window,
-            cfg.tracker.smile_photo_rest_frames,
+            cfg.tracker,
         )
     smoothed = finish_expressions(
         [r["time_s"] for r in recs],

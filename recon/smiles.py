@@ -168,3 +168,21 @@ def smile_readings(
             if np.isfinite(costs).any():
                 out[i] = _best_weight(costs)
     return out
+
+
+def track_smiles(rec, rig, params, statuses, restarted, names, tc) -> np.ndarray | None:
+    """:func:`smile_readings` of a track of the recording ``rec`` (its frames ``rec[i]``, with
+    their ``color`` and ``camera``) with :class:`recon.config.TrackerConfig` ``tc``'s window
+    and rest frames, or None without ``tc.read_smiles``."""
+    if not tc.read_smiles:
+        return None
+    return smile_readings(
+        lambda i: (rec[i].color, rec[i].camera),
+        rig,
+        params,
+        statuses,
+        restarted,
+        names,
+        tc.smile_window,
+        tc.smile_photo_rest_frames,
+    )

@@ -391,26 +391,11 @@ def test_run_reads_the_smile_from_the_image_when_asked(recording, tmp_path, tiny
         lambda i: (rec[i].color, rec[i].camera), rig, params, st, rs, names, 151, 3
     )
     assert np.isfinite(smiles[[i for i, s in enumerate(st) if s == "tracked"]]).any()
-    want = finish_expressions(
-        [f["time_s"] for f in fr],
-        st,
-        rs,
-        [None if p is None else p[2] for p in params],
-        [f.get("eyes") for f in fr],
-        names,
-        cfg.tracker,
-        smiles,
-    )
+    raw = [None if p is None else p[2] for p in params]
+    times, eyes = [f["time_s"] for f in fr], [f.get("eyes") for f in fr]
+    want = finish_expressions(times, st, rs, raw, eyes, names, cfg.tracker, smiles)
     for f, w in zip(fr, want, strict=True):
         if w is not None:
             np.testing.assert_allclose(f["e"], w, atol=1e-9)
-    plain = finish_expressions(
-        [f["time_s"] for f in fr],
-        st,
-        rs,
-        [None if p is None else p[2] for p in params],
-        [f.get("eyes") for f in fr],
-        names,
-        cfg.tracker,
-    )
+    plain = finish_expressions(times, st, rs, raw, eyes, names, cfg.tracker)
     assert any(w is not None and not np.allclose(w, q) for w, q in zip(want, plain, strict=True))
