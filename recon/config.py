@@ -953,7 +953,7 @@ class TrackerConfig:
     ``happiness`` is not the face model's smile and which the image alone reads at 0.24-0.49
     where it is over 0.5: ``happiness -> smile`` 0.886 / 0.864 / 0.849 -> 0.837 / 0.826 /
     0.750 at 1.5 / 2.0 / 2.5 m (their other reads as without it at 1.5 and 2.0 m). ~60 ms a
-    frame after the track on this machine (each frame read twice, 25 trial weights)."""
+    frame after the track on this machine (measured with each frame read twice; now once)."""
     smile_photo_gate: float = 0.1
     """With :attr:`read_smiles`: the finished smile (each side) from which the image's reading
     may raise it (the image alone reads talking and a turned head as a little smile: false

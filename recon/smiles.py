@@ -57,17 +57,34 @@ def mouth_rows(rig) -> np.ndarray:
     return np.flatnonzero(d < MOUTH_RADIUS * width)
 
 
-def _grey_at(rig, rows, normals, gray, cam, R, T, e) -> np.ndarray:
-    """(k,) float32 grey levels of ``gray`` at the mouth vertices ``rows`` of the face at (R,
-    T, e); nan where a vertex faces away from the camera or projects outside the image."""
+def _mouth_pixels(rig, rows, normals, cam, R, T, e) -> tuple[np.ndarray, np.ndarray]:
+    """The mouth vertices ``rows`` of the face at (R, T, e): their (k, 2) pixels and whether
+    each faces the camera."""
     R = np.asarray(R, np.float64)
     X = rig.fit.blend_rows(np.asarray(e, np.float32), rows).astype(np.float64) @ R.T
     X += np.asarray(T, np.float64)
     n = normals @ R.T
-    facing = np.einsum("ij,ij->i", n, X) / np.linalg.norm(X, axis=1) < -0.3
-    v = _sample(gray, cam.project(X))
+    return cam.project(X), np.einsum("ij,ij->i", n, X) / np.linalg.norm(X, axis=1) < -0.3
+
+
+def _grey_at(rig, rows, normals, gray, cam, R, T, e, origin=(0, 0)) -> np.ndarray:
+    """(k,) float32 grey levels of ``gray`` (a patch of the frame whose top-left pixel is
+    ``origin``, x and y) at the mouth vertices ``rows`` of the face at (R, T, e); nan where a
+    vertex faces away from the camera or projects outside the patch."""
+    uv, facing = _mouth_pixels(rig, rows, normals, cam, R, T, e)
+    v = _sample(gray, uv - np.asarray(origin, np.float64))
     v[~facing] = np.nan
     return v
+
+
+def _mouth_patch(gray, uv, margin: int = 3) -> tuple[np.ndarray, tuple[int, int]]:
+    """The part of ``gray`` round the pixels ``uv`` (``margin`` more on each side, within the
+    image) and its top-left pixel (x, y)."""
+    h, w = gray.shape
+    x0, y0 = np.floor(np.nanmin(uv, axis=0)).astype(int) - margin
+    x1, y1 = np.ceil(np.nanmax(uv, axis=0)).astype(int) + margin + 1
+    x0, y0 = max(int(x0), 0), max(int(y0), 0)
+    return gray[y0 : max(int(y1), y0), x0 : max(int(x1), x0)], (x0, y0)
 
 
 def _dissimilarity(v: np.ndarray, ref: np.ndarray) -> float:
@@ -139,9 +156,17 @@ def smile_readings(
         if len(run) < rest_frames:
             continue
         own = {}  # each frame's grey levels at its own fit
+        patch = {}  # and the part of the frame its trial smiles can reach (read once)
         for i in run:
             g, cam = grey(i)
-            own[i] = _grey_at(rig, rows, normals, g, cam, *params[i])
+            R, T, e = params[i]
+            own[i] = _grey_at(rig, rows, normals, g, cam, R, T, e)
+            reach = []
+            for s in (SMILE_GRID[0], SMILE_GRID[-1]):  # the vertices move linearly in s
+                trial = np.array(e, np.float32)
+                trial[smile] = s
+                reach.append(_mouth_pixels(rig, rows, normals, cam, R, T, trial)[0])
+            patch[i] = (*_mouth_patch(g, np.concatenate(reach)), cam)
         score = np.array(
             [
                 float(np.mean(np.asarray(params[i][2])[smile]))
@@ -149,22 +174,23 @@ def smile_readings(
                 for i in run
             ]
         )
-        refs: dict = {}
+        last_pick, ref = None, None
         for j, i in enumerate(run):
             lo, hi = max(0, j - half), min(len(run), j + half + 1)
             pick = tuple(sorted(lo + np.argsort(score[lo:hi], kind="stable")[:rest_frames]))
-            if pick not in refs:
+            if pick != last_pick:  # the rest frames change only now and then
                 with warnings.catch_warnings():  # a vertex seen in none of them: nan
                     warnings.simplefilter("ignore", RuntimeWarning)
-                    refs = {pick: np.nanmedian(np.stack([own[run[k]] for k in pick]), axis=0)}
-            ref = refs[pick]
-            g, cam = grey(i)
+                    ref = np.nanmedian(np.stack([own[run[k]] for k in pick]), axis=0)
+                last_pick = pick
+            g, origin, cam = patch.pop(i)
             R, T, e = params[i]
             trial = np.array(e, np.float32)
             costs = np.full(len(SMILE_GRID), np.nan)
             for k, s in enumerate(SMILE_GRID):
                 trial[smile] = s
-                costs[k] = _dissimilarity(_grey_at(rig, rows, normals, g, cam, R, T, trial), ref)
+                v = _grey_at(rig, rows, normals, g, cam, R, T, trial, origin)
+                costs[k] = _dissimilarity(v, ref)
             if np.isfinite(costs).any():
                 out[i] = _best_weight(costs)
     return out
